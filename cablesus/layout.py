@@ -1,0 +1,195 @@
+"""The one source of truth for the vector layouts of the public interface.
+
+Every vector that crosses the boundary of a generated function -- the state
+``x``, the input ``u``, the parameters ``p`` and the gains ``k`` -- is described
+here once, as an ordered list of named fields.  ``derive/`` builds its symbols
+from these layouts, the runtime packs and unpacks with them, the tests index
+with them and ``docs/interface.md`` is printed from them, so none of those can
+drift from ``shared/interface.md`` without this module changing.
+
+Matrices are flattened row by row (NumPy's default ``reshape``), which is the
+contract's convention for every rotation matrix and inertia.  Quadrotor ``i``
+(``i = 0, 1, 2``) owns the fields suffixed ``_i``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import prod
+from typing import Iterator, Mapping
+
+import numpy as np
+
+N_QUAD = 3
+"""Number of quadrotors (and cables) in the model."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One named block of a flat vector."""
+
+    name: str
+    shape: tuple[int, ...]
+    unit: str
+    doc: str
+
+    @property
+    def size(self) -> int:
+        return prod(self.shape)
+
+
+class VectorLayout:
+    """An ordered set of fields packed into one flat vector."""
+
+    def __init__(self, name: str, fields: list[Field], doc: str) -> None:
+        self.name = name
+        self.doc = doc
+        self.fields: tuple[Field, ...] = tuple(fields)
+        self._slices: dict[str, slice] = {}
+        start = 0
+        for f in self.fields:
+            if f.name in self._slices:
+                raise ValueError(f"duplicate field {f.name!r} in layout {name!r}")
+            self._slices[f.name] = slice(start, start + f.size)
+            start += f.size
+        self.size = start
+
+    def __iter__(self) -> Iterator[Field]:
+        return iter(self.fields)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._slices
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    def field(self, name: str) -> Field:
+        return self.fields[self.names.index(name)]
+
+    def slice(self, name: str) -> slice:
+        """The slice of field ``name`` in the flat vector."""
+        try:
+            return self._slices[name]
+        except KeyError:
+            raise KeyError(f"{self.name} has no field {name!r}") from None
+
+    def entry_names(self) -> list[str]:
+        """One name per scalar entry, e.g. ``R_p[0,1]``: for docs and CSV headers."""
+        out: list[str] = []
+        for f in self.fields:
+            if f.size == 1:
+                out.append(f.name)
+            else:
+                for idx in np.ndindex(*f.shape):
+                    out.append(f"{f.name}[{','.join(map(str, idx))}]")
+        return out
+
+    def unpack(self, vec: np.ndarray) -> dict[str, np.ndarray]:
+        """Split ``vec`` (shape ``(..., size)``) into fields of shape ``(..., *shape)``."""
+        vec = np.asarray(vec)
+        if vec.shape[-1] != self.size:
+            raise ValueError(f"{self.name} has {self.size} entries, got shape {vec.shape}")
+        lead = vec.shape[:-1]
+        return {f.name: vec[..., self._slices[f.name]].reshape(*lead, *f.shape) for f in self.fields}
+
+    def pack(self, values: Mapping[str, object] | None = None, **kw: object) -> np.ndarray:
+        """Build the flat vector from every field, given by name (row-major for matrices)."""
+        values = {**(values or {}), **kw}
+        missing = [n for n in self.names if n not in values]
+        unknown = [n for n in values if n not in self._slices]
+        if missing or unknown:
+            raise KeyError(f"{self.name}.pack: missing {missing}, unknown {unknown}")
+        out = np.empty(self.size)
+        for f in self.fields:
+            val = np.asarray(values[f.name], dtype=float)
+            if val.size != f.size:
+                raise ValueError(f"{self.name}.{f.name} needs {f.size} entries, got {val.size}")
+            out[self._slices[f.name]] = val.reshape(-1)
+        return out
+
+
+def _quad_state(i: int) -> list[Field]:
+    return [
+        Field(f"q_{i}", (3,), "1", f"unit vector along cable {i}, attachment point to quadrotor {i}"),
+        Field(f"w_{i}", (3,), "rad/s", f"cable {i} angular velocity, inertial, w_{i}.q_{i} = 0"),
+        Field(f"R_{i}", (3, 3), "1", f"quadrotor {i} attitude, body to inertial"),
+        Field(f"W_{i}", (3,), "rad/s", f"quadrotor {i} angular velocity, body frame"),
+    ]
+
+
+X = VectorLayout(
+    "x",
+    [
+        Field("o_p", (3,), "m", "plate centre of mass, inertial"),
+        Field("v_p", (3,), "m/s", "plate velocity, inertial"),
+        Field("R_p", (3, 3), "1", "plate attitude, body to inertial"),
+        Field("W_p", (3,), "rad/s", "plate angular velocity, body frame"),
+        Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)"),
+        Field("v_b", (2,), "m/s", "ball velocity relative to the plate, plate frame"),
+    ]
+    + [f for i in range(N_QUAD) for f in _quad_state(i)],
+    "full state",
+)
+
+X_BP_SIZE = 22
+"""The ball-plate state ``x_bp`` is the first 22 entries of ``x``."""
+X_BP = VectorLayout("x_bp", list(X.fields[:6]), "ball-plate state")
+assert X_BP.size == X_BP_SIZE
+
+U = VectorLayout(
+    "u",
+    [
+        f
+        for i in range(N_QUAD)
+        for f in (
+            Field(f"f_{i}", (1,), "N", f"quadrotor {i} thrust along its body z axis"),
+            Field(f"M_{i}", (3,), "N m", f"quadrotor {i} moment, body frame"),
+        )
+    ],
+    "inputs",
+)
+
+P = VectorLayout(
+    "p",
+    [
+        Field("m_p", (1,), "kg", "plate mass"),
+        Field("m_b", (1,), "kg", "ball mass"),
+        Field("J_p", (3, 3), "kg m^2", "plate inertia about its centre of mass, body frame"),
+        Field("g", (1,), "m/s^2", "gravitational acceleration (gravity is -g e3)"),
+    ]
+    + [
+        f
+        for i in range(N_QUAD)
+        for f in (
+            Field(f"m_{i}", (1,), "kg", f"quadrotor {i} mass"),
+            Field(f"J_{i}", (3, 3), "kg m^2", f"quadrotor {i} inertia, body frame"),
+            Field(f"l_{i}", (1,), "m", f"cable {i} length"),
+            Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame"),
+        )
+    ],
+    "physical parameters",
+)
+
+K = VectorLayout(
+    "k",
+    [Field(f"k{j}", (1,), "", f"paper's gain k{j}") for j in range(1, 9)]
+    + [
+        Field("kR", (1,), "", "quadrotor attitude gain k_R"),
+        Field("kW", (1,), "", "quadrotor angular-velocity gain k_Omega"),
+        Field("eps", (1,), "", "time-scale parameter epsilon of the attitude loop"),
+        Field("z_d", (1,), "m", "target plate height"),
+    ],
+    "controller gains",
+)
+
+LAYOUTS: dict[str, VectorLayout] = {"x": X, "x_bp": X_BP, "u": U, "p": P, "k": K}
+
+assert (X.size, U.size, P.size, K.size) == (76, 12, 54, 12)
+
+
+def quad(name: str, i: int) -> str:
+    """Field name of quadrotor ``i``'s ``name`` block, e.g. ``quad('R', 1) == 'R_1'``."""
+    if not 0 <= i < N_QUAD:
+        raise IndexError(f"quadrotor index {i} out of range 0..{N_QUAD - 1}")
+    return f"{name}_{i}"

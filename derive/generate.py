@@ -1,0 +1,169 @@
+"""Write every artifact of ``generated/``, deterministically and atomically.
+
+    python -m derive.generate [--out DIR]
+
+Everything is first written into a fresh temporary folder next to the
+target; only when every function has been built, serialized and
+code-generated is the old folder swapped out, so a failed run leaves the
+committed artifacts untouched.  No timestamps, paths or hash-seeded orders
+enter the files: the same sources give the same bytes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import sympy as sp
+
+from cablesus.layout import LAYOUTS
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = ROOT / "generated"
+C_NAME = "cablesus_generated"
+SOURCES = sorted([*(ROOT / "derive").glob("*.py"), ROOT / "cablesus" / "layout.py"])
+
+DOCS = {
+    "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
+    "ball_plate_blocks": "M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); "
+                         "accelerations ordered [ddot o_p; dot W_p]",
+    "energy": "kinetic energy T and potential energy U",
+    "cable_tension": "actual scalar tension of each cable from the plant, positive when taut",
+}
+ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}
+
+
+def sources_hash() -> str:
+    h = hashlib.sha256()
+    for path in SOURCES:
+        h.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
+        h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def build_functions() -> dict[str, ca.Function]:
+    from derive.plant import plant_functions
+
+    return plant_functions()
+
+
+def _io(f: ca.Function, kind: str) -> list[dict]:
+    n = f.n_in() if kind == "in" else f.n_out()
+    out = []
+    for j in range(n):
+        name = f.name_in(j) if kind == "in" else f.name_out(j)
+        sp_ = f.sparsity_in(j) if kind == "in" else f.sparsity_out(j)
+        entry = {"name": name, "shape": [sp_.size1(), sp_.size2()]}
+        if kind == "in" and name in ARG_LAYOUT:
+            entry["layout"] = [[fl.name, LAYOUTS[name].slice(fl.name).start, fl.size]
+                               for fl in LAYOUTS[name]]
+        out.append(entry)
+    return out
+
+
+def _banner(fns: dict[str, ca.Function], src_hash: str) -> str:
+    lines = [
+        "/*",
+        " * cablesus -- GENERATED FILE, DO NOT EDIT.",
+        " * Regenerate with `make regenerate` (python -m derive.generate).",
+        f" * Derivation sources sha256: {src_hash}",
+        f" * CasADi {ca.__version__}, SymPy {sp.__version__}.",
+        " *",
+        " * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):",
+    ]
+    for name, f in fns.items():
+        ins = ", ".join(f"{f.name_in(j)}[{f.nnz_in(j)}]" for j in range(f.n_in()))
+        outs = ", ".join(f"{f.name_out(j)}[{f.size1_out(j)}x{f.size2_out(j)}]" for j in range(f.n_out()))
+        lines.append(f" *   {name}({ins}) -> {outs}")
+        lines.append(f" *     {DOCS[name]}; {f.n_instructions()} instructions")
+    lines += [" * Vector layouts: see generated/manifest.json and docs/interface.md.",
+              " * Matrices are column-major in CasADi's buffers; rotation matrices",
+              " * inside x are flattened row by row.", " */", ""]
+    return "\n".join(lines)
+
+
+def write_all(out_dir: Path) -> dict:
+    fns = build_functions()
+    src_hash = sources_hash()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name, f in fns.items():
+        f.save(str(out_dir / f"{name}.casadi"))
+
+    c_dir = out_dir / "c"
+    c_dir.mkdir()
+    cg = ca.CodeGenerator(f"{C_NAME}.c", {"with_header": True})
+    for f in fns.values():
+        cg.add(f)
+    cwd = os.getcwd()
+    try:  # CasADi writes relative to the working directory
+        os.chdir(c_dir)
+        cg.generate()
+    finally:
+        os.chdir(cwd)
+    banner = _banner(fns, src_hash)
+    for suffix in (".c", ".h"):
+        path = c_dir / f"{C_NAME}{suffix}"
+        path.write_text(banner + path.read_text())
+
+    (out_dir / "__init__.py").write_text(
+        '"""Generated model artifacts of cablesus -- generated, do not edit (make regenerate)."""\n')
+    manifest = {
+        "generated_by": "python -m derive.generate",
+        "do_not_edit": True,
+        "tools": {"casadi": ca.__version__, "sympy": sp.__version__,
+                  "python": ".".join(map(str, sys.version_info[:2]))},
+        "sources_sha256": src_hash,
+        "c_source": f"c/{C_NAME}.c",
+        "c_header": f"c/{C_NAME}.h",
+        "c_source_sha256": hashlib.sha256((c_dir / f"{C_NAME}.c").read_bytes()).hexdigest(),
+        "functions": {
+            name: {"doc": DOCS[name], "file": f"{name}.casadi", "inputs": _io(f, "in"),
+                   "outputs": _io(f, "out"), "n_instructions": f.n_instructions(),
+                   "n_nodes": f.n_nodes()}
+            for name, f in fns.items()
+        },
+    }
+    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return manifest
+
+
+def regenerate(target: Path) -> dict:
+    """Build into a temporary sibling folder, then swap it in."""
+    target = target.resolve()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".generated-", dir=target.parent))
+    try:
+        manifest = write_all(tmp / "out")
+        old = None
+        if target.exists():
+            old = tmp / "old"
+            target.rename(old)
+        (tmp / "out").rename(target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return manifest
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="target folder (default: generated/)")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    manifest = regenerate(args.out)
+    took = time.perf_counter() - t0
+    for name, info in manifest["functions"].items():
+        print(f"{name:20s} {info['n_instructions']:6d} instructions")
+    print(f"wrote {args.out} in {took:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

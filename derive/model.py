@@ -1,0 +1,199 @@
+"""The paper's system, Section II-A: energies, virtual work, equations of motion.
+
+Two systems are built from the same kinematics:
+
+* the full system -- plate, ball, three cables and three quadrotors -- on
+  SO(3) x R^3 x R^2 x (S^2 x SO(3))^3, driven by the thrust vectors
+  u_i = f_i R_i e3 and the moments M_i;
+* the ball-plate subsystem, driven by the cable forces mu_i acting at the
+  attachment points (the paper's decoupled system (16)-(18)).
+
+Each is a ``MechanicalSystem`` whose residual equations come out of T, U and
+the virtual work by ``derive.mechanics``; nothing here is an equation of motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import sympy as sp
+
+from cablesus.layout import N_QUAD, P, U, X, X_BP
+from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
+from derive.symbolic import E3, E_PLANE, Symbols, hat, vector_symbols
+
+
+def _sym(J: sp.Matrix) -> sp.Matrix:
+    # Only the symmetric part of an inertia enters 1/2 W^T J W.
+    return (J + J.T) / 2
+
+
+@dataclass
+class Kinematics:
+    """Positions and velocities of every body, from the state symbols."""
+
+    x: Symbols
+    p: Symbols
+    qdot: list[sp.Matrix]  # derivation-only stand-ins for dq_i/dt
+
+    def ball_position(self) -> sp.Matrix:
+        x = self.x
+        return x["o_p"] + x["R_p"] * E_PLANE * x["r_b"]
+
+    def ball_velocity(self) -> sp.Matrix:
+        x = self.x
+        R, W = x["R_p"], x["W_p"]
+        return x["v_p"] + R * hat(W) * E_PLANE * x["r_b"] + R * E_PLANE * x["v_b"]
+
+    def attachment_position(self, i: int) -> sp.Matrix:
+        return self.x["o_p"] + self.x["R_p"] * self.p[f"x_{i}"]
+
+    def quad_position(self, i: int) -> sp.Matrix:
+        return self.attachment_position(i) + self.p.scalar(f"l_{i}") * self.x[f"q_{i}"]
+
+    def quad_velocity(self, i: int) -> sp.Matrix:
+        x, p = self.x, self.p
+        return (x["v_p"] + x["R_p"] * hat(x["W_p"]) * p[f"x_{i}"]
+                + p.scalar(f"l_{i}") * self.qdot[i])
+
+    # -- energies, term by term as printed in Section II-A ------------------
+    # A point moving with inertial velocity a + R_p b (a inertial, b in the
+    # plate frame) has 1/2 m |a + R_p b|^2 = 1/2 m (|a|^2 + 2 a.R_p b + |b|^2)
+    # on SO(3).  We use the right-hand side: it is the same function on the
+    # configuration manifold, and the Lagrange-d'Alembert equations only see T
+    # there (every variation and every flow is tangent to SO(3)), while it
+    # keeps R_p^T R_p products -- identities on SO(3) -- out of the equations.
+    # tests/test_derivation.py checks it equals the printed T on SO(3).
+    def _point_energy(self, m: sp.Expr, a: sp.Matrix, b: sp.Matrix) -> sp.Expr:
+        return m * (a.dot(a) + 2 * a.dot(self.x["R_p"] * b) + b.dot(b)) / 2
+
+    def plate_energy(self) -> tuple[sp.Expr, sp.Expr]:
+        x, p = self.x, self.p
+        g, m = p.scalar("g"), p.scalar("m_p")
+        T = m * x["v_p"].dot(x["v_p"]) / 2 + (x["W_p"].T * _sym(p["J_p"]) * x["W_p"])[0] / 2
+        return T, m * g * E3.dot(x["o_p"])
+
+    def ball_energy(self) -> tuple[sp.Expr, sp.Expr]:
+        p = self.p
+        g, m = p.scalar("g"), p.scalar("m_b")
+        x = self.x
+        body = hat(x["W_p"]) * E_PLANE * x["r_b"] + E_PLANE * x["v_b"]
+        return self._point_energy(m, x["v_p"], body), m * g * E3.dot(self.ball_position())
+
+    def quad_energy(self, i: int) -> tuple[sp.Expr, sp.Expr]:
+        x, p = self.x, self.p
+        g, m = p.scalar("g"), p.scalar(f"m_{i}")
+        Wi = x[f"W_{i}"]
+        inertial = x["v_p"] + p.scalar(f"l_{i}") * self.qdot[i]
+        T = (self._point_energy(m, inertial, hat(x["W_p"]) * p[f"x_{i}"])
+             + (Wi.T * _sym(p[f"J_{i}"]) * Wi)[0] / 2)
+        return T, m * g * E3.dot(self.quad_position(i))
+
+
+@dataclass
+class Accelerations:
+    """Symbols for the second-order unknowns, one block per velocity field."""
+
+    a_p: sp.Matrix
+    dW_p: sp.Matrix
+    a_b: sp.Matrix
+    dw: list[sp.Matrix]
+    dW: list[sp.Matrix]
+
+    @classmethod
+    def make(cls) -> "Accelerations":
+        return cls(vector_symbols("a_p", 3), vector_symbols("dW_p", 3), vector_symbols("a_b", 2),
+                   [vector_symbols(f"dw_{i}", 3) for i in range(N_QUAD)],
+                   [vector_symbols(f"dW_{i}", 3) for i in range(N_QUAD)])
+
+    @property
+    def ball_plate(self) -> sp.Matrix:
+        """[ddot r_b; ddot o_p; dot W_p]: the order of the paper's M_bp."""
+        return sp.Matrix.vstack(self.a_b, self.a_p, self.dW_p)
+
+    def all(self) -> sp.Matrix:
+        return sp.Matrix.vstack(self.ball_plate, *self.dw, *self.dW)
+
+
+def state_rates(x: Symbols, acc: Accelerations, n_quad: int) -> dict[sp.Symbol, sp.Expr]:
+    """d/dt of every state symbol: the kinematics plus the acceleration unknowns."""
+    rates: dict[sp.Symbol, sp.Expr] = {}
+
+    def put(block: sp.Matrix, value: sp.Matrix) -> None:
+        rates.update(zip(block, value))
+
+    put(x["o_p"], x["v_p"])
+    put(x["v_p"], acc.a_p)
+    put(x["R_p"], x["R_p"] * hat(x["W_p"]))
+    put(x["W_p"], acc.dW_p)
+    put(x["r_b"], x["v_b"])
+    put(x["v_b"], acc.a_b)
+    for i in range(n_quad):
+        put(x[f"q_{i}"], hat(x[f"w_{i}"]) * x[f"q_{i}"])
+        put(x[f"w_{i}"], acc.dw[i])
+        put(x[f"R_{i}"], x[f"R_{i}"] * hat(x[f"W_{i}"]))
+        put(x[f"W_{i}"], acc.dW[i])
+    return rates
+
+
+@dataclass
+class DerivedSystem:
+    x: Symbols
+    p: Symbols
+    acc: Accelerations
+    kin: Kinematics
+    system: MechanicalSystem
+    T: sp.Expr
+    U: sp.Expr
+    virtual_work: sp.Expr
+    equations: dict[str, sp.Matrix]
+
+
+@cache
+def full_system() -> DerivedSystem:
+    """Plate, ball, cables and quadrotors: equations (5)-(9) in residual form."""
+    x, p, u = Symbols(X), Symbols(P), Symbols(U)
+    acc = Accelerations.make()
+    qdot = [vector_symbols(f"qdot_{i}", 3) for i in range(N_QUAD)]
+    kin = Kinematics(x, p, qdot)
+
+    coords = [Euclidean("o_p", x["o_p"], x["v_p"]), Euclidean("r_b", x["r_b"], x["v_b"]),
+              Rotation("R_p", x["R_p"], x["W_p"])]
+    for i in range(N_QUAD):
+        coords.append(Direction(f"q_{i}", x[f"q_{i}"], qdot[i], angular=x[f"w_{i}"]))
+        coords.append(Rotation(f"R_{i}", x[f"R_{i}"], x[f"W_{i}"]))
+    system = MechanicalSystem(coords, state_rates(x, acc, N_QUAD))
+
+    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(N_QUAD)]
+    T = sp.Add(*[t for t, _ in parts])
+    V = sp.Add(*[v for _, v in parts])
+
+    eta = {c.name: c.variation for c in coords}
+    dW = sp.Integer(0)
+    for i in range(N_QUAD):
+        thrust = u.scalar(f"f_{i}") * x[f"R_{i}"] * E3
+        dW += thrust.dot(system.vary(kin.quad_position(i))) + u[f"M_{i}"].dot(eta[f"R_{i}"])
+
+    sysd = DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW))
+    sysd.u = u  # type: ignore[attr-defined]
+    return sysd
+
+
+@cache
+def ball_plate_system() -> DerivedSystem:
+    """Plate and ball driven by the cable forces mu_i: equations (16)-(18)."""
+    x, p = Symbols(X_BP), Symbols(P)
+    acc = Accelerations.make()
+    kin = Kinematics(x, p, [])
+    coords = [Euclidean("r_b", x["r_b"], x["v_b"]), Euclidean("o_p", x["o_p"], x["v_p"]),
+              Rotation("R_p", x["R_p"], x["W_p"])]
+    system = MechanicalSystem(coords, state_rates(x, acc, 0))
+    parts = [kin.plate_energy(), kin.ball_energy()]
+    T = sp.Add(*[t for t, _ in parts])
+    V = sp.Add(*[v for _, v in parts])
+    mu = [vector_symbols(f"mu_{i}", 3) for i in range(N_QUAD)]
+    dW = sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(N_QUAD)])
+    sysd = DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW))
+    sysd.mu = mu  # type: ignore[attr-defined]
+    return sysd

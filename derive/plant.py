@@ -1,0 +1,142 @@
+"""CasADi functions of the plant: full_dynamics, cable_tension, energy, ball_plate_blocks.
+
+The accelerations are solved with the structure that ``derive.structure``
+checked, never with one big symbolic inverse:
+
+1. cable i's equation gives ``dot w_i = -(A_i z + c_i) / (m_i l_i^2)``, affine
+   in the plate/ball accelerations ``z = [ddot r_b; ddot o_p; dot W_p]``;
+2. substituted into the plate and ball equations this leaves the 8x8 system
+   ``(H - sum_i G_i A_i / kappa_i) z = -(r0 - sum_i G_i c_i / kappa_i)``,
+   whose matrix is the ball-plate metric plus each quadrotor's mass seen
+   along its cable -- symmetric positive definite -- solved by L D L^T;
+3. each quadrotor's attitude equation is solved on its own (3x3, L D L^T).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import sympy as sp
+
+from cablesus.layout import N_QUAD, P, U, X, X_BP
+from derive.structure import ball_plate_blocks as bp_blocks
+from derive.structure import full_structure
+from derive.to_casadi import SympyToSX, ldl_solve
+
+
+def _inputs(*layouts):
+    syms = [ca.SX.sym(l.name, l.size) for l in layouts]
+    return syms
+
+
+def _bind(conv: SympyToSX, flat: sp.Matrix, sx: ca.SX) -> None:
+    conv.bind({s: sx[j] for j, s in enumerate(flat)})
+
+
+def _flat(m: ca.SX) -> ca.SX:
+    """Row-major flattening (CasADi's reshape is column-major)."""
+    return ca.reshape(m.T, m.numel(), 1)
+
+
+class Plant:
+    """Builds every plant function once, sharing the solved accelerations."""
+
+    def __init__(self) -> None:
+        st = full_structure()
+        s = st.system
+        self.x, self.u, self.p = _inputs(X, U, P)
+        conv = SympyToSX({})
+        _bind(conv, s.x.flat, self.x)
+        _bind(conv, s.u.flat, self.u)  # type: ignore[attr-defined]
+        _bind(conv, s.p.flat, self.p)
+        self.conv, self.sym, self.structure = conv, s, st
+
+        H, r0 = conv.matrix(st.H), conv.matrix(st.r0)
+        lhs, rhs = H, -r0
+        dw_affine = []
+        for i in range(N_QUAD):
+            G, A, c = conv.matrix(st.G[i]), conv.matrix(st.A[i]), conv.matrix(st.c[i])
+            kinv = 1 / conv(st.kappa[i])
+            lhs = lhs - kinv * ca.mtimes(G, A)
+            rhs = rhs + kinv * ca.mtimes(G, c)
+            dw_affine.append((A, c, kinv))
+        z = ldl_solve(lhs, rhs)
+        self.z = z
+        self.dw = [-(kinv * (ca.mtimes(A, z) + c)) for A, c, kinv in dw_affine]
+        self.dW = [ldl_solve(conv.matrix(st.Jq[i]), -conv.matrix(st.d[i])) for i in range(N_QUAD)]
+
+        acc = s.acc
+        conv.bind({sym: z[j] for j, sym in enumerate(acc.ball_plate)})
+        for i in range(N_QUAD):
+            conv.bind({sym: self.dw[i][j] for j, sym in enumerate(acc.dw[i])})
+            conv.bind({sym: self.dW[i][j] for j, sym in enumerate(acc.dW[i])})
+
+    def xdot(self) -> ca.SX:
+        x = self.x
+        f = {name: x[X.slice(name)] for name in X.names}
+
+        def mat(name: str) -> ca.SX:
+            return ca.reshape(f[name], 3, 3).T
+
+        def hat_sx(v: ca.SX) -> ca.SX:
+            return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]),
+                              ca.horzcat(-v[1], v[0], 0))
+
+        z = self.z
+        parts = {
+            "o_p": f["v_p"], "v_p": z[2:5],
+            "R_p": _flat(ca.mtimes(mat("R_p"), hat_sx(f["W_p"]))), "W_p": z[5:8],
+            "r_b": f["v_b"], "v_b": z[0:2],
+        }
+        for i in range(N_QUAD):
+            parts[f"q_{i}"] = ca.cross(f[f"w_{i}"], f[f"q_{i}"])
+            parts[f"w_{i}"] = self.dw[i]
+            parts[f"R_{i}"] = _flat(ca.mtimes(mat(f"R_{i}"), hat_sx(f[f"W_{i}"])))
+            parts[f"W_{i}"] = self.dW[i]
+        return ca.vertcat(*[parts[name] for name in X.names])
+
+    def cable_tension(self) -> ca.SX:
+        """Tension from Newton's law on quadrotor i as a point mass:
+        m_i ddot o_i = u_i - m_i g e3 - T_i q_i, so T_i = q_i . (u_i - m_i g e3 - m_i ddot o_i)."""
+        s, conv = self.sym, self.conv
+        out = []
+        for i in range(N_QUAD):
+            o_i = s.kin.quad_position(i)
+            accel = s.system.ddt(s.system.on_velocities(s.system.ddt(o_i)))
+            q = s.x[f"q_{i}"]
+            m, g = s.p.scalar(f"m_{i}"), s.p.scalar("g")
+            thrust = s.u.scalar(f"f_{i}") * s.x[f"R_{i}"] * sp.Matrix([0, 0, 1])  # type: ignore[attr-defined]
+            force = thrust - m * g * sp.Matrix([0, 0, 1]) - m * accel
+            out.append(conv(q.dot(force)))
+        return ca.vertcat(*out)
+
+    def energy(self) -> tuple[ca.SX, ca.SX]:
+        s = self.sym
+        return self.conv(s.system.on_velocities(sp.Matrix([s.T]))[0]), self.conv(s.U)
+
+
+def ball_plate_function() -> tuple[list[ca.SX], list[ca.SX]]:
+    b = bp_blocks()
+    x_bp, p = _inputs(X_BP, P)
+    conv = SympyToSX({})
+    _bind(conv, b.system.x.flat, x_bp)
+    _bind(conv, b.system.p.flat, p)
+    outs = [conv.matrix(m) for m in (b.M11, b.M12, b.M22, b.N1, b.N2)]
+    return [x_bp, p], outs
+
+
+def plant_functions() -> dict[str, ca.Function]:
+    """Every plant function of the interface, as SX functions after CSE."""
+    pl = Plant()
+    x, u, p = pl.x, pl.u, pl.p
+    T, V = pl.energy()
+    fns = {
+        "full_dynamics": ca.Function("full_dynamics", [x, u, p], [ca.cse(pl.xdot())],
+                                     ["x", "u", "p"], ["xdot"]),
+        "cable_tension": ca.Function("cable_tension", [x, u, p], [ca.cse(pl.cable_tension())],
+                                     ["x", "u", "p"], ["tension"]),
+        "energy": ca.Function("energy", [x, p], ca.cse([T, V]), ["x", "p"], ["T", "U"]),
+    }
+    ins, outs = ball_plate_function()
+    fns["ball_plate_blocks"] = ca.Function("ball_plate_blocks", ins, ca.cse(outs), ["x_bp", "p"],
+                                           ["M11", "M12", "M22", "N1", "N2"])
+    return fns

@@ -1,0 +1,125 @@
+"""Read the structure off the derived equations: what couples to what, linearly.
+
+Every residual is affine in the accelerations; this module splits each into
+its coefficient blocks and *checks* the pattern the solver relies on, so that
+a change to the model that breaks the pattern fails the derivation instead of
+producing a wrong solve:
+
+* the plate and ball equations couple [ddot r_b; ddot o_p; dot W_p] with
+  every cable's dot w_i but with no quadrotor's dot W_i;
+* cable i's equation involves only its own dot w_i, with coefficient
+  m_i l_i^2 (|q_i|^2 I - q_i q_i^T) -- the projector onto the plane normal to
+  q_i -- so it fixes dot w_i explicitly once the plate's accelerations are
+  known, and its remainder is normal to q_i (it is hat(q_i) times something);
+* quadrotor i's attitude equation involves only its own dot W_i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import sympy as sp
+
+from cablesus.layout import N_QUAD
+from derive.model import DerivedSystem, ball_plate_system, full_system
+from derive.symbolic import at_zero, jacobian
+
+
+class StructureError(AssertionError):
+    pass
+
+
+def affine_split(res: sp.Matrix, unknowns: sp.Matrix, blocks: list[sp.Matrix]) -> tuple[list[sp.Matrix], sp.Matrix]:
+    """``res = sum_k C_k blocks_k + r0``; returns ([C_k], r0), checking affinity."""
+    coeffs = [jacobian(res, b) for b in blocks]
+    unknown_set = set(unknowns)
+    for C in coeffs:
+        if C.free_symbols & unknown_set:
+            raise StructureError("a residual is not affine in the accelerations")
+    return coeffs, at_zero(res, unknowns)
+
+
+def _is_zero(m: sp.Matrix) -> bool:
+    return all(sp.expand(e) == 0 for e in m)
+
+
+@dataclass
+class FullStructure:
+    system: DerivedSystem
+    H: sp.Matrix            # 8x8: plate/ball rows, [a_b; a_p; dW_p] columns
+    G: list[sp.Matrix]      # 8x3 each: coupling of cable i's dot w_i into plate/ball rows
+    r0: sp.Matrix           # 8: plate/ball residual at zero acceleration
+    A: list[sp.Matrix]      # 3x8 each: cable i's coefficient of [a_b; a_p; dW_p]
+    c: list[sp.Matrix]      # 3 each: cable i's residual at zero acceleration
+    kappa: list[sp.Expr]    # m_i l_i^2
+    Jq: list[sp.Matrix]     # 3x3: quadrotor i's coefficient of dot W_i
+    d: list[sp.Matrix]      # 3: its residual at zero acceleration
+
+
+@cache
+def full_structure() -> FullStructure:
+    s = full_system()
+    eq, acc, p, x = s.equations, s.acc, s.p, s.x
+    unknowns = acc.all()
+    z = acc.ball_plate
+    plate_ball = sp.Matrix.vstack(eq["r_b"], eq["o_p"], eq["R_p"])
+    coeffs, r0 = affine_split(plate_ball, unknowns, [z, *acc.dw, *acc.dW])
+    H, G, GW = coeffs[0], coeffs[1:1 + N_QUAD], coeffs[1 + N_QUAD:]
+    if not all(_is_zero(C) for C in GW):
+        raise StructureError("plate/ball equations depend on a quadrotor's angular acceleration")
+
+    A, c, kappa, Jq, d = [], [], [], [], []
+    for i in range(N_QUAD):
+        q = x[f"q_{i}"]
+        blocks = [z, *acc.dw, *acc.dW]
+        coeffs, ci = affine_split(eq[f"q_{i}"], unknowns, blocks)
+        Ai, Cw, CW = coeffs[0], coeffs[1:1 + N_QUAD], coeffs[1 + N_QUAD:]
+        k_i = p.scalar(f"m_{i}") * p.scalar(f"l_{i}") ** 2
+        projector = q.dot(q) * sp.eye(3) - q * q.T
+        if not _is_zero(Cw[i] - k_i * projector):
+            raise StructureError(f"cable {i}: coefficient of dot w_{i} is not m l^2 (|q|^2 I - q q^T)")
+        if not all(_is_zero(C) for j, C in enumerate(Cw) if j != i) or not all(_is_zero(C) for C in CW):
+            raise StructureError(f"cable {i} couples to another cable or to a quadrotor's attitude")
+        A.append(Ai)
+        c.append(ci)
+        kappa.append(k_i)
+
+        coeffs, di = affine_split(eq[f"R_{i}"], unknowns, [z, *acc.dw, *acc.dW])
+        if not all(_is_zero(C) for j, C in enumerate(coeffs) if j != 1 + N_QUAD + i):
+            raise StructureError(f"quadrotor {i}'s attitude couples to the rest of the system")
+        Jq.append(coeffs[1 + N_QUAD + i])
+        d.append(di)
+    return FullStructure(s, H, G, r0, A, c, kappa, Jq, d)
+
+
+@dataclass
+class BallPlateBlocks:
+    """The paper's (19)-(20): M11 r'' + M12 a + N1 = 0, M12^T r'' + M22 a + N2 = [F; tau]."""
+
+    system: DerivedSystem
+    M11: sp.Matrix
+    M12: sp.Matrix
+    M21: sp.Matrix  # must equal M12^T (checked in the tests)
+    M22: sp.Matrix
+    N1: sp.Matrix
+    N2: sp.Matrix
+    wrench: sp.Matrix  # generalized force of the mu_i on [o_p; R_p]: [F; tau]
+
+
+@cache
+def ball_plate_blocks() -> BallPlateBlocks:
+    s = ball_plate_system()
+    eq, acc = s.equations, s.acc
+    a = sp.Matrix.vstack(acc.a_p, acc.dW_p)
+    unknowns = acc.ball_plate
+    (M11, M12), N1 = affine_split(eq["r_b"], unknowns, [acc.a_b, a])
+    plate = sp.Matrix.vstack(eq["o_p"], eq["R_p"])
+    (M21, M22), N2_with_forces = affine_split(plate, unknowns, [acc.a_b, a])
+    forces = s.system.generalized_forces(s.virtual_work)
+    wrench = sp.Matrix.vstack(forces["o_p"], forces["R_p"])
+    mu = [m for block in s.mu for m in block]  # type: ignore[attr-defined]
+    N2 = at_zero(N2_with_forces, sp.Matrix(mu))
+    if not _is_zero(forces["r_b"]):
+        raise StructureError("cable forces do work on the ball")
+    return BallPlateBlocks(s, M11, M12, M21, M22, N1, N2, wrench)

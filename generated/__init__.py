@@ -1,0 +1,1 @@
+"""Generated model artifacts of cablesus -- generated, do not edit (make regenerate)."""

@@ -1,0 +1,375 @@
+"""Independent, hand-written NumPy reference of the ball-on-plate / three-quadrotor model.
+
+This file implements Section II of the paper (equations (10)-(14) for the full
+model, (15) for the cable tensions, and (16)-(20) with M_bp, N1, N2 for the
+ball-plate subsystem) directly from the printed equations, after checking each
+of them against a Newton-Euler derivation:
+
+* plate: rigid body (mass m_p, body inertia J_p) acted on by the cable forces
+  mu_i = T_i q_i at the attachment points x_i and by the ball's normal force;
+* ball: point mass m_b at o_b = o_p + R_p E r_b, constrained to the plate's
+  plane, with no in-plane force (so only a force along R_p e3 acts on it);
+* quadrotor i: point mass m_i at o_i = o_p + R_p x_i + l_i q_i, pulled by
+  -mu_i along the rigid massless cable, thrust u_i = f_i R_i e3, gravity;
+  attitude J_i dOmega_i + Omega_i x J_i Omega_i = M_i.
+
+It shares no code with the symbolic derivation of the package; only NumPy is
+used. The paper's quadrotors 1, 2, 3 are i = 0, 1, 2 here. The layout of
+x (76), u (12) and p (54) is hard-coded below from the public interface table.
+
+Typos of the printed equations that are corrected here (see the report in the
+docstrings of the functions that use them):
+
+* (10): the term ``- m_i l_i |omega_i|^2 q_i`` belongs inside the sum over i.
+* N2, first block: ``2 R_p hat(Omega_p) E dot r_b`` lacks its factor m_b.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+E3 = np.array([0.0, 0.0, 1.0])
+E_MAT = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # the paper's E (3x2)
+N_QUAD = 3
+NX, NU, NP = 76, 12, 54
+
+
+# ---------------------------------------------------------------------------
+# small helpers
+# ---------------------------------------------------------------------------
+def hat(v: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix with hat(v) @ w == cross(v, w)."""
+    v = np.asarray(v, dtype=float)
+    return np.array([[0.0, -v[2], v[1]],
+                     [v[2], 0.0, -v[0]],
+                     [-v[1], v[0], 0.0]])
+
+
+def vee(S: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat` (uses the skew-symmetric part of S)."""
+    S = np.asarray(S, dtype=float)
+    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+# ---------------------------------------------------------------------------
+# unpacking (layout from interface.md)
+# ---------------------------------------------------------------------------
+class Quad(NamedTuple):
+    """State of quadrotor i and its cable."""
+    q: np.ndarray  # (3,) unit vector along the cable, plate -> quadrotor
+    w: np.ndarray  # (3,) cable angular velocity, inertial, w . q = 0
+    R: np.ndarray  # (3, 3) attitude, body -> inertial
+    W: np.ndarray  # (3,) body angular velocity
+
+
+class State(NamedTuple):
+    """Unpacked state vector x (76)."""
+    o_p: np.ndarray
+    v_p: np.ndarray
+    R_p: np.ndarray
+    W_p: np.ndarray
+    r_b: np.ndarray
+    v_b: np.ndarray
+    quads: tuple  # tuple of three Quad
+
+
+class Params(NamedTuple):
+    """Unpacked parameter vector p (54)."""
+    m_p: float
+    m_b: float
+    J_p: np.ndarray
+    g: float
+    m: np.ndarray   # (3,)
+    J: np.ndarray   # (3, 3, 3)
+    l: np.ndarray   # (3,)
+    xa: np.ndarray  # (3, 3) attachment points x_i (rows), plate frame
+
+
+class BPState(NamedTuple):
+    """Unpacked ball-plate state x_bp (first 22 entries of x)."""
+    o_p: np.ndarray
+    v_p: np.ndarray
+    R_p: np.ndarray
+    W_p: np.ndarray
+    r_b: np.ndarray
+    v_b: np.ndarray
+
+
+def unpack_x_bp(x_bp: np.ndarray) -> BPState:
+    """Split x_bp (at least 22 entries; only the first 22 are read)."""
+    x_bp = np.asarray(x_bp, dtype=float)
+    return BPState(o_p=x_bp[0:3], v_p=x_bp[3:6], R_p=x_bp[6:15].reshape(3, 3),
+                   W_p=x_bp[15:18], r_b=x_bp[18:20], v_b=x_bp[20:22])
+
+
+def unpack_x(x: np.ndarray) -> State:
+    """Split the 76-vector x into its named parts (R's are row by row)."""
+    x = np.asarray(x, dtype=float)
+    assert x.shape == (NX,)
+    bp = unpack_x_bp(x[:22])
+    quads = []
+    for i in range(N_QUAD):
+        s = 22 + 18 * i
+        quads.append(Quad(q=x[s:s + 3], w=x[s + 3:s + 6],
+                          R=x[s + 6:s + 15].reshape(3, 3), W=x[s + 15:s + 18]))
+    return State(*bp, quads=tuple(quads))
+
+
+def pack_x(st: State) -> np.ndarray:
+    """Inverse of :func:`unpack_x`."""
+    parts = [st.o_p, st.v_p, np.reshape(st.R_p, -1), st.W_p, st.r_b, st.v_b]
+    for qd in st.quads:
+        parts += [qd.q, qd.w, np.reshape(qd.R, -1), qd.W]
+    out = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
+    assert out.shape == (NX,)
+    return out
+
+
+def unpack_u(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (f (3,), M (3, 3)) with f_i = u[4i], M_i = u[4i+1:4i+4]."""
+    u = np.asarray(u, dtype=float)
+    assert u.shape == (NU,)
+    f = np.array([u[4 * i] for i in range(N_QUAD)])
+    M = np.array([u[4 * i + 1:4 * i + 4] for i in range(N_QUAD)])
+    return f, M
+
+
+def pack_u(f: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`unpack_u`."""
+    return np.concatenate([np.r_[f[i], M[i]] for i in range(N_QUAD)])
+
+
+def unpack_p(p: np.ndarray) -> Params:
+    """Split the 54-vector p: m_p, m_b, J_p(9), g, then per quad m, J(9), l, x(3)."""
+    p = np.asarray(p, dtype=float)
+    assert p.shape == (NP,)
+    m = np.zeros(N_QUAD)
+    J = np.zeros((N_QUAD, 3, 3))
+    l = np.zeros(N_QUAD)
+    xa = np.zeros((N_QUAD, 3))
+    for i in range(N_QUAD):
+        s = 12 + 14 * i
+        m[i] = p[s]
+        J[i] = p[s + 1:s + 10].reshape(3, 3)
+        l[i] = p[s + 10]
+        xa[i] = p[s + 11:s + 14]
+    return Params(m_p=float(p[0]), m_b=float(p[1]), J_p=p[2:11].reshape(3, 3),
+                  g=float(p[11]), m=m, J=J, l=l, xa=xa)
+
+
+def pack_p(pr: Params) -> np.ndarray:
+    """Inverse of :func:`unpack_p`."""
+    parts = [[pr.m_p, pr.m_b], np.reshape(pr.J_p, -1), [pr.g]]
+    for i in range(N_QUAD):
+        parts += [[pr.m[i]], np.reshape(pr.J[i], -1), [pr.l[i]], pr.xa[i]]
+    out = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
+    assert out.shape == (NP,)
+    return out
+
+
+def thrust_vectors(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inertial thrust vectors u_i = f_i R_i e3 (rows, shape (3, 3))."""
+    st = unpack_x(x)
+    f, _ = unpack_u(u)
+    return np.array([f[i] * st.quads[i].R @ E3 for i in range(N_QUAD)])
+
+
+# ---------------------------------------------------------------------------
+# full model, eqs. (10)-(14)
+# ---------------------------------------------------------------------------
+def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
+    """Solve (10)-(12) for [ddot o_p, dot W_p, ddot r_b], then (13) and (14).
+
+    Returns (ddot_o_p, dot_W_p, ddot_r_b, dot_w (3,3), dot_W_i (3,3)).
+
+    Printed (10) has ``- m_i l_i |omega_i|^2 q_i`` outside the sum; it is the
+    i-th term of a sum (projection along q_i of the centripetal acceleration
+    -l_i |omega_i|^2 q_i of quadrotor i). Everything else in (10)-(14) agrees
+    with the Newton-Euler derivation and is used as printed.
+    """
+    st = unpack_x(x)
+    pr = unpack_p(p)
+    f, Mq = unpack_u(u)
+    R, W = st.R_p, st.W_p
+    Wh = hat(W)
+    Wh2 = Wh @ Wh
+    Er = E_MAT @ st.r_b
+    Erh = hat(Er)
+    Erd = E_MAT @ st.v_b
+    g, m_b, m_p = pr.g, pr.m_b, pr.m_p
+    uvec = thrust_vectors(x, u)
+
+    A = np.zeros((8, 8))
+    b = np.zeros(8)
+    io, iW, ir = slice(0, 3), slice(3, 6), slice(6, 8)
+
+    # ---- (10) plate translation ------------------------------------------
+    # (m_p + sum m_i q q^T)(ddo + g e3) + sum m_i q q^T (R W^2 x_i - R hat(x_i) dW)
+    # + m_b (ddo + R W^2 E r - R hat(Er) dW + 2 R W E dr + R E ddr + g e3)
+    # - sum m_i l_i |w_i|^2 q_i = sum q q^T u_i
+    A[io, io] += (m_p + m_b) * np.eye(3)
+    A[io, iW] += -m_b * R @ Erh
+    A[io, ir] += m_b * R @ E_MAT
+    b[io] += -(m_p + m_b) * g * E3 - m_b * (R @ Wh2 @ Er + 2.0 * R @ Wh @ Erd)
+    # ---- (11) ball ---------------------------------------------------------
+    # m_b E^T (R^T ddo + W^2 E r - hat(Er) dW + 2 W E dr + E ddr + R^T g e3) = 0
+    A[ir, io] += m_b * E_MAT.T @ R.T
+    A[ir, iW] += -m_b * E_MAT.T @ Erh
+    A[ir, ir] += m_b * E_MAT.T @ E_MAT
+    b[ir] += -m_b * E_MAT.T @ (Wh2 @ Er + 2.0 * Wh @ Erd + g * R.T @ E3)
+    # ---- (12) plate orientation ------------------------------------------
+    # (J_p - sum m_i hat(x_i) R^T q q^T R hat(x_i)) dW + W x J_p W
+    # + sum m_i hat(x_i) R^T q q^T (ddo + g e3 - l_i |w_i|^2 q_i)
+    # + m_b hat(Er)(R^T ddo + W^2 E r - hat(Er) dW + 2 W E dr + E ddr + R^T g e3)
+    # = sum hat(x_i) R^T q q^T (u_i - m_i R W^2 x_i)
+    A[iW, iW] += pr.J_p - m_b * Erh @ Erh
+    A[iW, io] += m_b * Erh @ R.T
+    A[iW, ir] += m_b * Erh @ E_MAT
+    b[iW] += -Wh @ pr.J_p @ W - m_b * Erh @ (Wh2 @ Er + 2.0 * Wh @ Erd + g * R.T @ E3)
+
+    for i in range(N_QUAD):
+        qd = st.quads[i]
+        q, w = qd.q, qd.w
+        mi, li, xi = pr.m[i], pr.l[i], pr.xa[i]
+        Q = np.outer(q, q)
+        xh = hat(xi)
+        w2 = float(w @ w)
+        # (10), terms of the sums
+        A[io, io] += mi * Q
+        A[io, iW] += -mi * Q @ R @ xh
+        b[io] += -mi * Q @ (g * E3) - mi * Q @ R @ Wh2 @ xi + mi * li * w2 * q + Q @ uvec[i]
+        # (12), terms of the sums
+        A[iW, iW] += -mi * xh @ R.T @ Q @ R @ xh
+        A[iW, io] += mi * xh @ R.T @ Q
+        b[iW] += (-mi * xh @ R.T @ Q @ (g * E3 - li * w2 * q)
+                  + xh @ R.T @ Q @ (uvec[i] - mi * R @ Wh2 @ xi))
+
+    z = np.linalg.solve(A, b)
+    ddo, dW, ddr = z[io], z[iW], z[ir]
+
+    dw = np.zeros((N_QUAD, 3))
+    dWq = np.zeros((N_QUAD, 3))
+    for i in range(N_QUAD):
+        qd = st.quads[i]
+        q = qd.q
+        mi, li, xi = pr.m[i], pr.l[i], pr.xa[i]
+        qh = hat(q)
+        # (13): m_i (hat(q) ddo + l_i dw + hat(q) R W^2 x_i - hat(q) R hat(x_i) dW)
+        #       = hat(q) (u_i - m_i g e3);  component of dw along q is zero.
+        rhs = qh @ (uvec[i] - mi * g * E3) - mi * qh @ (ddo + R @ Wh2 @ xi - R @ hat(xi) @ dW)
+        dw[i] = rhs / (mi * li)
+        # (14): J_i dW_i + W_i x J_i W_i = M_i
+        Ji = pr.J[i]
+        dWq[i] = np.linalg.solve(Ji, Mq[i] - np.cross(qd.W, Ji @ qd.W))
+    return ddo, dW, ddr, dw, dWq
+
+
+def full_dynamics(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """xdot (76) of the full model, eqs. (10)-(14) plus the kinematics (1)-(3).
+
+    dot o_p = v_p, dot R = R hat(W) (row by row), dot q_i = w_i x q_i,
+    dot r_b = v_b.
+    """
+    st = unpack_x(x)
+    ddo, dW, ddr, dw, dWq = _full_accelerations(x, u, p)
+    quads = []
+    for i in range(N_QUAD):
+        qd = st.quads[i]
+        quads.append(Quad(q=np.cross(qd.w, qd.q), w=dw[i], R=qd.R @ hat(qd.W), W=dWq[i]))
+    xdot = State(o_p=st.v_p, v_p=ddo, R_p=st.R_p @ hat(st.W_p), W_p=dW,
+                 r_b=st.v_b, v_b=ddr, quads=tuple(quads))
+    return pack_x(xdot)
+
+
+# ---------------------------------------------------------------------------
+# energy (Section II-A) and tension (15)
+# ---------------------------------------------------------------------------
+def energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """Kinetic and potential energy (T, U) as printed in Section II-A."""
+    st = unpack_x(x)
+    pr = unpack_p(p)
+    R, W = st.R_p, st.W_p
+    Wh = hat(W)
+    Er = E_MAT @ st.r_b
+    T = 0.5 * pr.m_p * st.v_p @ st.v_p + 0.5 * W @ pr.J_p @ W
+    U = pr.m_p * pr.g * st.o_p[2]
+    for i in range(N_QUAD):
+        qd = st.quads[i]
+        vi = st.v_p + R @ Wh @ pr.xa[i] + pr.l[i] * hat(qd.w) @ qd.q
+        T += 0.5 * pr.m[i] * vi @ vi + 0.5 * qd.W @ pr.J[i] @ qd.W
+        oi = st.o_p + R @ pr.xa[i] + pr.l[i] * qd.q
+        U += pr.m[i] * pr.g * oi[2]
+    vb = st.v_p + R @ Wh @ Er + R @ E_MAT @ st.v_b
+    T += 0.5 * pr.m_b * vb @ vb
+    U += pr.m_b * pr.g * (st.o_p + R @ Er)[2]
+    return float(T), float(U)
+
+
+def cable_tension(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Scalar tensions T_i (3,) with mu_i = T_i q_i, from (15).
+
+    mu_i = q q^T u_i - m_i q q^T (ddo + R W^2 x_i - R hat(x_i) dW + g e3 - l_i |w_i|^2 q_i),
+    accelerations from :func:`full_dynamics`. Positive when the cable pulls
+    the quadrotor towards the plate (taut).
+    """
+    st = unpack_x(x)
+    pr = unpack_p(p)
+    ddo, dW, _, _, _ = _full_accelerations(x, u, p)
+    uvec = thrust_vectors(x, u)
+    R, Wh = st.R_p, hat(st.W_p)
+    T = np.zeros(N_QUAD)
+    for i in range(N_QUAD):
+        q, w = st.quads[i].q, st.quads[i].w
+        xi = pr.xa[i]
+        acc_q = q @ (ddo + R @ Wh @ Wh @ xi - R @ hat(xi) @ dW + pr.g * E3) - pr.l[i] * (w @ w)
+        T[i] = q @ uvec[i] - pr.m[i] * acc_q
+    return T
+
+
+# ---------------------------------------------------------------------------
+# ball-plate subsystem, (16)-(20)
+# ---------------------------------------------------------------------------
+def ball_plate_blocks(x_bp: np.ndarray, p: np.ndarray):
+    """(M11 2x2, M12 2x6, M22 6x6, N1 (2,), N2 (6,)) of (19)-(20).
+
+    Acceleration vector ordered [ddot o_p; dot W_p]. N2's first block is
+    (m_p + m_b) g e3 + m_b R W^2 E r + 2 m_b R W E dr (the printed form lacks
+    the m_b on the Coriolis term).
+    """
+    s = unpack_x_bp(x_bp)
+    pr = unpack_p(p)
+    m_b, m_p, g = pr.m_b, pr.m_p, pr.g
+    R, W = s.R_p, s.W_p
+    Wh = hat(W)
+    Er = E_MAT @ s.r_b
+    Erh = hat(Er)
+    Erd = E_MAT @ s.v_b
+    M11 = m_b * np.eye(2)
+    M12 = np.hstack([m_b * E_MAT.T @ R.T, -m_b * E_MAT.T @ Erh])
+    M22 = np.block([[(m_p + m_b) * np.eye(3), -m_b * R @ Erh],
+                    [m_b * Erh @ R.T, pr.J_p - m_b * Erh @ Erh]])
+    N1 = m_b * E_MAT.T @ (Wh @ Wh @ Er + 2.0 * Wh @ Erd + g * R.T @ E3)
+    N2 = np.concatenate([
+        (m_p + m_b) * g * E3 + m_b * R @ Wh @ Wh @ Er + 2.0 * m_b * R @ Wh @ Erd,
+        Wh @ pr.J_p @ W + m_b * Erh @ (Wh @ Wh @ Er + 2.0 * Wh @ Erd + g * R.T @ E3),
+    ])
+    return M11, M12, M22, N1, N2
+
+
+def ball_plate_accel(x_bp: np.ndarray, mu: np.ndarray, p: np.ndarray):
+    """Solve (19)-(20) (i.e. (16)-(18)) for given cable forces mu (3x3, rows mu_i).
+
+    F = sum mu_i, tau = sum hat(x_i) R_p^T mu_i. Returns
+    (ddot r_b (2,), ddot o_p (3,), dot W_p (3,)).
+    """
+    s = unpack_x_bp(x_bp)
+    pr = unpack_p(p)
+    mu = np.asarray(mu, dtype=float).reshape(N_QUAD, 3)
+    F = mu.sum(axis=0)
+    tau = sum(hat(pr.xa[i]) @ s.R_p.T @ mu[i] for i in range(N_QUAD))
+    M11, M12, M22, N1, N2 = ball_plate_blocks(x_bp, p)
+    M = np.block([[M11, M12], [M12.T, M22]])
+    rhs = np.concatenate([-N1, np.concatenate([F, tau]) - N2])
+    z = np.linalg.solve(M, rhs)
+    return z[0:2], z[2:5], z[5:8]
