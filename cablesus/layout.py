@@ -14,9 +14,9 @@ contract's convention for every rotation matrix and inertia.  Quadrotor ``i``
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from math import prod
-from typing import Iterator, Mapping
 
 import numpy as np
 

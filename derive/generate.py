@@ -29,7 +29,9 @@ from cablesus.layout import LAYOUTS
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "generated"
 C_NAME = "cablesus_generated"
-SOURCES = sorted([*(ROOT / "derive").glob("*.py"), ROOT / "cablesus" / "layout.py"])
+# What the artifacts are built from (paper.py is only checked against, so it is not listed).
+SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name != "paper.py"),
+                  ROOT / "cablesus" / "layout.py"])
 
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",

@@ -21,8 +21,8 @@ particular bodies is assumed here: the equations come out of T, U and dW alone.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import sympy as sp
 

@@ -19,7 +19,7 @@ from functools import cache
 
 import sympy as sp
 
-from cablesus.layout import N_QUAD, P, U, X, X_BP
+from cablesus.layout import N_QUAD, X_BP, P, U, X
 from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
 from derive.symbolic import E3, E_PLANE, Symbols, hat, vector_symbols
 
@@ -102,7 +102,7 @@ class Accelerations:
     dW: list[sp.Matrix]
 
     @classmethod
-    def make(cls) -> "Accelerations":
+    def make(cls) -> Accelerations:
         return cls(vector_symbols("a_p", 3), vector_symbols("dW_p", 3), vector_symbols("a_b", 2),
                    [vector_symbols(f"dw_{i}", 3) for i in range(N_QUAD)],
                    [vector_symbols(f"dW_{i}", 3) for i in range(N_QUAD)])

@@ -17,7 +17,7 @@ from __future__ import annotations
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import N_QUAD, P, U, X, X_BP
+from cablesus.layout import N_QUAD, X_BP, P, U, X
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure
 from derive.to_casadi import SympyToSX, ldl_solve

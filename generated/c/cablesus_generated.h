@@ -1,7 +1,7 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
  * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: c54fafb8064209d20fe289ee2e0324e13bddb10b3f6ac41505780dfe21e80f3c
+ * Derivation sources sha256: 70d39a42694d39817d36ac61859f9bac50b5eb6f70111f9b2cf428e592ab521b
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
