@@ -1,0 +1,105 @@
+"""make bench: compiled vs serialized vs NumPy reference, measured in one run.
+
+    python -m tests.bench [--n N]
+
+Batched evaluations go through ``Function.map`` with CasADi DM inputs
+converted once, so the figure is the function's own cost, not Python's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from cablesus import loader
+from tests import reference as ref
+from tests import samples
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def per_eval_us(f: ca.Function, args: list[np.ndarray], n: int, repeat: int = 5) -> float:
+    fm = f.map(n, "serial")
+    dms = [ca.DM(a) for a in args]
+    fm(*dms)
+    return _best(lambda: fm(*dms), repeat) / n * 1e6
+
+
+CBENCH = Path(__file__).resolve().parent / "cbench" / "bench.c"
+
+
+def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of: dict, n_eval: int = 400000,
+              defines: tuple[str, ...] = ()) -> dict[str, float]:
+    """ns per call of each generated function in a plain C loop (gcc -O3, no Python)."""
+    cc = shutil.which("gcc")
+    if cc is None:
+        return {}
+    src = loader.generated_dir() / loader.manifest()["c_source"]
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(tmp) / "bench"
+        subprocess.run([cc, "-O3", "-std=c99", *[f"-D{d}" for d in defines], f"-I{src.parent}", str(CBENCH),
+                        str(src), "-lm", "-o", str(exe)], check=True)
+        for name in names:
+            sets = [np.concatenate([np.ravel(a) for a in args_of[name](*pr)]) for pr in problems]
+            text = f"{len(sets)}\n" + "\n".join(" ".join(repr(float(v)) for v in s) for s in sets)
+            run = subprocess.run([str(exe), name, str(n_eval)], input=text, capture_output=True, text=True,
+                                 check=True)
+            out[name] = float(run.stdout.split()[0])
+    return out
+
+
+def bench_plant(n: int) -> None:
+    problems = [samples.problem(s) for s in range(64)]
+    cols = [np.tile(np.stack([pr[j] for pr in problems], axis=1), (1, n // 64 + 1))[:, :n] for j in range(3)]
+    man = loader.manifest()["functions"]
+    print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; batch of {n} evaluations")
+    args_of = {"full_dynamics": lambda x, u, p: (x, u, p), "cable_tension": lambda x, u, p: (x, u, p),
+               "energy": lambda x, u, p: (x, p), "ball_plate_blocks": lambda x, u, p: (x[:22], p)}
+    c_ns = c_loop_ns(list(args_of), problems, args_of)
+    print("compiled = generated C (gcc -O3) batched through Function.map; C loop = the same code "
+          "called from a plain C loop")
+    print(f"{'function':18s} {'instr':>6s} {'compiled µs':>12s} {'C loop µs':>10s} {'VM µs':>9s} "
+          f"{'NumPy µs':>9s} {'VM/compiled':>11s} {'NumPy/compiled':>14s}")
+    cases = {
+        "full_dynamics": (cols, lambda x, u, p: ref.full_dynamics(x, u, p)),
+        "cable_tension": (cols, lambda x, u, p: ref.cable_tension(x, u, p)),
+        "energy": ([cols[0], cols[2]], lambda x, p: ref.energy(x, p)),
+        "ball_plate_blocks": ([cols[0][:22], cols[2]], lambda x, p: ref.ball_plate_blocks(x, p)),
+    }
+    for name, (args, numpy_fn) in cases.items():
+        comp = per_eval_us(loader.load(name, "compiled"), args, n)
+        vm = per_eval_us(loader.load(name, "casadi"), args, max(n // 10, 100))
+        n_ref = 300
+        ref_args = [[a[:, j] for a in args] for j in range(n_ref)]
+        t_ref = _best(lambda: [numpy_fn(*a) for a in ref_args], 3) / n_ref * 1e6  # noqa: B023
+        c_us = c_ns.get(name, float("nan")) / 1000
+        print(f"{name:18s} {man[name]['n_instructions']:6d} {comp:12.3f} {c_us:10.3f} {vm:9.2f} {t_ref:9.1f} "
+              f"{vm / comp:11.1f}x {t_ref / comp:13.0f}x")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
+    args = ap.parse_args(argv)
+    bench_plant(args.n)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
