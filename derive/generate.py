@@ -39,6 +39,12 @@ DOCS = {
                          "accelerations ordered [ddot o_p; dot W_p]",
     "energy": "kinetic energy T and potential energy U",
     "cable_tension": "actual scalar tension of each cable from the plant, positive when taut",
+    "controller": "Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i",
+    "closed_loop": "full_dynamics(x, controller(x, p, k).u, p)",
+    "closed_loop_no_feedforward": "closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0",
+    "controller_health": "min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, "
+                         "|mu_i| and actual tensions under the controller",
+    "attitude_errors": "quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller",
 }
 ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}
 
@@ -52,9 +58,11 @@ def sources_hash() -> str:
 
 
 def build_functions() -> dict[str, ca.Function]:
+    from derive.controller import controller_functions
     from derive.plant import plant_functions
 
-    return plant_functions()
+    plant = plant_functions()
+    return {**plant, **controller_functions(plant)}
 
 
 def _io(f: ca.Function, kind: str) -> list[dict]:

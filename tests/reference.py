@@ -13,6 +13,10 @@ of them against a Newton-Euler derivation:
   -mu_i along the rigid massless cable, thrust u_i = f_i R_i e3, gravity;
   attitude J_i dOmega_i + Omega_i x J_i Omega_i = M_i.
 
+:func:`controller` implements Section III (partial feedback linearization,
+tension allocation, parallel/perpendicular thrust (15), (32), quadrotor
+attitude (34)-(35)) without the feedforward terms.
+
 It shares no code with the symbolic derivation of the package; only NumPy is
 used. The paper's quadrotors 1, 2, 3 are i = 0, 1, 2 here. The layout of
 x (76), u (12) and p (54) is hard-coded below from the public interface table.
@@ -373,3 +377,149 @@ def ball_plate_accel(x_bp: np.ndarray, mu: np.ndarray, p: np.ndarray):
     rhs = np.concatenate([-N1, np.concatenate([F, tau]) - N2])
     z = np.linalg.solve(M, rhs)
     return z[0:2], z[2:5], z[5:8]
+
+
+# ---------------------------------------------------------------------------
+# controller, Section III (feedforward terms of (32), (35) set to zero)
+# ---------------------------------------------------------------------------
+# The pieces are module-level functions and :func:`controller` looks each one
+# up at call time, so the tests can replace one of them by a deliberately
+# broken variant and check that the closed-loop tests notice.
+NK = 12  # gains k1 k2 k3 k4 k5 k6 k7 k8 kR kW eps z_d
+E1 = np.array([1.0, 0.0, 0.0])
+
+
+def unpack_k(k: np.ndarray) -> dict:
+    """Gains vector (12) -> dict of named gains (interface.md order)."""
+    k = np.asarray(k, dtype=float)
+    assert k.shape == (NK,)
+    names = ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d")
+    return {n: float(v) for n, v in zip(names, k)}
+
+
+def pfl_inputs(x_bp: np.ndarray, p: np.ndarray, k: np.ndarray):
+    """New inputs (U1, U2) of the partial feedback linearization, eqs. (21)-(22).
+
+    eta = 1/2 vee(R_p - R_p^T) (gradient of Psi = 1/2 tr(I - R_p)),
+    U2 = -k2 eta - k1 W_p,
+    U1 = R_p e3 e3^T (-k5 v_p - k6 (o_p - z_d e3))
+         + (1/m_b) R_p E (-N1 + M11 (k4 r_b + k3 v_b)).
+    Returns (U1, U2, eta).
+    """
+    s = unpack_x_bp(x_bp)
+    pr = unpack_p(p)
+    g = unpack_k(k)
+    R = s.R_p
+    M11, _, _, N1, _ = ball_plate_blocks(x_bp, p)
+    eta = 0.5 * vee(R - R.T)
+    U2 = -g["k2"] * eta - g["k1"] * s.W_p
+    h = -g["k5"] * s.v_p - g["k6"] * (s.o_p - g["z_d"] * E3)
+    U1 = (R @ E3) * (E3 @ h) + (1.0 / pr.m_b) * R @ E_MAT @ (
+        -N1 + M11 @ (g["k4"] * s.r_b + g["k3"] * s.v_b))
+    return U1, U2, eta
+
+
+def pfl_wrench(x_bp: np.ndarray, p: np.ndarray, U1: np.ndarray, U2: np.ndarray):
+    """[F; tau] = N2 - M12^T M11^-1 N1 + (M22 - M12^T M11^-1 M12) [U1; U2]."""
+    M11, M12, M22, N1, N2 = ball_plate_blocks(x_bp, p)
+    M11inv = np.linalg.inv(M11)
+    Ft = (N2 - M12.T @ M11inv @ N1
+          + (M22 - M12.T @ M11inv @ M12) @ np.concatenate([U1, U2]))
+    return Ft[0:3], Ft[3:6]
+
+
+def allocation_matrix(xa: np.ndarray) -> np.ndarray:
+    """A = [[I, I, I], [hat(x_0), hat(x_1), hat(x_2)]] (6x9)."""
+    I3 = np.eye(3)
+    return np.block([[I3, I3, I3], [hat(xa[0]), hat(xa[1]), hat(xa[2])]])
+
+
+def allocate_tensions(R_p: np.ndarray, xa: np.ndarray, F: np.ndarray,
+                      tau: np.ndarray) -> np.ndarray:
+    """Minimum-norm mu (3x3, rows mu_i, inertial) with sum mu_i = F and
+    sum hat(x_i) R_p^T mu_i = tau: lambda = A^T (A A^T)^-1 [R_p^T F; tau],
+    mu_i = R_p lambda_i."""
+    A = allocation_matrix(xa)
+    lam = A.T @ np.linalg.solve(A @ A.T, np.concatenate([R_p.T @ F, tau]))
+    return np.array([R_p @ lam[3 * i:3 * i + 3] for i in range(N_QUAD)])
+
+
+def parallel_thrust(q, w, mu_i, a_i, m_i, l_i) -> np.ndarray:
+    """u_par = q q^T mu + m q q^T a - m l |w|^2 q (projection form of (15))."""
+    Q = np.outer(q, q)
+    return Q @ mu_i + m_i * Q @ a_i - m_i * l_i * float(w @ w) * q
+
+
+def perpendicular_thrust(q, w, mu_i, a_i, m_i, l_i, k7, k8) -> np.ndarray:
+    """u_perp of (32) without feedforward (omega_id = 0, dot omega_id = 0):
+    q_id = mu/|mu|, e_q = hat(q_id) q, e_w = w,
+    u_perp = -m hat(q)^2 a + m l hat(q) (k7 e_q + k8 e_w)."""
+    q_d = mu_i / np.linalg.norm(mu_i)
+    e_q = np.cross(q_d, q)
+    e_w = np.asarray(w, dtype=float)
+    qh = hat(q)
+    return -m_i * qh @ qh @ a_i + m_i * l_i * qh @ (k7 * e_q + k8 * e_w)
+
+
+def desired_attitude(b3: np.ndarray, b1: np.ndarray = E1) -> np.ndarray:
+    """R_d = [c1, c2, b3], c1 = -hat(b3)^2 b1 / |.|, c2 = hat(b3) b1 / |.| (34)."""
+    B = hat(b3)
+    c1 = -B @ B @ b1
+    c2 = B @ b1
+    return np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
+
+
+def quad_attitude_control(u_i, R_i, W_i, J_i, kR, kW, eps):
+    """f_i, M_i of (34)-(35) with Omega_id = 0, dot Omega_id = 0.
+
+    b3 = u/|u|, b1 = e1, e_R = 1/2 vee(R_d^T R - R^T R_d), e_W = W,
+    f = |u|, M = -(kR/eps^2) e_R - (kW/eps) e_W + W x J W.
+    Returns (f, M, e_R, e_W, R_d).
+    """
+    f = float(np.linalg.norm(u_i))
+    R_d = desired_attitude(u_i / f, E1)
+    e_R = 0.5 * vee(R_d.T @ R_i - R_i.T @ R_d)
+    e_W = np.asarray(W_i, dtype=float).copy()
+    M = -(kR / eps ** 2) * e_R - (kW / eps) * e_W + np.cross(W_i, J_i @ W_i)
+    return f, M, e_R, e_W, R_d
+
+
+def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = False) -> dict:
+    """Section III controller: PFL -> allocation -> u_par, u_perp -> f_i, M_i.
+
+    Keys: U1, U2 (3), F, tau (3), mu (3x3, rows mu_i, inertial), u_par, u_perp,
+    thrust (3x3, rows u_i = u_par_i + u_perp_i), f (3), M (3x3), u (12, plant
+    input f_0 M_0 f_1 M_1 f_2 M_2), e_R, e_W (3x3); extras: eta (3), a (3x3,
+    rows a_i), R_d (3x3x3, desired quadrotor attitudes).
+
+    Only feedforward=False (omega_id, dot omega_id, Omega_id, dot Omega_id
+    all zero) is implemented.
+    """
+    if feedforward:
+        raise NotImplementedError("feedforward terms of (32) and (35) are not implemented")
+    x = np.asarray(x, dtype=float)
+    st = unpack_x(x)
+    pr = unpack_p(p)
+    g = unpack_k(k)
+    R, Wh = st.R_p, hat(st.W_p)
+    U1, U2, eta = pfl_inputs(x[:22], p, k)
+    F, tau = pfl_wrench(x[:22], p, U1, U2)
+    mu = allocate_tensions(R, pr.xa, F, tau)
+    out = {n: np.zeros((N_QUAD, 3)) for n in ("a", "u_par", "u_perp", "thrust", "M", "e_R", "e_W")}
+    f = np.zeros(N_QUAD)
+    R_d = np.zeros((N_QUAD, 3, 3))
+    for i in range(N_QUAD):
+        qd = st.quads[i]
+        xi, mi, li = pr.xa[i], pr.m[i], pr.l[i]
+        a_i = U1 + R @ Wh @ Wh @ xi - R @ hat(xi) @ U2 + pr.g * E3
+        up = parallel_thrust(qd.q, qd.w, mu[i], a_i, mi, li)
+        un = perpendicular_thrust(qd.q, qd.w, mu[i], a_i, mi, li, g["k7"], g["k8"])
+        ui = up + un
+        fi, Mi, eRi, eWi, Rdi = quad_attitude_control(ui, qd.R, qd.W, pr.J[i],
+                                                      g["kR"], g["kW"], g["eps"])
+        out["a"][i], out["u_par"][i], out["u_perp"][i], out["thrust"][i] = a_i, up, un, ui
+        out["M"][i], out["e_R"][i], out["e_W"][i] = Mi, eRi, eWi
+        f[i], R_d[i] = fi, Rdi
+    out.update(U1=U1, U2=U2, F=F, tau=tau, mu=mu, f=f, u=pack_u(f, out["M"]),
+               eta=eta, R_d=R_d)
+    return out

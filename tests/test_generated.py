@@ -109,18 +109,48 @@ def test_layout_pack_unpack_roundtrip():
 
 
 # -- the loader ----------------------------------------------------------------------
+# A real compile of the generated C takes most of a minute, so the cache logic is
+# exercised with a stand-in compiler that copies the library the default cache
+# already holds (built once per machine by the first load) and logs each call.
 
-def test_compiled_library_is_cached_and_verified(tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def fake_cc(tmp_path_factory):
+    real = loader.compiled_library()
+    assert real is not None, "these tests need a C compiler"
+    folder = tmp_path_factory.mktemp("fakecc")
+    log = folder / "calls.log"
+    script = folder / "cc"
+    script.write_text(f"""#!{sys.executable}
+import shutil, sys, time
+out = sys.argv[sys.argv.index("-o") + 1]
+with open({str(log)!r}, "a") as fh:
+    fh.write(out + "\\n")
+time.sleep(0.5)  # widen the window for racing builders
+shutil.copyfile({str(real)!r}, out)
+""")
+    script.chmod(0o755)
+    return script, log
+
+
+def _calls(log: Path) -> int:
+    return len(log.read_text().splitlines()) if log.exists() else 0
+
+
+def test_compiled_library_is_cached_and_verified(tmp_path, monkeypatch, fake_cc):
+    cc, log = fake_cc
     monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    before = _calls(log)
     lib = loader.compiled_library()
-    assert lib is not None and lib.is_file()
+    assert lib is not None and lib.is_file() and _calls(log) == before + 1
     assert (lib.parent.stat().st_mode & 0o777) == 0o700
-    stamp = lib.stat().st_mtime_ns
-    assert loader.compiled_library() == lib and lib.stat().st_mtime_ns == stamp  # no rebuild
+    assert loader.compiled_library() == lib and _calls(log) == before + 1  # cached: no rebuild
     good = lib.read_bytes()
     lib.write_bytes(good[:-16] + b"\0" * 16)  # tampered: the record no longer matches
     assert loader.compiled_library(build=False) is None
-    assert loader.compiled_library() == lib and lib.read_bytes() == good  # rebuilt
+    assert loader.compiled_library() == lib and lib.read_bytes() == good and _calls(log) == before + 2
+    record = json.loads(lib.with_suffix(".json").read_text())
+    assert record["c_source_sha256"] == loader.manifest()["c_source_sha256"]
 
 
 def test_loader_refuses_a_shared_cache_folder(tmp_path, monkeypatch):
@@ -145,17 +175,21 @@ print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(54)
 def _run(env_extra: dict) -> subprocess.CompletedProcess:
     env = {**os.environ, **env_extra}
     return subprocess.run([sys.executable, "-c", _SNIPPET], env=env, capture_output=True, text=True,
-                          timeout=120)
+                          timeout=300)
 
 
-def test_concurrent_first_builds(tmp_path):
-    env = {"CABLESUS_CACHE_DIR": str(tmp_path / "cache")}
-    procs = [subprocess.Popen([sys.executable, "-c", _SNIPPET], env={**os.environ, **env},
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(3)]
-    outs = [p.communicate(timeout=120) for p in procs]
+def test_concurrent_first_builds(tmp_path, fake_cc):
+    """Three processes start on an empty cache at once: one builds, all load the same library."""
+    cc, log = fake_cc
+    before = _calls(log)
+    env = {**os.environ, "CABLESUS_CACHE_DIR": str(tmp_path / "cache"), "CC": str(cc)}
+    procs = [subprocess.Popen([sys.executable, "-c", _SNIPPET], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
-    results = {o.split()[1] for o, _ in outs}
-    assert len(results) == 1 and all(o.startswith("compiled") for o, _ in outs)
+    assert all(o.startswith("compiled") for o, _ in outs)
+    assert len({o.split()[1] for o, _ in outs}) == 1
+    assert _calls(log) == before + 1
 
 
 def test_fallback_without_compiler(tmp_path):
@@ -164,5 +198,6 @@ def test_fallback_without_compiler(tmp_path):
     assert proc.stdout.startswith("casadi")
     warning_lines = [line for line in proc.stderr.splitlines() if "cablesus:" in line]
     assert len(warning_lines) == 1 and "no C compiler" in warning_lines[0]
-    compiled = _run({"CABLESUS_CACHE_DIR": str(tmp_path / "cache2")})
+    compiled = _run({})
+    assert compiled.stdout.startswith("compiled")
     assert compiled.stdout.split()[1] == proc.stdout.split()[1]

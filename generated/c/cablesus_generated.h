@@ -1,7 +1,7 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
  * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: 70d39a42694d39817d36ac61859f9bac50b5eb6f70111f9b2cf428e592ab521b
+ * Derivation sources sha256: d9ca59524e222bc1916cce87abb021bfe72b436033bae9c603549c0dac05cbaa
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
@@ -13,6 +13,16 @@
  *     kinetic energy T and potential energy U; 511 instructions
  *   ball_plate_blocks(x_bp[22], p[54]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 555 instructions
+ *   controller(x[76], p[54], k[12]) -> u[12x1], thrust[9x1], tension[9x1]
+ *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 38749 instructions
+ *   closed_loop(x[76], p[54], k[12]) -> xdot[76x1]
+ *     full_dynamics(x, controller(x, p, k).u, p); 39029 instructions
+ *   closed_loop_no_feedforward(x[76], p[54], k[12]) -> xdot[76x1]
+ *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4577 instructions
+ *   controller_health(x[76], p[54], k[12]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 8514 instructions
+ *   attitude_errors(x[76], p[54], k[12]) -> e_R[9x1], e_W[9x1]
+ *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 17563 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -108,6 +118,96 @@ int ball_plate_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define ball_plate_blocks_SZ_RES 5
 #define ball_plate_blocks_SZ_IW 0
 #define ball_plate_blocks_SZ_W 0
+int controller(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int controller_checkout(void);
+void controller_release(int mem);
+void controller_incref(void);
+void controller_decref(void);
+casadi_int controller_n_in(void);
+casadi_int controller_n_out(void);
+casadi_real controller_default_in(casadi_int i);
+const char* controller_name_in(casadi_int i);
+const char* controller_name_out(casadi_int i);
+const casadi_int* controller_sparsity_in(casadi_int i);
+const casadi_int* controller_sparsity_out(casadi_int i);
+int controller_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define controller_SZ_ARG 3
+#define controller_SZ_RES 3
+#define controller_SZ_IW 0
+#define controller_SZ_W 0
+int closed_loop(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_checkout(void);
+void closed_loop_release(int mem);
+void closed_loop_incref(void);
+void closed_loop_decref(void);
+casadi_int closed_loop_n_in(void);
+casadi_int closed_loop_n_out(void);
+casadi_real closed_loop_default_in(casadi_int i);
+const char* closed_loop_name_in(casadi_int i);
+const char* closed_loop_name_out(casadi_int i);
+const casadi_int* closed_loop_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_sparsity_out(casadi_int i);
+int closed_loop_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_SZ_ARG 3
+#define closed_loop_SZ_RES 1
+#define closed_loop_SZ_IW 0
+#define closed_loop_SZ_W 0
+int closed_loop_no_feedforward(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_no_feedforward_checkout(void);
+void closed_loop_no_feedforward_release(int mem);
+void closed_loop_no_feedforward_incref(void);
+void closed_loop_no_feedforward_decref(void);
+casadi_int closed_loop_no_feedforward_n_in(void);
+casadi_int closed_loop_no_feedforward_n_out(void);
+casadi_real closed_loop_no_feedforward_default_in(casadi_int i);
+const char* closed_loop_no_feedforward_name_in(casadi_int i);
+const char* closed_loop_no_feedforward_name_out(casadi_int i);
+const casadi_int* closed_loop_no_feedforward_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_no_feedforward_sparsity_out(casadi_int i);
+int closed_loop_no_feedforward_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_no_feedforward_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_no_feedforward_SZ_ARG 3
+#define closed_loop_no_feedforward_SZ_RES 1
+#define closed_loop_no_feedforward_SZ_IW 0
+#define closed_loop_no_feedforward_SZ_W 0
+int controller_health(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int controller_health_checkout(void);
+void controller_health_release(int mem);
+void controller_health_incref(void);
+void controller_health_decref(void);
+casadi_int controller_health_n_in(void);
+casadi_int controller_health_n_out(void);
+casadi_real controller_health_default_in(casadi_int i);
+const char* controller_health_name_in(casadi_int i);
+const char* controller_health_name_out(casadi_int i);
+const casadi_int* controller_health_sparsity_in(casadi_int i);
+const casadi_int* controller_health_sparsity_out(casadi_int i);
+int controller_health_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int controller_health_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define controller_health_SZ_ARG 3
+#define controller_health_SZ_RES 5
+#define controller_health_SZ_IW 0
+#define controller_health_SZ_W 0
+int attitude_errors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int attitude_errors_checkout(void);
+void attitude_errors_release(int mem);
+void attitude_errors_incref(void);
+void attitude_errors_decref(void);
+casadi_int attitude_errors_n_in(void);
+casadi_int attitude_errors_n_out(void);
+casadi_real attitude_errors_default_in(casadi_int i);
+const char* attitude_errors_name_in(casadi_int i);
+const char* attitude_errors_name_out(casadi_int i);
+const casadi_int* attitude_errors_sparsity_in(casadi_int i);
+const casadi_int* attitude_errors_sparsity_out(casadi_int i);
+int attitude_errors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define attitude_errors_SZ_ARG 3
+#define attitude_errors_SZ_RES 2
+#define attitude_errors_SZ_IW 0
+#define attitude_errors_SZ_W 0
 void cablesus_generated_casadi_version(int* major, int* minor, int* patch);
 int cablesus_generated_casadi_int_size(void);
 int cablesus_generated_casadi_real_size(void);

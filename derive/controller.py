@@ -1,0 +1,240 @@
+"""Section III: the PFL controller, tension allocation, cable and attitude loops.
+
+Built in CasADi SX on top of the derived plant functions (``derive.plant``):
+the controller's model blocks are the derived M11, M12, M22, N1, N2 and its
+closed loop is the derived ``full_dynamics``, so nothing here re-states the
+plant.  Layers (docs/controller.md):
+
+1. PFL: U2 = -k2 eta - k1 W_p, U1 as in (21) with the height error
+   o_p - z_d e3; [F; tau] from the linearizing feedback.
+2. Allocation: mu = diag(R_p) A^T (A A^T)^{-1} [R_p^T F; tau].
+3. u_par_i: (15) in projection form, u_par_i = q_i q_i^T (mu_i + m_i a_i)
+   - m_i l_i |w_i|^2 q_i with a_i = U1 + R_p W^2 x_i - R_p x_i^ U2 + g e3.
+4. u_perp_i: (32), cable direction tracking of q_id = mu_i / |mu_i|.
+5. Attitude: R_id from b3 = u_i/|u_i|, b1 = e1; f_i = |u_i|; M_i from (35).
+
+Command derivatives are exact directional derivatives (``jtimes``) along
+documented vector fields:
+
+* cable commands q_id(x_bp): along the *nominal* closed loop of the
+  ball-plate system, N(x_bp) = [v_p; U1; R_p W^; U2; v_b; ddot r_b(U)], with
+  ddot r_b = -M11^{-1}(N1 + M12 [U1; U2]) (ideal PFL).  It is the true
+  derivative whenever the plate's accelerations are the PFL targets, i.e.
+  when every actual cable tension is its mu_i.
+* attitude commands u_i(x): along the plant itself, P(x) = full_dynamics(x,
+  [f_i = |u_i(x)|, M_i = 0]).  The translational and cable rates depend on
+  the thrust vectors f_i R_i e3 (state) and not on M_i, and u_i does not
+  depend on W_i, so these are the true derivatives along the closed loop at
+  every state: (36)-(37) hold exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from cablesus.layout import N_QUAD, X_BP, K, P, X
+
+E3 = ca.DM([0, 0, 1])
+E1 = ca.DM([1, 0, 0])
+E_PLANE = ca.DM([[1, 0], [0, 1], [0, 0]])
+
+
+def hat(v: ca.SX) -> ca.SX:
+    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
+
+
+def vee(S: ca.SX) -> ca.SX:
+    return ca.vertcat(S[2, 1], S[0, 2], S[1, 0])
+
+
+def mat(v: ca.SX) -> ca.SX:
+    """3x3 from its row-major flattening."""
+    return ca.reshape(v, 3, 3).T
+
+
+def flat(M: ca.SX) -> ca.SX:
+    return ca.reshape(M.T, 9, 1)
+
+
+def fields(layout, vec: ca.SX) -> dict[str, ca.SX]:
+    return {f.name: vec[layout.slice(f.name)] for f in layout}
+
+
+@dataclass
+class PFL:
+    U1: ca.SX
+    U2: ca.SX
+    F: ca.SX
+    tau: ca.SX
+    mu: list[ca.SX]
+    rddot: ca.SX  # ball acceleration under ideal PFL
+
+
+class ControllerBuilder:
+    """Symbolic controller for symbolic (x, p, k)."""
+
+    def __init__(self, plant: dict[str, ca.Function], feedforward: bool = True) -> None:
+        from derive.to_casadi import ldl_solve
+
+        self.plant, self.feedforward, self.solve = plant, feedforward, ldl_solve
+        self.x, self.p, self.k = ca.SX.sym("x", X.size), ca.SX.sym("p", P.size), ca.SX.sym("k", K.size)
+        self.xs, self.ps, self.ks = fields(X, self.x), fields(P, self.p), fields(K, self.k)
+
+    # -- layers 1-2: a function of the ball-plate state only -------------------------
+    def pfl(self, x_bp: ca.SX) -> PFL:
+        s, ps, ks = fields(X_BP, x_bp), self.ps, self.ks
+        R, W = mat(s["R_p"]), s["W_p"]
+        M11, M12, M22, N1, N2 = self.plant["ball_plate_blocks"](x_bp, self.p)
+        eta = vee(R - R.T) / 2
+        U2 = -ks["k2"] * eta - ks["k1"] * W
+        height = s["o_p"] - ks["z_d"] * E3
+        U1 = (ca.mtimes(R, E3) * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
+              + ca.mtimes(R, ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"] + ks["k3"] * s["v_b"])))
+              / ps["m_b"])
+        U = ca.vertcat(U1, U2)
+        M11_inv_N1 = self.solve(M11, N1)
+        M11_inv_M12 = self.solve(M11, M12)
+        wrench = N2 - ca.mtimes(M12.T, M11_inv_N1) + ca.mtimes(M22 - ca.mtimes(M12.T, M11_inv_M12), U)
+        F, tau = wrench[:3], wrench[3:]
+        A = self.allocation_matrix()
+        lam = ca.mtimes(A.T, self.solve(ca.mtimes(A, A.T), ca.vertcat(ca.mtimes(R.T, F), tau)))
+        mu = [ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in range(N_QUAD)]
+        rddot = -(M11_inv_N1 + ca.mtimes(M11_inv_M12, U))
+        return PFL(U1, U2, F, tau, mu, rddot)
+
+    def allocation_matrix(self) -> ca.SX:
+        top = ca.horzcat(*[ca.SX.eye(3)] * N_QUAD)
+        bottom = ca.horzcat(*[hat(self.ps[f"x_{i}"]) for i in range(N_QUAD)])
+        return ca.vertcat(top, bottom)
+
+    def nominal_field(self, x_bp: ca.SX, law: PFL) -> ca.SX:
+        s = fields(X_BP, x_bp)
+        parts = {"o_p": s["v_p"], "v_p": law.U1, "R_p": flat(ca.mtimes(mat(s["R_p"]), hat(s["W_p"]))),
+                 "W_p": law.U2, "r_b": s["v_b"], "v_b": law.rddot}
+        return ca.vertcat(*[parts[n] for n in X_BP.names])
+
+    # -- layers 3-4: thrust vectors, a function of (x_bp, q_i, w_i) ----------------------
+    def thrusts(self) -> tuple[list[ca.SX], PFL, dict]:
+        xs, ps, ks = self.xs, self.ps, self.ks
+        x_bp = self.x[:X_BP.size]
+        law = self.pfl(x_bp)
+        R, W = mat(xs["R_p"]), hat(xs["W_p"])
+        nominal = self.nominal_field(x_bp, law)
+        out, info = [], {"q_d": [], "w_d": [], "dw_d": [], "u_par": [], "u_perp": []}
+        for i in range(N_QUAD):
+            q, w = xs[f"q_{i}"], xs[f"w_{i}"]
+            m, l, xi = ps[f"m_{i}"], ps[f"l_{i}"], ps[f"x_{i}"]
+            mu = law.mu[i]
+            a = law.U1 + ca.mtimes(R, ca.mtimes(W, ca.mtimes(W, xi))) - ca.mtimes(R, ca.mtimes(hat(xi), law.U2)) \
+                + ps["g"] * E3
+            u_par = q * ca.dot(q, mu + m * a) - m * l * ca.dot(w, w) * q
+            q_d = mu / ca.norm_2(mu)
+            if self.feedforward:
+                dq_d = ca.jtimes(q_d, x_bp, nominal)
+                ddq_d = ca.jtimes(dq_d, x_bp, nominal)
+                w_d = ca.cross(q_d, dq_d)
+                dw_d = ca.cross(q_d, ddq_d)
+            else:
+                w_d = dw_d = ca.SX.zeros(3)
+            qh = hat(q)
+            e_q = ca.cross(q_d, q)
+            e_w = w + ca.mtimes(qh, ca.mtimes(qh, w_d))
+            qdot = ca.cross(w, q)
+            inner = (ks["k7"] * e_q + ks["k8"] * e_w + ca.dot(q, w_d) * qdot
+                     + ca.mtimes(qh, ca.mtimes(qh, dw_d)))
+            u_perp = -m * ca.mtimes(qh, ca.mtimes(qh, a)) + m * l * ca.mtimes(qh, inner)
+            out.append(u_par + u_perp)
+            for key, val in (("q_d", q_d), ("w_d", w_d), ("dw_d", dw_d), ("u_par", u_par), ("u_perp", u_perp)):
+                info[key].append(val)
+        return out, law, info
+
+    # -- layer 5: quadrotor attitude ---------------------------------------------------------
+    @staticmethod
+    def desired_attitude(u: ca.SX) -> ca.SX:
+        b3 = u / ca.norm_2(u)
+        B = hat(b3)
+        c1 = -ca.mtimes(B, ca.mtimes(B, E1))
+        c2 = ca.mtimes(B, E1)
+        return ca.horzcat(c1 / ca.norm_2(c1), c2 / ca.norm_2(c2), b3)
+
+    @classmethod
+    def attitude_command(cls) -> ca.Function:
+        """(u, du/dt, d2u/dt2) -> (R_d, Omega_d, dOmega_d/dt), by the chain rule through R_d(u)."""
+        u, du, ddu = ca.SX.sym("u", 3), ca.SX.sym("du", 3), ca.SX.sym("ddu", 3)
+        R_d = cls.desired_attitude(u)
+        W_d = vee(ca.mtimes(R_d.T, ca.jtimes(R_d, u, du)))
+        dW_d = ca.jtimes(W_d, ca.vertcat(u, du), ca.vertcat(du, ddu))
+        return ca.Function("attitude_command", [u, du, ddu], [R_d, W_d, dW_d])
+
+    def build(self) -> dict[str, ca.SX]:
+        xs, ps, ks = self.xs, self.ps, self.ks
+        thrust, law, info = self.thrusts()
+        u_stack = ca.vertcat(*thrust)
+        f = [ca.norm_2(t) for t in thrust]
+        if self.feedforward:
+            # the plant's own rates with the commanded thrust magnitudes: exact
+            # along the closed loop for everything u depends on (see module doc)
+            inputs = ca.vertcat(*[ca.vertcat(f[i], ca.SX.zeros(3)) for i in range(N_QUAD)])
+            field = self.plant["full_dynamics"](self.x, inputs, self.p)
+            du = ca.jtimes(u_stack, self.x, field)
+            ddu = ca.jtimes(du, self.x, field)
+        else:
+            du = ddu = ca.SX.zeros(3 * N_QUAD)
+        controls, e_R_all, e_W_all = [], [], []
+        command = self.attitude_command()
+        for i in range(N_QUAD):
+            u_i, du_i, ddu_i = thrust[i], du[3 * i:3 * i + 3], ddu[3 * i:3 * i + 3]
+            R_d, W_d, dW_d = command(u_i, du_i, ddu_i)
+            if not self.feedforward:
+                W_d = dW_d = ca.SX.zeros(3)
+            R, Wi, J = mat(xs[f"R_{i}"]), xs[f"W_{i}"], mat(ps[f"J_{i}"])
+            RtRd = ca.mtimes(R.T, R_d)
+            e_R = vee(ca.mtimes(R_d.T, R) - RtRd) / 2
+            e_W = Wi - ca.mtimes(RtRd, W_d)
+            eps = ks["eps"]
+            M = (-ks["kR"] / eps ** 2 * e_R - ks["kW"] / eps * e_W + ca.cross(Wi, ca.mtimes(J, Wi))
+                 - ca.mtimes(J, ca.mtimes(hat(Wi), ca.mtimes(RtRd, W_d)) - ca.mtimes(RtRd, dW_d)))
+            controls += [f[i], M]
+            e_R_all.append(e_R)
+            e_W_all.append(e_W)
+        u = ca.vertcat(*controls)
+        return {"u": u, "thrust": u_stack, "tension": ca.vertcat(*law.mu), "e_R": ca.vertcat(*e_R_all),
+                "e_W": ca.vertcat(*e_W_all), "mu_norm": ca.vertcat(*[ca.norm_2(m) for m in law.mu]),
+                "U1": law.U1, "U2": law.U2, "A": self.allocation_matrix(), "info": info, "du": du,
+                "ddu": ddu}
+
+
+def _cond_frobenius(B: ca.SX) -> ca.SX:
+    """||B||_F ||B^{-1}||_F: an upper bound of the 2-norm condition number (within n)."""
+    from derive.to_casadi import ldl_solve
+
+    inv = ldl_solve(B, ca.SX.eye(B.shape[0]))
+    return ca.norm_fro(B) * ca.norm_fro(inv)
+
+
+def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function]:
+    full = ControllerBuilder(plant, feedforward=True)
+    g = full.build()
+    x, p, k = full.x, full.p, full.k
+    xdot = plant["full_dynamics"](x, g["u"], p)
+    tension = plant["cable_tension"](x, g["u"], p)
+    bare = ControllerBuilder(plant, feedforward=False)
+    g0 = bare.build()
+    xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
+    A = g["A"]
+    return {
+        "controller": ca.Function("controller", [x, p, k], ca.cse([g["u"], g["thrust"], g["tension"]]),
+                                  ["x", "p", "k"], ["u", "thrust", "tension"]),
+        "closed_loop": ca.Function("closed_loop", [x, p, k], [ca.cse(xdot)], ["x", "p", "k"], ["xdot"]),
+        "closed_loop_no_feedforward": ca.Function("closed_loop_no_feedforward", [bare.x, bare.p, bare.k],
+                                                  [ca.cse(xdot0)], ["x", "p", "k"], ["xdot"]),
+        "controller_health": ca.Function(
+            "controller_health", [x, p, k],
+            ca.cse([ca.mmin(g["mu_norm"]), _cond_frobenius(ca.mtimes(A, A.T)), ca.mmin(tension),
+                    g["mu_norm"], tension]),
+            ["x", "p", "k"], ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
+        "attitude_errors": ca.Function("attitude_errors", [x, p, k], ca.cse([g["e_R"], g["e_W"]]),
+                                       ["x", "p", "k"], ["e_R", "e_W"]),
+    }

@@ -1,0 +1,273 @@
+"""The closed loop of Section III: PFL identity, error dynamics, exact command derivatives."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import pytest
+import reference as ref
+import samples
+
+from cablesus import loader
+from cablesus.layout import N_QUAD, X_BP, K, P, X
+
+E_PLANE = np.array([[1.0, 0], [0, 1], [0, 0]])
+
+
+def hat(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def vee(S):
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def gains(rng: np.random.Generator) -> np.ndarray:
+    vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
+    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5),
+                z_d=rng.uniform(-1, 2))
+    return K.pack(vals)
+
+
+def attitude_with_axis(b3: np.ndarray) -> np.ndarray:
+    """The paper's R_id for b1 = e1: any rotation with third column b3 would do."""
+    b3 = b3 / np.linalg.norm(b3)
+    c1 = -hat(b3) @ hat(b3) @ np.array([1.0, 0, 0])
+    c2 = hat(b3) @ np.array([1.0, 0, 0])
+    return np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
+
+
+def problem(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1000 + seed)
+    x, _, p = samples.state(rng), None, samples.params(rng)
+    return x, p, gains(rng)
+
+
+def aligned(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A state with every cable along its mu_i and every thrust axis along u_i."""
+    x, p, k = problem(seed)
+    ctrl = loader.load("controller")
+    mu = np.asarray(ctrl(x, p, k)[2]).reshape(N_QUAD, 3)  # depends on x_bp only
+    vals = X.unpack(x)
+    rng = np.random.default_rng(seed)
+    for i in range(N_QUAD):
+        q = mu[i] / np.linalg.norm(mu[i])
+        vals[f"q_{i}"] = q
+        vals[f"w_{i}"] = np.cross(q, rng.normal(size=3))
+    x = X.pack(vals)
+    thrust = np.asarray(ctrl(x, p, k)[1]).reshape(N_QUAD, 3)  # depends on x_bp, q_i, w_i
+    for i in range(N_QUAD):
+        vals[f"R_{i}"] = attitude_with_axis(thrust[i])
+    return X.pack(vals), p, k
+
+
+def rel(a, b) -> float:
+    a, b = np.ravel(np.asarray(a, float)), np.ravel(np.asarray(b, float))
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12))
+
+
+@cache
+def symbolic():
+    """The controller's intermediate signals as SX functions of (x, p, k)."""
+    from derive.controller import ControllerBuilder
+
+    plant = {n: loader.load(n, "casadi") for n in ("ball_plate_blocks", "full_dynamics", "cable_tension")}
+    b = ControllerBuilder(plant, feedforward=True)
+    g = b.build()
+    x, p, k = b.x, b.p, b.k
+    law = b.pfl(x[:X_BP.size])
+    nominal = ca.vertcat(b.nominal_field(x[:X_BP.size], law), ca.SX.zeros(X.size - X_BP.size))
+    inputs = ca.vertcat(*[ca.vertcat(ca.norm_2(g["thrust"][3 * i:3 * i + 3]), ca.SX.zeros(3))
+                          for i in range(N_QUAD)])
+    plant_field = plant["full_dynamics"](x, inputs, p)
+    info = g["info"]
+    qd = ca.vertcat(*info["q_d"])
+    dqd = ca.jtimes(qd, x, nominal)
+    xdot = plant["full_dynamics"](x, g["u"], p)
+    out = {
+        "U1": law.U1, "U2": law.U2, "q_d": qd, "dq_d": dqd, "ddq_d": ca.jtimes(dqd, x, nominal),
+        "w_d": ca.vertcat(*info["w_d"]), "dw_d": ca.vertcat(*info["dw_d"]), "nominal": nominal,
+        "u": g["thrust"], "du": g["du"], "ddu": g["ddu"], "plant_field": plant_field,
+        "e_R": g["e_R"], "e_W": g["e_W"],
+        "de_R": ca.jtimes(g["e_R"], x, xdot), "de_W": ca.jtimes(g["e_W"], x, xdot),
+    }
+    command = b.attitude_command()
+    Rd, Wd = [], []
+    for i in range(N_QUAD):
+        s = slice(3 * i, 3 * i + 3)
+        R_d, W_d, _ = command(g["thrust"][s], g["du"][s], g["ddu"][s])
+        Rd.append(ca.reshape(R_d.T, 9, 1))
+        Wd.append(W_d)
+    out["R_d"], out["W_d"] = ca.vertcat(*Rd), ca.vertcat(*Wd)
+    return {name: ca.Function(name, [x, p, k], [expr]) for name, expr in out.items()}
+
+
+def ev(name, x, p, k) -> np.ndarray:
+    return np.asarray(symbolic()[name](x, p, k)).ravel()
+
+
+# -- PFL identity -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(20))
+def test_pfl_identity(seed):
+    """Cables along mu_i, thrust axes along u_i: the plant does exactly what PFL asks."""
+    x, p, k = aligned(seed)
+    xs, ks = X.unpack(x), K.unpack(k)
+    xd = X.unpack(np.asarray(loader.load("closed_loop")(x, p, k)).ravel())
+    U1, U2 = ev("U1", x, p, k), ev("U2", x, p, k)
+    assert rel(xd["v_p"], U1) <= 1e-9
+    assert rel(xd["W_p"], U2) <= 1e-9
+    r, v = xs["r_b"], xs["v_b"]
+    ball = -ks["k4"] * r - ks["k3"] * v + E_PLANE.T @ hat(E_PLANE @ r) @ U2
+    assert rel(xd["v_b"], ball) <= 1e-9
+    # actual cable tensions are the desired ones
+    u = np.asarray(loader.load("controller")(x, p, k)[0]).ravel()
+    mu = np.asarray(loader.load("controller")(x, p, k)[2]).reshape(N_QUAD, 3)
+    T = np.asarray(loader.load("cable_tension")(x, u, p)).ravel()
+    for i in range(N_QUAD):
+        assert rel(T[i] * xs[f"q_{i}"], mu[i]) <= 1e-9
+    # each cable follows (33) (here e_q = 0)
+    w_d, dw_d = ev("w_d", x, p, k).reshape(3, 3), ev("dw_d", x, p, k).reshape(3, 3)
+    for i in range(N_QUAD):
+        q, w = xs[f"q_{i}"], xs[f"w_{i}"]
+        e_w = w + hat(q) @ hat(q) @ w_d[i]
+        expect = -ks["k8"] * e_w - (q @ w_d[i]) * np.cross(w, q) - hat(q) @ hat(q) @ dw_d[i]
+        assert rel(xd[f"w_{i}"], expect) <= 1e-9
+
+
+# -- attitude error dynamics (36)-(37) ------------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(10))
+def test_attitude_error_dynamics(seed):
+    """d/dt e_R, e_W along closed_loop (AD) equal (36)-(37) at *every* state: the attitude
+    commands are differentiated along the plant's own field."""
+    x, p, k = problem(seed)
+    xs, ps, ks = X.unpack(x), P.unpack(p), K.unpack(k)
+    e_R, e_W = ev("e_R", x, p, k).reshape(3, 3), ev("e_W", x, p, k).reshape(3, 3)
+    de_R, de_W = ev("de_R", x, p, k).reshape(3, 3), ev("de_W", x, p, k).reshape(3, 3)
+    R_d = ev("R_d", x, p, k).reshape(3, 3, 3)
+    for i in range(N_QUAD):
+        R = xs[f"R_{i}"]
+        RtRd = R.T @ R_d[i]
+        expect_R = 0.5 * (np.trace(RtRd) * np.eye(3) - RtRd) @ e_W[i]
+        J = ps[f"J_{i}"]
+        eps = ks["eps"][0]
+        expect_W = np.linalg.solve(J, -ks["kR"] * e_R[i] / eps ** 2 - ks["kW"] * e_W[i] / eps)
+        assert rel(de_R[i], expect_R) <= 1e-9
+        assert rel(de_W[i], expect_W) <= 1e-9
+
+
+# -- command derivatives against central differences --------------------------------------
+
+def _central(name, x, p, k, field, h):
+    return (ev(name, x + h * field, p, k) - ev(name, x - h * field, p, k)) / (2 * h)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_cable_command_derivatives(seed):
+    x, p, k = problem(seed)
+    N = ev("nominal", x, p, k)
+    h = 1e-5 / max(1.0, np.max(np.abs(N)))
+    assert rel(ev("dq_d", x, p, k), _central("q_d", x, p, k, N, h)) <= 1e-6
+    assert rel(ev("ddq_d", x, p, k), _central("dq_d", x, p, k, N, h)) <= 1e-6
+    # and w_d, dw_d are what (32) needs: q_d x dq_d and its derivative
+    qd, dqd, ddqd = (ev(n, x, p, k).reshape(3, 3) for n in ("q_d", "dq_d", "ddq_d"))
+    assert rel(ev("w_d", x, p, k).reshape(3, 3), np.cross(qd, dqd)) <= 1e-12
+    assert rel(ev("dw_d", x, p, k).reshape(3, 3), np.cross(qd, ddqd)) <= 1e-12
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_attitude_command_derivatives(seed):
+    x, p, k = problem(seed)
+    F = ev("plant_field", x, p, k)
+    h = 1e-5 / max(1.0, np.max(np.abs(F)))
+    assert rel(ev("du", x, p, k), _central("u", x, p, k, F, h)) <= 1e-6
+    assert rel(ev("ddu", x, p, k), _central("du", x, p, k, F, h)) <= 1e-6
+    dRd = _central("R_d", x, p, k, F, h).reshape(3, 3, 3)
+    R_d = ev("R_d", x, p, k).reshape(3, 3, 3)
+    W_d = ev("W_d", x, p, k).reshape(3, 3)
+    for i in range(N_QUAD):
+        assert rel(W_d[i], vee(R_d[i].T @ dRd[i])) <= 1e-6
+
+
+def test_plant_field_is_the_closed_loop_where_u_depends():
+    """The attitude-command field equals closed_loop on every component except W_i."""
+    for seed in range(5):
+        x, p, k = problem(seed)
+        F = X.unpack(ev("plant_field", x, p, k))
+        xd = X.unpack(np.asarray(loader.load("closed_loop")(x, p, k)).ravel())
+        for name in X.names:
+            if not name.startswith("W_") or name == "W_p":
+                assert rel(F[name], xd[name]) <= 1e-12, name
+
+
+# -- the generated functions agree with each other and with the reference -------------------
+
+@pytest.mark.parametrize("seed", range(30))
+def test_closed_loop_is_full_dynamics_of_controller(seed):
+    x, p, k = problem(seed)
+    u = np.asarray(loader.load("controller")(x, p, k)[0]).ravel()
+    assert rel(loader.load("closed_loop")(x, p, k), loader.load("full_dynamics")(x, u, p)) <= 1e-11
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_tension_and_parallel_thrust_match_reference(seed):
+    x, p, k = problem(seed)
+    _, thrust, mu = loader.load("controller")(x, p, k)
+    want = ref.controller(x, p, k)
+    assert rel(np.asarray(mu).reshape(3, 3), want["mu"]) <= 1e-10
+    xs = X.unpack(x)
+    th = np.asarray(thrust).reshape(3, 3)
+    for i in range(N_QUAD):
+        q = xs[f"q_{i}"]
+        assert rel(np.outer(q, q) @ th[i], want["u_par"][i]) <= 1e-10
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_no_feedforward_matches_reference(seed):
+    """closed_loop_no_feedforward against the reference controller with the derivative terms zero."""
+    x, p, k = problem(seed)
+    want = ref.controller(x, p, k)
+    assert rel(loader.load("closed_loop_no_feedforward")(x, p, k), ref.full_dynamics(x, want["u"], p)) <= 1e-10
+
+
+# -- validity -------------------------------------------------------------------------------
+
+def test_health_reports_singular_commands_and_slack():
+    x, p, k = aligned(0)
+    health = loader.load("controller_health")
+    min_mu, cond, min_T, mu_norm, tension = (np.asarray(v).ravel() for v in health(x, p, k))
+    mu = np.asarray(loader.load("controller")(x, p, k)[2]).reshape(3, 3)
+    assert np.allclose(mu_norm, np.linalg.norm(mu, axis=1)) and min_mu[0] == mu_norm.min()
+    assert min_T[0] == tension.min() and np.allclose(tension, np.linalg.norm(mu, axis=1), rtol=1e-9)
+    # collinear attachment points: A A^T singular, reported as a huge condition number
+    ps = P.unpack(p)
+    ps["x_2"] = 0.5 * (ps["x_0"] + ps["x_1"])
+    cond_bad = np.asarray(health(x, P.pack(ps), k)[1]).ravel()[0]
+    assert cond[0] < 1e4 and (not np.isfinite(cond_bad) or cond_bad > 1e12)
+
+
+def test_health_detects_negative_tension():
+    """Vertical cables, level plate, and a target far below: the allocation asks the cables to
+    push, and the actual tensions under the controller go negative (a real cable goes slack)."""
+    _, p, k = problem(3)
+    ps = P.unpack(p)
+    for i in range(N_QUAD):  # the plate's centre inside the attachment triangle
+        ps[f"x_{i}"] = 0.3 * np.array([np.cos(2 * np.pi * i / 3), np.sin(2 * np.pi * i / 3), 0.0])
+    p = P.pack(ps)
+    vals = {n: np.zeros(X.field(n).shape) for n in X.names}
+    vals["R_p"] = np.eye(3)
+    for i in range(N_QUAD):
+        vals[f"q_{i}"] = np.array([0.0, 0, 1])
+        vals[f"R_{i}"] = np.eye(3)
+    ks = K.unpack(k)
+    for z_d, sign in ((-50.0, -1), (0.0, 1)):
+        ks["z_d"], ks["k6"] = np.array([z_d]), np.array([20.0])
+        kk = K.pack(ks)
+        thrust = np.asarray(loader.load("controller")(X.pack(vals), p, kk)[1]).reshape(N_QUAD, 3)
+        for i in range(N_QUAD):  # thrust realized exactly (quadrotors flipped if need be)
+            vals[f"R_{i}"] = attitude_with_axis(thrust[i])
+        min_T = np.asarray(loader.load("controller_health")(X.pack(vals), p, kk)[2]).ravel()[0]
+        assert np.sign(min_T) == sign
