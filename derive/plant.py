@@ -50,7 +50,7 @@ class Plant:
         _bind(conv, s.p.flat, self.p)
         self.conv, self.sym, self.structure = conv, s, st
 
-        H, r0 = conv.matrix(st.H), conv.matrix(st.r0)
+        H, r0 = conv.matrix(st.H.applyfunc(sp.expand)), conv.matrix(st.r0)
         lhs, rhs = H, -r0
         dw_affine = []
         for i in range(N_QUAD):
@@ -120,7 +120,8 @@ def ball_plate_function() -> tuple[list[ca.SX], list[ca.SX]]:
     conv = SympyToSX({})
     _bind(conv, b.system.x.flat, x_bp)
     _bind(conv, b.system.p.flat, p)
-    outs = [conv.matrix(m) for m in (b.M11, b.M12, b.M22, b.N1, b.N2)]
+    # expanded, these small polynomials share more terms (fewer instructions, measured)
+    outs = [conv.matrix(m.applyfunc(sp.expand)) for m in (b.M11, b.M12, b.M22, b.N1, b.N2)]
     return [x_bp, p], outs
 
 

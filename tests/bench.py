@@ -33,9 +33,17 @@ def _best(fn, repeat: int) -> float:
     return best
 
 
+def _gains(rng: np.random.Generator) -> np.ndarray:
+    from cablesus.layout import K
+
+    vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
+    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5), z_d=1.0)
+    return K.pack(vals)
+
+
 def per_eval_us(f: ca.Function, args: list[np.ndarray], n: int, repeat: int = 5) -> float:
     fm = f.map(n, "serial")
-    dms = [ca.DM(a) for a in args]
+    dms = [ca.DM(np.asarray(a)[:, :n]) for a in args]
     fm(*dms)
     return _best(lambda: fm(*dms), repeat) / n * 1e6
 
@@ -65,31 +73,40 @@ def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of:
 
 
 def bench_plant(n: int) -> None:
-    problems = [samples.problem(s) for s in range(64)]
-    cols = [np.tile(np.stack([pr[j] for pr in problems], axis=1), (1, n // 64 + 1))[:, :n] for j in range(3)]
+    rng = np.random.default_rng(0)
+    problems = [(*samples.problem(s), _gains(rng)) for s in range(64)]
+    cols = [np.tile(np.stack([pr[j] for pr in problems], axis=1), (1, n // 64 + 1))[:, :n] for j in range(4)]
     man = loader.manifest()["functions"]
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; batch of {n} evaluations")
-    args_of = {"full_dynamics": lambda x, u, p: (x, u, p), "cable_tension": lambda x, u, p: (x, u, p),
-               "energy": lambda x, u, p: (x, p), "ball_plate_blocks": lambda x, u, p: (x[:22], p)}
+    args_of = {"full_dynamics": lambda x, u, p, k: (x, u, p), "cable_tension": lambda x, u, p, k: (x, u, p),
+               "energy": lambda x, u, p, k: (x, p), "ball_plate_blocks": lambda x, u, p, k: (x[:22], p),
+               "controller": lambda x, u, p, k: (x, p, k), "closed_loop": lambda x, u, p, k: (x, p, k),
+               "closed_loop_no_feedforward": lambda x, u, p, k: (x, p, k)}
     c_ns = c_loop_ns(list(args_of), problems, args_of)
     print("compiled = generated C (gcc -O3) batched through Function.map; C loop = the same code "
           "called from a plain C loop")
-    print(f"{'function':18s} {'instr':>6s} {'compiled µs':>12s} {'C loop µs':>10s} {'VM µs':>9s} "
+    print(f"{'function':26s} {'instr':>6s} {'compiled µs':>12s} {'C loop µs':>10s} {'VM µs':>9s} "
           f"{'NumPy µs':>9s} {'VM/compiled':>11s} {'NumPy/compiled':>14s}")
     cases = {
-        "full_dynamics": (cols, lambda x, u, p: ref.full_dynamics(x, u, p)),
-        "cable_tension": (cols, lambda x, u, p: ref.cable_tension(x, u, p)),
+        "full_dynamics": (cols[:3], lambda x, u, p: ref.full_dynamics(x, u, p)),
+        "cable_tension": (cols[:3], lambda x, u, p: ref.cable_tension(x, u, p)),
         "energy": ([cols[0], cols[2]], lambda x, p: ref.energy(x, p)),
         "ball_plate_blocks": ([cols[0][:22], cols[2]], lambda x, p: ref.ball_plate_blocks(x, p)),
+        # the reference has no command derivatives: its no-feedforward closed loop is the comparison
+        "controller": ([cols[0], cols[2], cols[3]], lambda x, p, k: ref.controller(x, p, k)),
+        "closed_loop": ([cols[0], cols[2], cols[3]],
+                        lambda x, p, k: ref.full_dynamics(x, ref.controller(x, p, k)["u"], p)),
+        "closed_loop_no_feedforward": ([cols[0], cols[2], cols[3]],
+                                       lambda x, p, k: ref.full_dynamics(x, ref.controller(x, p, k)["u"], p)),
     }
     for name, (args, numpy_fn) in cases.items():
         comp = per_eval_us(loader.load(name, "compiled"), args, n)
-        vm = per_eval_us(loader.load(name, "casadi"), args, max(n // 10, 100))
+        vm = per_eval_us(loader.load(name, "casadi"), args, 200, repeat=3)
         n_ref = 300
         ref_args = [[a[:, j] for a in args] for j in range(n_ref)]
         t_ref = _best(lambda: [numpy_fn(*a) for a in ref_args], 3) / n_ref * 1e6  # noqa: B023
         c_us = c_ns.get(name, float("nan")) / 1000
-        print(f"{name:18s} {man[name]['n_instructions']:6d} {comp:12.3f} {c_us:10.3f} {vm:9.2f} {t_ref:9.1f} "
+        print(f"{name:26s} {man[name]['n_instructions']:6d} {comp:12.3f} {c_us:10.3f} {vm:9.2f} {t_ref:9.1f} "
               f"{vm / comp:11.1f}x {t_ref / comp:13.0f}x")
 
 

@@ -271,3 +271,17 @@ def test_health_detects_negative_tension():
             vals[f"R_{i}"] = attitude_with_axis(thrust[i])
         min_T = np.asarray(loader.load("controller_health")(X.pack(vals), p, kk)[2]).ravel()[0]
         assert np.sign(min_T) == sign
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_erratum_e_omega(seed):
+    """On the desired motion (q_i = q_id, w_i = w_id) the corrected e_w = w + q^2 w_d vanishes;
+    the printed e_w = w + q^ w_d does not, so it cannot be a tracking error."""
+    x, p, k = aligned(seed)
+    w_d = ev("w_d", x, p, k).reshape(3, 3)
+    q_d = ev("q_d", x, p, k).reshape(3, 3)
+    for i in range(N_QUAD):
+        q, w = q_d[i], w_d[i]
+        assert abs(q @ w) < 1e-12  # w_d is a cable angular velocity: normal to q_d
+        assert np.linalg.norm(w + hat(q) @ hat(q) @ w) <= 1e-12 * (1 + np.linalg.norm(w))
+        assert np.linalg.norm(w + hat(q) @ w) > 0.5 * np.linalg.norm(w)

@@ -1,28 +1,28 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
  * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: d9ca59524e222bc1916cce87abb021bfe72b436033bae9c603549c0dac05cbaa
+ * Derivation sources sha256: 01497615d7012aabeca89dbbce29e67268e6fc8e0dd36073db59261eef132c3a
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   full_dynamics(x[76], u[12], p[54]) -> xdot[76x1]
- *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14); 3338 instructions
+ *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14); 3283 instructions
  *   cable_tension(x[76], u[12], p[54]) -> tension[3x1]
- *     actual scalar tension of each cable from the plant, positive when taut; 3102 instructions
+ *     actual scalar tension of each cable from the plant, positive when taut; 3047 instructions
  *   energy(x[76], p[54]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
  *   ball_plate_blocks(x_bp[22], p[54]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
- *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 555 instructions
+ *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 469 instructions
  *   controller(x[76], p[54], k[12]) -> u[12x1], thrust[9x1], tension[9x1]
- *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 38749 instructions
+ *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 37445 instructions
  *   closed_loop(x[76], p[54], k[12]) -> xdot[76x1]
- *     full_dynamics(x, controller(x, p, k).u, p); 39029 instructions
+ *     full_dynamics(x, controller(x, p, k).u, p); 37725 instructions
  *   closed_loop_no_feedforward(x[76], p[54], k[12]) -> xdot[76x1]
- *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4577 instructions
+ *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4684 instructions
  *   controller_health(x[76], p[54], k[12]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
- *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 8514 instructions
+ *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 8315 instructions
  *   attitude_errors(x[76], p[54], k[12]) -> e_R[9x1], e_W[9x1]
- *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 17563 instructions
+ *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 16819 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.

@@ -18,9 +18,8 @@ struct entry { const char *name; eval_t f; work_t work; count_t n_in, n_out; sp_
 #define ENTRY(n) { #n, n, n##_work, n##_n_in, n##_n_out, n##_sparsity_in, n##_sparsity_out }
 static const struct entry table[] = {
     ENTRY(full_dynamics), ENTRY(cable_tension), ENTRY(energy), ENTRY(ball_plate_blocks),
-#ifdef CABLESUS_HAS_CONTROLLER
-    ENTRY(controller), ENTRY(closed_loop),
-#endif
+    ENTRY(controller), ENTRY(closed_loop), ENTRY(closed_loop_no_feedforward),
+    ENTRY(controller_health), ENTRY(attitude_errors),
 };
 
 static casadi_int nnz(const casadi_int *sp) {

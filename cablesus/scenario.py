@@ -1,0 +1,82 @@
+"""The paper's simulation (Section IV) as packed vectors, and the choices it leaves open.
+
+The values the paper prints are used as printed (including q_2(0) = q_3(0));
+every other value is a choice, justified in docs/scenario.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cablesus.layout import N_QUAD, K, P, X
+
+# --- printed in Section IV --------------------------------------------------------
+PLATE_MASS = 0.75
+BALL_MASS = 0.1
+PLATE_INERTIA = np.diag([0.006, 0.008, 0.012])
+INITIAL = {
+    "r_b": [1.0, 1.0], "v_b": [0.5, 0.5],
+    "q_0": [0.0, 0.0, 1.0], "w_0": [0.0, 0.0, 0.0],
+    "q_1": [-0.5126, 0.0854, 0.8544], "w_1": [0.0, 0.0, 0.0],
+    "q_2": [-0.5126, 0.0854, 0.8544], "w_2": [0.0, 0.0, 0.0],
+    "R_p": [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], "W_p": [1.0, 1.0, 2.0],
+}
+
+# --- chosen (docs/scenario.md) -------------------------------------------------------
+GRAVITY = 9.81
+QUAD_MASS = 0.755  # Lee, Sreenath, Kumar (CDC 2013), multiple quadrotors with a payload
+QUAD_INERTIA = np.diag([0.0820, 0.0845, 0.1377])
+CABLE_LENGTH = 1.0
+ATTACHMENT_RADIUS = 0.15  # inside the 0.36 m x 0.31 m plate that J_p implies for m_p
+GAINS = {"k1": 4.0, "k2": 4.0, "k3": 2.0, "k4": 1.0, "k5": 3.0, "k6": 2.25, "k7": 900.0, "k8": 60.0,
+         "kR": 8.81, "kW": 2.54, "eps": 0.1, "z_d": 0.0}
+
+
+def attachment(i: int) -> np.ndarray:
+    ang = 2 * np.pi * i / N_QUAD
+    return ATTACHMENT_RADIUS * np.array([np.cos(ang), np.sin(ang), 0.0])
+
+
+@dataclass
+class Scenario:
+    x0: np.ndarray
+    p: np.ndarray
+    k: np.ndarray
+    t_final: float
+
+
+def paper_parameters() -> np.ndarray:
+    vals: dict[str, object] = {"m_p": PLATE_MASS, "m_b": BALL_MASS, "J_p": PLATE_INERTIA, "g": GRAVITY}
+    for i in range(N_QUAD):
+        vals.update({f"m_{i}": QUAD_MASS, f"J_{i}": QUAD_INERTIA, f"l_{i}": CABLE_LENGTH,
+                     f"x_{i}": attachment(i)})
+    return P.pack(vals)
+
+
+def commanded_attitudes(x: np.ndarray, p: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """x with each quadrotor's attitude set to its commanded R_id (so e_R(0) = 0)."""
+    from cablesus import loader
+
+    vals = X.unpack(x)
+    thrust = np.asarray(loader.load("controller")(x, p, k)[1]).reshape(N_QUAD, 3)
+    e1 = np.array([1.0, 0.0, 0.0])
+    for i in range(N_QUAD):
+        b3 = thrust[i] / np.linalg.norm(thrust[i])
+        c1 = e1 - b3 * (b3 @ e1)
+        c2 = np.cross(b3, e1)
+        vals[f"R_{i}"] = np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
+    return X.pack(vals)
+
+
+def paper_scenario(t_final: float = 20.0) -> Scenario:
+    vals = {name: np.zeros(X.field(name).shape) for name in X.names}
+    vals.update({k: np.asarray(v, float) for k, v in INITIAL.items()})
+    for i in range(N_QUAD):  # the printed q_1(0) = q_2(0) has |q| = 1.000025 (4 printed digits)
+        vals[f"q_{i}"] = vals[f"q_{i}"] / np.linalg.norm(vals[f"q_{i}"])
+    for i in range(N_QUAD):
+        vals[f"R_{i}"] = np.eye(3)
+    p, k = paper_parameters(), K.pack(GAINS)
+    x0 = commanded_attitudes(X.pack(vals), p, k)
+    return Scenario(x0, p, k, t_final)
