@@ -1,11 +1,29 @@
-"""The ``cablesus`` command line."""
+"""The ``cablesus`` command line: config, simulate, info.
+
+Bad input gets one line naming the key and the reason, exit status 2, and no
+output file.  A run that diverges or meets a singular command stops cleanly,
+writes what it has (marked partial) and exits with status 1.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
+from pathlib import Path
 
-from cablesus import loader
+import numpy as np
+
+from cablesus import config, loader
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, no usage dump
+        raise UsageError(message)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -25,17 +43,129 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(args: argparse.Namespace) -> int:
+    sys.stdout.write(config.default_toml())
+    return 0
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    if args.t_final is not None and not (np.isfinite(args.t_final) and args.t_final > 0):
+        raise config.ScenarioError("--t-final", f"must be > 0, got {args.t_final:g}")
+    if args.animate is not None and Path(args.animate).suffix not in (".gif", ".mp4"):
+        raise config.ScenarioError("--animate", f"{args.animate}: the file must end in .gif or .mp4")
+    for opt in ("out", "csv", "animate"):
+        val = getattr(args, opt)
+        if val is not None and Path(val).is_dir():
+            raise config.ScenarioError(f"--{opt}", f"{val} is a folder, not a file")
+    if args.plots is not None and Path(args.plots).exists() and not Path(args.plots).is_dir():
+        raise config.ScenarioError("--plots", f"{args.plots} exists and is not a folder")
+
+
+def _summary(traj, sig, sc, wall: float) -> list[str]:
+    from cablesus.layout import X
+    from cablesus.simulate import constraint_drift
+
+    lines = []
+    if len(traj.t) == 0:
+        return ["no state recorded"]
+    xs = X.unpack(traj.x[-1])
+    ang = np.degrees(np.arccos(np.clip((np.trace(xs["R_p"]) - 1) / 2, -1, 1)))
+    z_d = sc.k[-1]
+    lines.append(f"{'complete' if traj.complete else 'PARTIAL'}: {traj.stop_reason}; "
+                 f"t = {traj.t[-1]:.4g} s of {sc.settings.t_final:g} s")
+    lines.append(f"final: plate attitude error {ang:.3g} deg, |r_b| {np.linalg.norm(xs['r_b']):.3g} m, "
+                 f"height error {xs['o_p'][2] - z_d:.3g} m, horizontal velocity "
+                 f"({xs['v_p'][0]:.4g}, {xs['v_p'][1]:.4g}) m/s")
+    T = sig["cable_tension"]
+    j, i = np.unravel_index(np.argmin(T), T.shape)
+    lines.append(f"worst constraint drift {constraint_drift(traj.x):.2e}; min cable tension "
+                 f"{T[j, i]:.4g} N (cable {i}, t = {traj.t[j]:.3f} s)")
+    simulated = traj.t[-1]
+    lines.append(f"integration ({sc.settings.integrator}): {traj.wall_s:.3f} s wall, real-time factor "
+                 f"{simulated / traj.wall_s if traj.wall_s > 0 else float('inf'):.3g}; whole run {wall:.2f} s")
+    return lines
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
+    _check_paths(args)
+    sc = config.load(args.scenario, t_final=args.t_final)
+    if args.integrator is not None:
+        sc.settings.integrator = args.integrator
+        sc.document["simulation"]["integrator"] = args.integrator
+    from cablesus import simulate
+    from cablesus.outputs import atomic_write_bytes, csv_bytes, npz_bytes
+
+    bar = None
+    progress = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sc.settings.t_final, unit="s sim", delay=0.5, file=sys.stderr,
+                   bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s simulated [{elapsed}<{remaining}]")
+
+        def progress(t: float) -> None:
+            bar.update(max(0.0, min(t, sc.settings.t_final) - bar.n))
+
+    traj = simulate.run(sc, progress=progress)
+    if bar is not None:
+        bar.close()
+    sig = simulate.signals(traj, sc)
+    if args.out:
+        atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc.toml()))
+    if args.csv:
+        atomic_write_bytes(Path(args.csv), csv_bytes(traj, sig))
+    if args.plots:
+        from cablesus.plots import write_plots
+
+        write_plots(Path(args.plots), traj.t, traj.x, sig)
+    if args.animate:
+        from cablesus.animate import animate
+
+        animate(Path(args.animate), traj.t, traj.x, sc.p)
+    for e in traj.events:
+        print(f"event: {e.message}")
+    for line in _summary(traj, sig, sc, time.perf_counter() - t_start):
+        print(line)
+    written = [str(v) for v in (args.out, args.csv, args.plots, args.animate) if v]
+    if written:
+        print("wrote " + ", ".join(written) + (" (partial trajectory)" if not traj.complete else ""))
+    return 0 if traj.complete else 1
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="cablesus", description="cable-suspended ball-plate toolchain")
-    sub = ap.add_subparsers(dest="command", required=True)
-    sub.add_parser("info", help="generated functions, their signatures and the compiled library").set_defaults(
-        func=_info)
-    args = ap.parse_args(argv)
+    ap = _Parser(prog="cablesus", description="ball on a plate slung from three quadrotors: simulation toolchain")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("info", help="generated functions and the compiled library").set_defaults(func=_info)
+    sub.add_parser("config", help="print the default scenario (the paper's simulation)").set_defaults(func=_config)
+    sim = sub.add_parser("simulate", help="run a scenario")
+    sim.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
+    sim.add_argument("--t-final", type=float, help="override simulation.t_final [s]")
+    sim.add_argument("--out", help="trajectory file (.npz)")
+    sim.add_argument("--csv", help="trajectory as CSV")
+    sim.add_argument("--plots", help="folder for the PNG figures")
+    sim.add_argument("--animate", help="animation file (.gif, or .mp4 with ffmpeg)")
+    sim.add_argument("--integrator", choices=config.INTEGRATORS, help="override simulation.integrator")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.set_defaults(func=_simulate)
     try:
+        args = ap.parse_args(argv)
         return args.func(args)
-    except loader.LoaderError as exc:
-        print(f"cablesus: {exc}", file=sys.stderr)
+    except UsageError as exc:
+        print(f"cablesus: error: {exc}", file=sys.stderr)
         return 2
+    except config.ScenarioError as exc:
+        print(f"cablesus: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # raised by output writers for bad options
+        print(f"cablesus: error: {exc}", file=sys.stderr)
+        return 2
+    except loader.LoaderError as exc:
+        print(f"cablesus: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cablesus: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cablesus.layout import N_QUAD, K, P, X
+from cablesus.layout import N_QUAD, P, X
 
 # --- printed in Section IV --------------------------------------------------------
 PLATE_MASS = 0.75
@@ -55,14 +55,14 @@ def paper_parameters() -> np.ndarray:
     return P.pack(vals)
 
 
-def commanded_attitudes(x: np.ndarray, p: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """x with each quadrotor's attitude set to its commanded R_id (so e_R(0) = 0)."""
+def commanded_attitudes(x: np.ndarray, p: np.ndarray, k: np.ndarray, only: list[int] | None = None) -> np.ndarray:
+    """x with quadrotor i's attitude set to its commanded R_id (so e_R(0) = 0), for i in ``only``."""
     from cablesus import loader
 
     vals = X.unpack(x)
     thrust = np.asarray(loader.load("controller")(x, p, k)[1]).reshape(N_QUAD, 3)
     e1 = np.array([1.0, 0.0, 0.0])
-    for i in range(N_QUAD):
+    for i in range(N_QUAD) if only is None else only:
         b3 = thrust[i] / np.linalg.norm(thrust[i])
         c1 = e1 - b3 * (b3 @ e1)
         c2 = np.cross(b3, e1)
@@ -71,12 +71,8 @@ def commanded_attitudes(x: np.ndarray, p: np.ndarray, k: np.ndarray) -> np.ndarr
 
 
 def paper_scenario(t_final: float = 20.0) -> Scenario:
-    vals = {name: np.zeros(X.field(name).shape) for name in X.names}
-    vals.update({k: np.asarray(v, float) for k, v in INITIAL.items()})
-    for i in range(N_QUAD):  # the printed q_1(0) = q_2(0) has |q| = 1.000025 (4 printed digits)
-        vals[f"q_{i}"] = vals[f"q_{i}"] / np.linalg.norm(vals[f"q_{i}"])
-    for i in range(N_QUAD):
-        vals[f"R_{i}"] = np.eye(3)
-    p, k = paper_parameters(), K.pack(GAINS)
-    x0 = commanded_attitudes(X.pack(vals), p, k)
-    return Scenario(x0, p, k, t_final)
+    """The default scenario of ``cablesus config``, as vectors."""
+    from cablesus import config
+
+    loaded = config.from_document({}, t_final)
+    return Scenario(loaded.x0, loaded.p, loaded.k, t_final)

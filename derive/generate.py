@@ -45,8 +45,10 @@ DOCS = {
     "controller_health": "min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, "
                          "|mu_i| and actual tensions under the controller",
     "attitude_errors": "quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller",
+    "step": "one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h",
+    "rollout": "50 chained steps of `step` (mapaccum): the state after each, 76 x 50",
 }
-ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}
+ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}  # inputs documented field by field
 
 
 def sources_hash() -> str:
@@ -59,10 +61,12 @@ def sources_hash() -> str:
 
 def build_functions() -> dict[str, ca.Function]:
     from derive.controller import controller_functions
+    from derive.integrator import integrator_functions
     from derive.plant import plant_functions
 
     plant = plant_functions()
-    return {**plant, **controller_functions(plant)}
+    control = controller_functions(plant)
+    return {**plant, **control, **integrator_functions(control["closed_loop"])}
 
 
 def _io(f: ca.Function, kind: str) -> list[dict]:

@@ -36,7 +36,7 @@ def run(name: str, t_final: float) -> None:
           f"height error {xs['o_p'][-1, 2] - sc.k[-1]:.2e} m, v_xy {np.round(xs['v_p'][-1, :2], 3)} m/s")
     j = H[:, 2].argmin()
     print(f"  min |mu_i| {H[:, 0].min():.3f} N at t = {t[H[:, 0].argmin()]:.3f} s; min actual tension "
-          f"{H[j, 2]:.3f} N at t = {t[j]:.3f} s (cable {H[j, 7:10].argmin()})")
+          f"{H[j, 2]:.3f} N at t = {t[j]:.3f} s (cable {H[j, 6:9].argmin()})")
     neg = t[H[:, 2] < 0]
     if len(neg):
         print(f"  some actual tension negative for t in [{neg.min():.3f}, {neg.max():.3f}] s")

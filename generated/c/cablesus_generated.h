@@ -1,7 +1,7 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
  * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: 01497615d7012aabeca89dbbce29e67268e6fc8e0dd36073db59261eef132c3a
+ * Derivation sources sha256: 38ac44ec5560bd5617672c6be92a8d998297c3c28961ea47619fe45f80f5f1ab
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
@@ -23,6 +23,10 @@
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 8315 instructions
  *   attitude_errors(x[76], p[54], k[12]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 16819 instructions
+ *   step(x[76], p[54], k[12], h[1]) -> x_next[76x1]
+ *     one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h; 3640 instructions
+ *   rollout(x[76], p[54], k[12], h[1]) -> X[76x50]
+ *     50 chained steps of `step` (mapaccum): the state after each, 76 x 50; 9 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -208,6 +212,42 @@ int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define attitude_errors_SZ_RES 2
 #define attitude_errors_SZ_IW 0
 #define attitude_errors_SZ_W 0
+int step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int step_checkout(void);
+void step_release(int mem);
+void step_incref(void);
+void step_decref(void);
+casadi_int step_n_in(void);
+casadi_int step_n_out(void);
+casadi_real step_default_in(casadi_int i);
+const char* step_name_in(casadi_int i);
+const char* step_name_out(casadi_int i);
+const casadi_int* step_sparsity_in(casadi_int i);
+const casadi_int* step_sparsity_out(casadi_int i);
+int step_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define step_SZ_ARG 22
+#define step_SZ_RES 2
+#define step_SZ_IW 0
+#define step_SZ_W 3215
+int rollout(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int rollout_checkout(void);
+void rollout_release(int mem);
+void rollout_incref(void);
+void rollout_decref(void);
+casadi_int rollout_n_in(void);
+casadi_int rollout_n_out(void);
+casadi_real rollout_default_in(casadi_int i);
+const char* rollout_name_in(casadi_int i);
+const char* rollout_name_out(casadi_int i);
+const casadi_int* rollout_sparsity_in(casadi_int i);
+const casadi_int* rollout_sparsity_out(casadi_int i);
+int rollout_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int rollout_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define rollout_SZ_ARG 34
+#define rollout_SZ_RES 5
+#define rollout_SZ_IW 0
+#define rollout_SZ_W 12178
 void cablesus_generated_casadi_version(int* major, int* minor, int* patch);
 int cablesus_generated_casadi_int_size(void);
 int cablesus_generated_casadi_real_size(void);

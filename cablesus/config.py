@@ -1,0 +1,280 @@
+"""Scenario files: TOML in, validated vectors out, one clear line per mistake.
+
+The keys follow shared/interface.md.  Any key left out takes its default, and
+the default scenario is the paper's simulation (``cablesus config`` prints
+it).  Every check raises ``ScenarioError`` naming the key and the reason.
+Tolerances are stated where they apply:
+
+* |q_i| must be within ``UNIT_TOL`` = 1e-3 of 1.  The paper prints 4 digits,
+  so q_1(0) = q_2(0) has |q| = 1.000025.  Accepted values are normalized.
+* |w_i . q_i| <= ``ORTHO_TOL`` (1 + |w_i|), with ORTHO_TOL = 1e-6.
+* |R^T R - I| <= ``ROT_TOL`` = 1e-6 and det R > 0.  Accepted values are
+  re-orthonormalized (polar factor), so the state starts on SO(3) to rounding.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+import tomlkit
+
+from cablesus import scenario as paper
+from cablesus.layout import N_QUAD, K, P, X
+
+UNIT_TOL = 1e-3
+ORTHO_TOL = 1e-6
+ROT_TOL = 1e-6
+INTEGRATORS = ("rkmk4", "rkmk4-fixed", "dop853")
+
+
+class ScenarioError(ValueError):
+    """A bad scenario: ``key`` names the entry, the message says why."""
+
+    def __init__(self, key: str, reason: str) -> None:
+        super().__init__(f"{key}: {reason}")
+        self.key, self.reason = key, reason
+
+
+def default_document() -> dict[str, Any]:
+    """The paper's scenario as a TOML-ready document."""
+    quads = [{"mass": paper.QUAD_MASS, "inertia": paper.QUAD_INERTIA.tolist(),
+              "cable_length": paper.CABLE_LENGTH, "attachment": paper.attachment(i).round(12).tolist()}
+             for i in range(N_QUAD)]
+    initial: dict[str, Any] = {"o_p": [0.0, 0.0, 0.0], "v_p": [0.0, 0.0, 0.0],
+                               "R_p": paper.INITIAL["R_p"], "W_p": paper.INITIAL["W_p"],
+                               "r_b": paper.INITIAL["r_b"], "v_b": paper.INITIAL["v_b"]}
+    for i in range(N_QUAD):
+        initial.update({f"q_{i}": paper.INITIAL[f"q_{i}"], f"w_{i}": paper.INITIAL[f"w_{i}"],
+                        f"R_{i}": "commanded", f"W_{i}": [0.0, 0.0, 0.0]})
+    return {
+        "gravity": paper.GRAVITY,
+        "plate": {"mass": paper.PLATE_MASS, "inertia": paper.PLATE_INERTIA.tolist()},
+        "ball": {"mass": paper.BALL_MASS},
+        "quadrotor": quads,
+        "gains": dict(paper.GAINS),
+        "initial": initial,
+        "simulation": {"t_final": 20.0, "integrator": "rkmk4", "rtol": 1e-8, "atol": 1e-8,
+                       "dt": 1e-4, "dt_max": 5e-3, "record_dt": 0.01, "min_tension_command": 1e-6},
+    }
+
+
+def default_toml() -> str:
+    head = ("# cablesus scenario: the paper's simulation (Section IV).\n"
+            "# Values the paper does not give are chosen in docs/scenario.md.\n"
+            "# R_i = \"commanded\" starts quadrotor i at its commanded attitude (e_R = 0).\n")
+    return head + tomlkit.dumps(default_document())
+
+
+def _suggest(key: str, allowed) -> str:
+    near = difflib.get_close_matches(key, list(allowed), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def _check_keys(section: dict, allowed, where: str) -> None:
+    for key in section:
+        if key not in allowed:
+            raise ScenarioError(f"{where}{key}", "unknown key" + _suggest(key, allowed))
+
+
+def _number(value: Any, key: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(key, f"must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise ScenarioError(key, f"must be > 0, got {value!r}")
+    return float(value)
+
+
+def _array(value: Any, shape: tuple[int, ...], key: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=object)
+    except ValueError:
+        arr = None
+    if arr is None or arr.shape != shape:
+        got = "a ragged list" if arr is None else f"shape {arr.shape}" if arr.shape else repr(value)
+        raise ScenarioError(key, f"must be an array of shape {shape}, got {got}")
+    out = np.empty(shape)
+    for idx in np.ndindex(*shape):
+        out[idx] = _number(arr[idx], key)
+    return out
+
+
+def _inertia(value: Any, key: str) -> np.ndarray:
+    J = _array(value, (3, 3), key)
+    scale = np.abs(J).max()
+    if np.abs(J - J.T).max() > 1e-9 * max(scale, 1e-300):
+        raise ScenarioError(key, "must be symmetric")
+    ev = np.linalg.eigvalsh(J)
+    if ev.min() <= 0:
+        raise ScenarioError(key, f"must be positive definite (eigenvalues {np.round(ev, 12).tolist()})")
+    a, b, c = np.sort(ev)
+    if c > a + b + 1e-9 * c:
+        raise ScenarioError(key, f"principal moments {[a, b, c]} violate the triangle inequality "
+                                 "(no rigid body has them)")
+    return J
+
+
+@dataclass
+class Settings:
+    t_final: float
+    integrator: str
+    rtol: float
+    atol: float
+    dt: float
+    dt_max: float
+    record_dt: float
+    min_tension_command: float
+
+
+@dataclass
+class Loaded:
+    x0: np.ndarray
+    p: np.ndarray
+    k: np.ndarray
+    settings: Settings
+    document: dict[str, Any]
+
+    def toml(self) -> str:
+        return tomlkit.dumps(self.document)
+
+
+def _merge(base: dict, override: dict, where: str = "") -> dict:
+    out = copy.deepcopy(base)
+    _check_keys(override, base, where)
+    for key, val in override.items():
+        if key == "quadrotor":
+            if not isinstance(val, list):
+                raise ScenarioError("quadrotor", "must be an array of tables ([[quadrotor]])")
+            if len(val) != N_QUAD:
+                raise ScenarioError("quadrotor", f"need exactly {N_QUAD} [[quadrotor]] tables, got {len(val)}")
+            merged = []
+            for i, q in enumerate(val):
+                if not isinstance(q, dict):
+                    raise ScenarioError(f"quadrotor[{i}]", "must be a table")
+                merged.append(_merge(base["quadrotor"][i], q, f"quadrotor[{i}]."))
+            out[key] = merged
+        elif isinstance(base[key], dict):
+            if not isinstance(val, dict):
+                raise ScenarioError(f"{where}{key}", "must be a table")
+            out[key] = _merge(base[key], val, f"{where}{key}.")
+        else:
+            out[key] = val
+    return out
+
+
+def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
+    doc = _merge(default_document(), doc)
+    if t_final is not None:
+        doc["simulation"]["t_final"] = t_final
+    pv: dict[str, Any] = {
+        "g": _number(doc["gravity"], "gravity", positive=True),
+        "m_p": _number(doc["plate"]["mass"], "plate.mass", positive=True),
+        "J_p": _inertia(doc["plate"]["inertia"], "plate.inertia"),
+        "m_b": _number(doc["ball"]["mass"], "ball.mass", positive=True),
+    }
+    for i, q in enumerate(doc["quadrotor"]):
+        w = f"quadrotor[{i}]."
+        pv[f"m_{i}"] = _number(q["mass"], w + "mass", positive=True)
+        pv[f"J_{i}"] = _inertia(q["inertia"], w + "inertia")
+        pv[f"l_{i}"] = _number(q["cable_length"], w + "cable_length", positive=True)
+        pv[f"x_{i}"] = _array(q["attachment"], (3,), w + "attachment")
+        if abs(pv[f"x_{i}"][2]) > 1e-12:
+            raise ScenarioError(w + "attachment", f"must lie in the plate's plane (z = 0), got z = {pv[f'x_{i}'][2]}")
+    a, b, c = (pv[f"x_{i}"] for i in range(N_QUAD))
+    span = max(np.linalg.norm(b - a), np.linalg.norm(c - a), 1e-300)
+    if np.linalg.norm(np.cross(b - a, c - a)) <= 1e-9 * span ** 2:
+        raise ScenarioError("quadrotor[*].attachment", "the three attachment points are collinear "
+                                                       "(A A^T is singular: no torque allocation)")
+
+    gains = doc["gains"]
+    kv = {}
+    for name in K.names:
+        kv[name] = _number(gains[name], f"gains.{name}", positive=(name != "z_d"))
+
+    sim = doc["simulation"]
+    settings = Settings(
+        t_final=_number(sim["t_final"], "simulation.t_final", positive=True),
+        integrator=sim["integrator"], rtol=_number(sim["rtol"], "simulation.rtol", positive=True),
+        atol=_number(sim["atol"], "simulation.atol", positive=True),
+        dt=_number(sim["dt"], "simulation.dt", positive=True),
+        dt_max=_number(sim["dt_max"], "simulation.dt_max", positive=True),
+        record_dt=_number(sim["record_dt"], "simulation.record_dt", positive=True),
+        min_tension_command=_number(sim["min_tension_command"], "simulation.min_tension_command", positive=True),
+    )
+    if settings.integrator not in INTEGRATORS:
+        raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "
+                                                     f"{settings.integrator!r}" + _suggest(str(settings.integrator),
+                                                                                           INTEGRATORS))
+
+    p, k = P.pack(pv), K.pack(kv)
+    x0, commanded = _initial_state(doc["initial"])
+    if commanded:
+        x0 = paper.commanded_attitudes(x0, p, k, only=commanded)
+    return Loaded(x0, p, k, settings, doc)
+
+
+def _rotation(value: Any, key: str) -> np.ndarray:
+    R = _array(value, (3, 3), key)
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > ROT_TOL or np.linalg.det(R) <= 0:
+        raise ScenarioError(key, f"must be a rotation matrix (|R^T R - I| = {err:.1e} > {ROT_TOL:g} "
+                                 f"or det R = {np.linalg.det(R):.3g} <= 0)")
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def _initial_state(init: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
+    vals: dict[str, Any] = {}
+    commanded = []
+    for f in X:
+        key = f"initial.{f.name}"
+        v = init[f.name]
+        if f.name.startswith("R_"):
+            if f.name != "R_p" and v == "commanded":
+                commanded.append(int(f.name[2:]))
+                vals[f.name] = np.eye(3)
+            else:
+                vals[f.name] = _rotation(v, key)
+        else:
+            vals[f.name] = _array(v, f.shape, key)
+    for i in range(N_QUAD):
+        q, w = vals[f"q_{i}"], vals[f"w_{i}"]
+        n = np.linalg.norm(q)
+        if abs(n - 1) > UNIT_TOL:
+            raise ScenarioError(f"initial.q_{i}", f"must be a unit vector (|q| = {n:.6g}, tolerance {UNIT_TOL:g})")
+        q = q / n
+        if abs(w @ q) > ORTHO_TOL * (1 + np.linalg.norm(w)):
+            raise ScenarioError(f"initial.w_{i}", f"must be perpendicular to q_{i} (w.q = {w @ q:.3g})")
+        vals[f"q_{i}"], vals[f"w_{i}"] = q, w - (w @ q) * q
+    return X.pack(vals), commanded
+
+
+def load(path: str | Path | None, t_final: float | None = None) -> Loaded:
+    """Read and validate a scenario file (None: the default scenario)."""
+    if path is None:
+        return from_document({}, t_final)
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "no such file") from None
+    except OSError as exc:
+        raise ScenarioError(str(path), f"cannot read ({exc.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
+    return from_document(doc, t_final)

@@ -1,0 +1,46 @@
+"""Trajectory files, written atomically: a temporary file in the target folder, then rename."""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from cablesus.layout import N_QUAD, U, X
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def npz_bytes(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf, t=traj.t, x=traj.x, u=sig["u"], tension=sig["tension"], thrust=sig["thrust"],
+        cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(scenario_toml),
+        complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
+        events=np.array([e.message for e in traj.events], dtype=str))
+    return buf.getvalue()
+
+
+def csv_bytes(traj, sig: dict[str, np.ndarray]) -> bytes:
+    header = (["t"] + X.entry_names() + U.entry_names()
+              + [f"mu_{i}[{j}]" for i in range(N_QUAD) for j in range(3)]
+              + [f"tension_{i}" for i in range(N_QUAD)])
+    table = np.column_stack([traj.t, traj.x, sig["u"], sig["tension"], sig["cable_tension"]])
+    buf = io.StringIO()
+    buf.write(",".join(header) + "\n")
+    np.savetxt(buf, table, delimiter=",", fmt="%.17g")
+    return buf.getvalue().encode()

@@ -1,0 +1,96 @@
+"""The paper's six figures, plus cable tensions and quadrotor attitude errors (PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cablesus.layout import N_QUAD, X
+
+
+def quaternion(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w, x, y, z), sign-continuous along the trajectory."""
+    out = np.empty((len(R), 4))
+    for n, M in enumerate(R):
+        tr = np.trace(M)
+        if tr > 0:
+            s = 2 * np.sqrt(1 + tr)
+            q = [s / 4, (M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s]
+        else:
+            i = int(np.argmax(np.diag(M)))
+            j, k = (i + 1) % 3, (i + 2) % 3
+            s = 2 * np.sqrt(1 + M[i, i] - M[j, j] - M[k, k])
+            q = np.empty(4)
+            q[0] = (M[k, j] - M[j, k]) / s
+            q[1 + i] = s / 4
+            q[1 + j] = (M[j, i] + M[i, j]) / s
+            q[1 + k] = (M[k, i] + M[i, k]) / s
+        q = np.asarray(q)
+        if n and q @ out[n - 1] < 0:
+            q = -q
+        out[n] = q
+    return out
+
+
+def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.ndarray]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    xs = X.unpack(x)
+    figures = [
+        ("plate_attitude_quaternion", "plate attitude quaternion", "", quaternion(xs["R_p"]), ["w", "x", "y", "z"]),
+        ("plate_angular_velocity", "plate angular velocity Ω_p (body)", "rad/s", xs["W_p"], ["x", "y", "z"]),
+        ("plate_position", "plate position o_p", "m", xs["o_p"], ["x", "y", "z"]),
+        ("plate_velocity", "plate velocity ȯ_p", "m/s", xs["v_p"], ["x", "y", "z"]),
+        ("ball_position", "ball position r_b (plate frame)", "m", xs["r_b"], ["x", "y"]),
+        ("ball_velocity", "ball velocity ṙ_b (plate frame)", "m/s", xs["v_b"], ["x", "y"]),
+    ]
+    written = []
+    for name, title, unit, data, labels in figures:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for j, lab in enumerate(labels):
+            ax.plot(t, data[:, j], label=lab)
+        ax.set(title=title, xlabel="time [s]", ylabel=f"[{unit}]" if unit else "")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best")
+        fig.tight_layout()
+        path = folder / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i in range(N_QUAD):
+        line, = ax.plot(t, sig["cable_tension"][:, i], label=f"cable {i} actual")
+        ax.plot(t, np.linalg.norm(sig["tension"][:, 3 * i:3 * i + 3], axis=1), "--", color=line.get_color(),
+                label=f"|μ_{i}| desired")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set(title="cable tensions (negative: a real cable would be slack)", xlabel="time [s]", ylabel="[N]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    path = folder / "cable_tensions.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for i in range(N_QUAD):
+        axes[0].semilogy(t, np.linalg.norm(sig["e_R"][:, 3 * i:3 * i + 3], axis=1) + 1e-16, label=f"quad {i}")
+        axes[1].semilogy(t, np.linalg.norm(sig["e_W"][:, 3 * i:3 * i + 3], axis=1) + 1e-16, label=f"quad {i}")
+    axes[0].set(title="quadrotor attitude errors", ylabel="|e_R|")
+    axes[1].set(xlabel="time [s]", ylabel="|e_Ω| [rad/s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    path = folder / "quadrotor_attitude_errors.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+    return written
