@@ -75,14 +75,14 @@ class VectorLayout:
             raise KeyError(f"{self.name} has no field {name!r}") from None
 
     def entry_names(self) -> list[str]:
-        """One name per scalar entry, e.g. ``R_p[0,1]``: for docs and CSV headers."""
+        """One name per scalar entry, e.g. ``R_p[0][1]``: for docs and CSV headers."""
         out: list[str] = []
         for f in self.fields:
             if f.size == 1:
                 out.append(f.name)
             else:
                 for idx in np.ndindex(*f.shape):
-                    out.append(f"{f.name}[{','.join(map(str, idx))}]")
+                    out.append(f"{f.name}" + "".join(f"[{j}]" for j in idx))
         return out
 
     def unpack(self, vec: np.ndarray) -> dict[str, np.ndarray]:

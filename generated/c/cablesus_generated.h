@@ -1,7 +1,7 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
  * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: 38ac44ec5560bd5617672c6be92a8d998297c3c28961ea47619fe45f80f5f1ab
+ * Derivation sources sha256: da48e9f7bfc6a9396e3f8c434e6cd0500959622f6c1f9308a2f8b2338a59d36d
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):

@@ -1,0 +1,140 @@
+"""Scenario validation and the command line: one clear line per mistake, exit 2, no output."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tomllib
+
+from cablesus import cli, config
+from cablesus.layout import K, P, X
+
+QUAD = """
+[[quadrotor]]
+mass = 0.755
+inertia = [[0.082, 0, 0], [0, 0.0845, 0], [0, 0, 0.1377]]
+cable_length = 1.0
+attachment = [{x}, {y}, 0.0]
+"""
+
+
+def three_quads(old: str = "", new: str = "") -> str:
+    """Three valid [[quadrotor]] tables, with the first ``old`` replaced by ``new``."""
+    pts = [(0.15, 0.0), (-0.075, 0.13), (-0.075, -0.13)]
+    text = "".join(QUAD.format(x=x, y=y) for x, y in pts)
+    return text.replace(old, new, 1) if old else text
+
+
+BAD = {
+    "unknown top-level key": ("gravty = 9.81\n", "gravty", "did you mean 'gravity'"),
+    "unknown nested key": ("[plate]\nmas = 0.75\n", "plate.mas", "did you mean 'mass'"),
+    "unknown gain": ("[gains]\nk9 = 1.0\n", "gains.k9", "unknown key"),
+    "wrong type": ("[plate]\nmass = \"heavy\"\n", "plate.mass", "must be a number"),
+    "boolean is not a number": ("[ball]\nmass = true\n", "ball.mass", "must be a number"),
+    "wrong shape": ("[plate]\ninertia = [1, 2, 3]\n", "plate.inertia", "shape (3, 3)"),
+    "ragged": ("[initial]\nR_p = [[1, 0, 0], [0, 1], [0, 0, 1]]\n", "initial.R_p", "shape (3, 3)"),
+    "non-finite": ("[plate]\nmass = inf\n", "plate.mass", "finite"),
+    "nan": ("gravity = nan\n", "gravity", "finite"),
+    "mass not positive": ("[ball]\nmass = 0.0\n", "ball.mass", "> 0"),
+    "negative mass": ("[plate]\nmass = -1.0\n", "plate.mass", "> 0"),
+    "inertia not symmetric": ("[plate]\ninertia = [[0.006, 0.001, 0], [0, 0.008, 0], [0, 0, 0.012]]\n",
+                              "plate.inertia", "symmetric"),
+    "inertia not positive definite": ("[plate]\ninertia = [[0.006, 0, 0], [0, -0.008, 0], [0, 0, 0.012]]\n",
+                                      "plate.inertia", "positive definite"),
+    "triangle inequality": ("[plate]\ninertia = [[0.001, 0, 0], [0, 0.001, 0], [0, 0, 0.012]]\n",
+                            "plate.inertia", "triangle inequality"),
+    "cable length": (three_quads("cable_length = 1.0", "cable_length = -1.0"), "quadrotor[0].cable_length", "> 0"),
+    "quad inertia": (three_quads("[[0.082,", "[[0.0001,"), "quadrotor[0].inertia",
+                     "triangle inequality"),
+    "off the plate plane": (three_quads().replace("0.13, 0.0]", "0.13, 0.05]", 1), "quadrotor[1].attachment",
+                            "plate's plane"),
+    "collinear": (three_quads().replace("-0.075, 0.13", "0.0, 0.0", 1).replace("-0.075, -0.13", "-0.15, 0.0", 1),
+                  "attachment", "collinear"),
+    "two quadrotors": (QUAD.format(x=0.1, y=0) * 2, "quadrotor", "exactly 3"),
+    "four quadrotors": (QUAD.format(x=0.1, y=0) * 4, "quadrotor", "exactly 3"),
+    "gain not positive": ("[gains]\nk3 = 0.0\n", "gains.k3", "> 0"),
+    "kR negative": ("[gains]\nkR = -2.0\n", "gains.kR", "> 0"),
+    "eps not positive": ("[gains]\neps = 0.0\n", "gains.eps", "> 0"),
+    "t_final not positive": ("[simulation]\nt_final = -1.0\n", "simulation.t_final", "> 0"),
+    "q not unit": ("[initial]\nq_0 = [0.0, 0.0, 1.1]\n", "initial.q_0", "unit vector"),
+    "w not perpendicular": ("[initial]\nw_0 = [0.0, 0.0, 1.0]\n", "initial.w_0", "perpendicular"),
+    "R not a rotation": ("[initial]\nR_p = [[1, 0, 0], [0, 1, 0], [0, 0, 1.1]]\n", "initial.R_p", "rotation"),
+    "R a reflection": ("[initial]\nR_p = [[1, 0, 0], [0, 1, 0], [0, 0, -1]]\n", "initial.R_p", "rotation"),
+    "quad R not a rotation": ("[initial]\nR_1 = [[2, 0, 0], [0, 1, 0], [0, 0, 1]]\n", "initial.R_1", "rotation"),
+    "integrator": ("[simulation]\nintegrator = \"rk5\"\n", "simulation.integrator", "must be one of"),
+    "malformed TOML": ("[plate\nmass = 1\n", "scenario.toml", "malformed TOML"),
+    "table expected": ("plate = 3\n", "plate", "must be a table"),
+}
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    code = cli.main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_gets_one_clear_line(case, tmp_path, capsys):
+    text, key, reason = BAD[case]
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    out = tmp_path / "out.npz"
+    code, stdout, stderr = run_cli(["simulate", str(path), "--out", str(out), "--quiet"], capsys)
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert key in lines[0] and reason in lines[0], lines[0]
+    assert "Traceback" not in stderr
+    assert not out.exists() and list(tmp_path.iterdir()) == [path]
+
+
+def test_missing_file(tmp_path, capsys):
+    code, _, err = run_cli(["simulate", str(tmp_path / "nope.toml"), "--quiet"], capsys)
+    assert code == 2 and "nope.toml: no such file" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["simulate", "--t-final", "0"], "--t-final"),
+    (["simulate", "--t-final", "-3"], "--t-final"),
+    (["simulate", "--animate", "movie.avi"], "--animate"),
+    (["simulate", "--integrator", "euler"], "--integrator"),
+    (["simulate", "--bogus"], "--bogus"),
+    (["frobnicate"], "frobnicate"),
+])
+def test_bad_arguments(argv, key, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(argv, capsys)
+    assert code == 2 and key in err and len(err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_config_prints_the_default_scenario(capsys):
+    code, out, _ = run_cli(["config"], capsys)
+    assert code == 0
+    doc = tomllib.loads(out)
+    assert doc["plate"]["mass"] == 0.75 and doc["ball"]["mass"] == 0.1
+    assert doc["plate"]["inertia"] == [[0.006, 0, 0], [0, 0.008, 0], [0, 0, 0.012]]
+    init = doc["initial"]
+    assert init["r_b"] == [1, 1] and init["v_b"] == [0.5, 0.5] and init["W_p"] == [1, 1, 2]
+    assert init["q_1"] == init["q_2"] == [-0.5126, 0.0854, 0.8544]  # as printed, q_2(0) = q_3(0)
+    assert init["R_p"] == [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    a, b = config.from_document(doc), config.load(None)
+    assert np.array_equal(a.x0, b.x0) and np.array_equal(a.p, b.p) and np.array_equal(a.k, b.k)
+
+
+def test_partial_scenarios_take_defaults(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("[ball]\nmass = 0.2\n[gains]\nk1 = 5.0\n[simulation]\nt_final = 3.0\n")
+    sc = config.load(path)
+    assert P.unpack(sc.p)["m_b"][0] == 0.2 and K.unpack(sc.k)["k1"][0] == 5.0
+    assert P.unpack(sc.p)["m_p"][0] == 0.75 and sc.settings.t_final == 3.0
+
+
+def test_initial_state_is_put_on_the_manifold():
+    sc = config.load(None)
+    xs = X.unpack(sc.x0)
+    for i in range(3):
+        assert abs(np.linalg.norm(xs[f"q_{i}"]) - 1) < 1e-15
+        assert abs(xs[f"w_{i}"] @ xs[f"q_{i}"]) < 1e-15
+        R = xs[f"R_{i}"]
+        assert np.abs(R.T @ R - np.eye(3)).max() < 4e-15  # a few ulps
