@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 export PYTHONHASHSEED := 0
 
-.PHONY: venv regenerate test bench lint info clean
+.PHONY: venv regenerate test bench lint info simulate clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,8 +28,12 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
+# The paper's scenario: trajectory, CSV, the figures and an animation under out/.
+simulate: $(STAMP)
+	$(VENV)/bin/cablesus simulate --out out/paper.npz --csv out/paper.csv --plots out/plots --animate out/paper.gif
+
 info: $(STAMP)
 	$(VENV)/bin/cablesus info
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info out

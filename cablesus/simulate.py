@@ -50,6 +50,7 @@ class Trajectory:
     events: list[Event] = field(default_factory=list)
     wall_s: float = 0.0
     n_steps: int = 0
+    chunks: list[tuple[float, float]] = field(default_factory=list)  # (t at chunk start, h) accepted
 
 
 class Recorder:
@@ -100,6 +101,7 @@ def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
     t, x, h = 0.0, sc.x0.copy(), s.dt
     rec = Recorder(0.0, x, s.record_dt)
     n_steps, stop = 0, ""
+    chunks: list[tuple[float, float]] = []
     t0 = time.perf_counter()
     while t < s.t_final - 1e-12 and not stop:
         h = min(h, s.dt_max, (s.t_final - t) / CHUNK)
@@ -117,6 +119,7 @@ def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
                 continue
             xs, ts = fine, t + (h / 2) * np.arange(1, 2 * CHUNK + 1)
             n_steps += 3 * CHUNK
+            chunks.append((t, h / 2))
         else:
             xs = np.asarray(rollout(x, sc.p, sc.k, h))
             ts = t + h * np.arange(1, CHUNK + 1)
@@ -135,7 +138,8 @@ def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
             h *= min(2.0, 0.9 * err ** -0.2) if err > 0 else 2.0
     rec.close(t, x)
     tt, xx = rec.arrays()
-    return Trajectory(tt, xx, not stop, stop or "reached t_final", wall_s=time.perf_counter() - t0, n_steps=n_steps)
+    return Trajectory(tt, xx, not stop, stop or "reached t_final", wall_s=time.perf_counter() - t0, n_steps=n_steps,
+                      chunks=chunks)
 
 
 def _dop853(sc: Loaded, progress=None) -> Trajectory:

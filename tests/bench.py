@@ -110,11 +110,75 @@ def bench_plant(n: int) -> None:
               f"{vm / comp:11.1f}x {t_ref / comp:13.0f}x")
 
 
+def bench_simulation(t_sim: float = 10.0) -> None:
+    """The paper's scenario: compiled runtime vs the NumPy reference closed loop under solve_ivp."""
+    import resource
+    import sys
+
+    from scipy.integrate import solve_ivp
+
+    from cablesus import config, simulate
+
+    print(f"\nsimulation of the paper's scenario, {t_sim:g} s simulated (one process, one core):")
+    sc = config.load(None, t_final=t_sim)
+    simulate.run(sc)  # warm: library loaded, caches filled
+    runs = [simulate.run(sc) for _ in range(3)]
+    best = min(r.wall_s for r in runs)
+    print(f"  runtime, default (adaptive RKMK4 at rtol=atol={sc.settings.rtol:g}): {best:.3f} s wall, "
+          f"real-time factor {t_sim / best:.3g}, {runs[0].n_steps} RKMK4 steps (4 closed_loop calls each)")
+    ch = np.array(runs[0].chunks)
+    for a, b in ((0, 0.25), (0.25, 1), (1, 3), (3, t_sim)):
+        sel = (ch[:, 0] >= a) & (ch[:, 0] < b)
+        if sel.any():
+            print(f"    t in [{a:g}, {b:g}) s: step {ch[sel, 1].min():.2e}..{ch[sel, 1].max():.2e} s, "
+                  f"{3 * 50 * sel.sum()} steps")
+    fixed = config.load(None, t_final=t_sim)
+    fixed.settings.dt = 5e-3
+    traj = simulate.run(fixed, "rkmk4-fixed")
+    print(f"  runtime, fixed RKMK4 at dt = 5 ms (stability limit of the attitude loop; not accurate "
+          f"here): {traj.wall_s:.3f} s wall, real-time factor {traj.t[-1] / traj.wall_s:.3g}, "
+          f"{'complete' if traj.complete else traj.stop_reason}")
+
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "cablesus.cli", "simulate", "--t-final", f"{t_sim:g}",
+                           "--quiet"], capture_output=True, text=True)
+    whole = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(f"  whole `cablesus simulate --t-final {t_sim:g}` process (no plots): {whole:.2f} s "
+          f"(exit {proc.returncode}), peak memory {peak:.0f} MiB")
+
+    # The hand-written reference has no command derivatives, and without them the loop diverges on
+    # this scenario at t = 0.04 s (docs/controller.md), so it cannot run the 10 s.  Same dynamics,
+    # same integrator: the no-feedforward loop under solve_ivp DOP853 on the first 0.03 s, with the
+    # NumPy right-hand side and with the compiled one.
+    t_ref = 0.03
+    compiled = loader.load("closed_loop_no_feedforward")
+
+    def timed(rhs):
+        t0 = time.perf_counter()
+        sol = solve_ivp(rhs, (0, t_ref), sc.x0, method="DOP853", rtol=1e-8, atol=1e-8)
+        return time.perf_counter() - t0, sol
+
+    ref_wall, ref_sol = timed(lambda t, x: ref.full_dynamics(x, ref.controller(x, sc.p, sc.k)["u"], sc.p))
+    our_wall, our_sol = min((timed(lambda t, x: np.asarray(compiled(x, sc.p, sc.k)).ravel()) for _ in range(3)),
+                            key=lambda r: r[0])
+    agree = np.abs(ref_sol.y[:, -1] - our_sol.y[:, -1]).max()
+    print(f"  no-feedforward loop, first {t_ref:g} s, solve_ivp DOP853: NumPy reference {ref_wall:.3f} s "
+          f"(real-time factor {t_ref / ref_wall:.3g}), compiled RHS {our_wall:.4f} s (real-time factor "
+          f"{t_ref / our_wall:.3g}); ratio {ref_wall / our_wall:.0f}x (Python-bound: {our_sol.nfev} calls); "
+          f"end states agree to {agree:.1e}")
+    print(f"  peak memory of this process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
+    ap.add_argument("--only", choices=["functions", "simulation"], help="run one part")
     args = ap.parse_args(argv)
-    bench_plant(args.n)
+    if args.only != "simulation":
+        bench_plant(args.n)
+    if args.only != "functions":
+        bench_simulation()
     return 0
 
 
