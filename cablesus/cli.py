@@ -1,4 +1,4 @@
-"""The ``cablesus`` command line: config, simulate, info.
+"""The ``cablesus`` command line: config, simulate, linearize, info.
 
 Bad input gets one line naming the key and the reason, exit status 2, and no
 output file.  A run that diverges or meets a singular command stops cleanly,
@@ -133,11 +133,45 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0 if traj.complete else 1
 
 
+def _linearize(args: argparse.Namespace) -> int:
+    if args.out is not None and Path(args.out).suffix != ".npz":
+        raise config.ScenarioError("--out", f"{args.out}: the file must end in .npz")
+    sc = config.load(args.scenario)
+    from cablesus.linearize import linearize
+    from cablesus.outputs import atomic_write_bytes
+
+    lin = linearize(sc)
+    scale = np.abs(lin.eig).max()
+    marginal = np.abs(lin.eig) <= 1e-9 * scale
+    print(f"hover equilibrium of {args.scenario or 'the default scenario'}: plate level at z_d = {sc.k[-1]:g} m, "
+          f"ball centred, cables along the equilibrium tensions (|closed_loop(x)| = {lin.residual:.1e})")
+    print(f"open loop: A {lin.A.shape[0]}x{lin.A.shape[1]}, B {lin.B.shape[0]}x{lin.B.shape[1]} "
+          f"(embedding coordinates); closed loop on the {lin.T.shape[1]}-dimensional tangent space:")
+    for lam in lin.eig:
+        print(f"  {lam.real:+.6g}" + (f" {lam.imag:+.6g}j" if abs(lam.imag) > 1e-12 * scale else ""))
+    print(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= 1e-9 max|lambda|): the plate's x-y position "
+          f"and velocity, which the controller leaves free; all others have Re < 0"
+          if (lin.eig[~marginal].real < 0).all() else "WARNING: an eigenvalue off the marginal set has Re >= 0")
+    if args.out:
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, x=lin.x, u=lin.u, A=lin.A, B=lin.B, A_cl=lin.A_cl, T=lin.T, eig=lin.eig,
+                 scenario=np.array(sc.toml()))
+        atomic_write_bytes(Path(args.out), buf.getvalue())
+        print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = _Parser(prog="cablesus", description="ball on a plate slung from three quadrotors: simulation toolchain")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("info", help="generated functions and the compiled library").set_defaults(func=_info)
     sub.add_parser("config", help="print the default scenario (the paper's simulation)").set_defaults(func=_config)
+    lin = sub.add_parser("linearize", help="A, B and closed-loop eigenvalues at the hover equilibrium")
+    lin.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
+    lin.add_argument("--out", help="write x, u, A, B, A_cl, T, eig to this .npz")
+    lin.set_defaults(func=_linearize)
     sim = sub.add_parser("simulate", help="run a scenario")
     sim.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
     sim.add_argument("--t-final", type=float, help="override simulation.t_final [s]")

@@ -181,6 +181,8 @@ def load(name: str, which: str | None = None) -> ca.Function:
     if name not in manifest()["functions"]:
         raise KeyError(f"no generated function {name!r}; have {function_names()}")
     which = which or backend()
+    if which == "compiled" and not manifest()["functions"][name].get("in_c", True):
+        which = "casadi"  # shipped serialized only (see the manifest's in_c)
     if which == "compiled":
         lib = compiled_library()
         if lib is None:

@@ -47,7 +47,11 @@ DOCS = {
     "attitude_errors": "quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller",
     "step": "one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h",
     "rollout": "50 chained steps of `step` (mapaccum): the state after each, 76 x 50",
+    "full_dynamics_jac": "A = d xdot/d x (76x76) and B = d xdot/d u (76x12) of full_dynamics",
+    "closed_loop_jac": "A = d xdot/d x (76x76) of closed_loop (forward-mode AD, column by column)",
 }
+# serialized only: their C would add minutes to the first-use compile (derive/jacobians.py)
+NOT_IN_C = {"full_dynamics_jac", "closed_loop_jac"}
 ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}  # inputs documented field by field
 
 
@@ -62,11 +66,13 @@ def sources_hash() -> str:
 def build_functions() -> dict[str, ca.Function]:
     from derive.controller import controller_functions
     from derive.integrator import integrator_functions
+    from derive.jacobians import jacobian_functions
     from derive.plant import plant_functions
 
     plant = plant_functions()
     control = controller_functions(plant)
-    return {**plant, **control, **integrator_functions(control["closed_loop"])}
+    return {**plant, **control, **integrator_functions(control["closed_loop"]),
+            **jacobian_functions(plant["full_dynamics"], control["closed_loop"])}
 
 
 def _io(f: ca.Function, kind: str) -> list[dict]:
@@ -83,17 +89,20 @@ def _io(f: ca.Function, kind: str) -> list[dict]:
     return out
 
 
-def _banner(fns: dict[str, ca.Function], src_hash: str) -> str:
+def _banner(fns: dict[str, ca.Function]) -> str:
     lines = [
         "/*",
         " * cablesus -- GENERATED FILE, DO NOT EDIT.",
-        " * Regenerate with `make regenerate` (python -m derive.generate).",
-        f" * Derivation sources sha256: {src_hash}",
+        " * Regenerate with `make regenerate` (python -m derive.generate); the hash of",
+        " * the derivation sources is in generated/manifest.json (kept out of this file",
+        " * so that the C, and the compiled library, change only when the code does).",
         f" * CasADi {ca.__version__}, SymPy {sp.__version__}.",
         " *",
         " * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):",
     ]
     for name, f in fns.items():
+        if name in NOT_IN_C:
+            continue
         ins = ", ".join(f"{f.name_in(j)}[{f.nnz_in(j)}]" for j in range(f.n_in()))
         outs = ", ".join(f"{f.name_out(j)}[{f.size1_out(j)}x{f.size2_out(j)}]" for j in range(f.n_out()))
         lines.append(f" *   {name}({ins}) -> {outs}")
@@ -114,15 +123,16 @@ def write_all(out_dir: Path) -> dict:
     c_dir = out_dir / "c"
     c_dir.mkdir()
     cg = ca.CodeGenerator(f"{C_NAME}.c", {"with_header": True})
-    for f in fns.values():
-        cg.add(f)
+    for name, f in fns.items():
+        if name not in NOT_IN_C:
+            cg.add(f)
     cwd = os.getcwd()
     try:  # CasADi writes relative to the working directory
         os.chdir(c_dir)
         cg.generate()
     finally:
         os.chdir(cwd)
-    banner = _banner(fns, src_hash)
+    banner = _banner(fns)
     for suffix in (".c", ".h"):
         path = c_dir / f"{C_NAME}{suffix}"
         path.write_text(banner + path.read_text())
@@ -141,7 +151,7 @@ def write_all(out_dir: Path) -> dict:
         "functions": {
             name: {"doc": DOCS[name], "file": f"{name}.casadi", "inputs": _io(f, "in"),
                    "outputs": _io(f, "out"), "n_instructions": f.n_instructions(),
-                   "n_nodes": f.n_nodes()}
+                   "n_nodes": f.n_nodes(), "in_c": name not in NOT_IN_C}
             for name, f in fns.items()
         },
     }

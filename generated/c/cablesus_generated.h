@@ -1,7 +1,8 @@
 /*
  * cablesus -- GENERATED FILE, DO NOT EDIT.
- * Regenerate with `make regenerate` (python -m derive.generate).
- * Derivation sources sha256: da48e9f7bfc6a9396e3f8c434e6cd0500959622f6c1f9308a2f8b2338a59d36d
+ * Regenerate with `make regenerate` (python -m derive.generate); the hash of
+ * the derivation sources is in generated/manifest.json (kept out of this file
+ * so that the C, and the compiled library, change only when the code does).
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):

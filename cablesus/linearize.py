@@ -1,0 +1,100 @@
+"""Linearization at the hover equilibrium of a scenario.
+
+The equilibrium is built like this:
+- the plate is level at z_d, at rest, with the ball at its centre;
+- each cable lies along its equilibrium tension mu_i, which the controller
+  computes from the ball-plate state alone;
+- each quadrotor's thrust axis lies along its equilibrium thrust (R_i = R_id).
+
+A and B are the exact AD Jacobians (`full_dynamics_jac`, `closed_loop_jac`)
+in the 76 embedding coordinates.  The embedding carries directions off the
+constraint manifold, and those directions show up as spurious zero
+eigenvalues: the symmetric parts of the R's, and the radial parts of q_i and
+w_i.  The closed-loop eigenvalues are therefore those of T^T A T, where T is
+an orthonormal basis (76 x 46) of the manifold's tangent space at the
+equilibrium.  The perturbations it spans are these:
+- R <- R exp(theta^) for each rotation;
+- q_i and w_i within the plane normal to q_i;
+- free perturbations of every vector state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cablesus import loader
+from cablesus.config import Loaded
+from cablesus.layout import N_QUAD, X
+from cablesus.scenario import commanded_attitudes
+
+
+@dataclass
+class Linearization:
+    x: np.ndarray
+    u: np.ndarray
+    residual: float          # |closed_loop(x)|: how exactly x is an equilibrium
+    A: np.ndarray            # open loop d xdot / d x
+    B: np.ndarray            # open loop d xdot / d u
+    A_cl: np.ndarray         # closed loop d xdot / d x
+    T: np.ndarray            # tangent basis
+    eig: np.ndarray          # eigenvalues of T^T A_cl T, sorted by real part
+
+
+def hover_state(sc: Loaded) -> np.ndarray:
+    vals = {f.name: np.zeros(f.shape) for f in X}
+    vals["R_p"] = np.eye(3)
+    vals["o_p"] = np.array([0.0, 0.0, sc.k[-1]])
+    for i in range(N_QUAD):
+        vals[f"q_{i}"] = np.array([0.0, 0.0, 1.0])
+        vals[f"R_{i}"] = np.eye(3)
+    x = X.pack(vals)
+    mu = np.asarray(loader.load("controller")(x, sc.p, sc.k)[2]).reshape(N_QUAD, 3)
+    for i in range(N_QUAD):
+        vals[f"q_{i}"] = mu[i] / np.linalg.norm(mu[i])
+    return commanded_attitudes(X.pack(vals), sc.p, sc.k)
+
+
+def _normal_basis(q: np.ndarray) -> np.ndarray:
+    """Two orthonormal vectors spanning the plane normal to q."""
+    a = np.eye(3)[int(np.argmin(np.abs(q)))]
+    b1 = np.cross(q, a)
+    b1 /= np.linalg.norm(b1)
+    return np.column_stack([b1, np.cross(q, b1)])
+
+
+def tangent_basis(x: np.ndarray) -> np.ndarray:
+    xs = X.unpack(x)
+    cols: list[np.ndarray] = []
+
+    def put(name: str, vectors: np.ndarray) -> None:
+        s = X.slice(name)
+        for v in vectors.T:
+            col = np.zeros(X.size)
+            col[s] = v
+            cols.append(col)
+
+    for f in X:
+        n = f.name
+        if n.startswith("R_"):
+            R = xs[n]
+            hats = [np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]]), np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0]]),
+                    np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
+            put(n, np.column_stack([(R @ H).reshape(-1) / np.sqrt(2) for H in hats]))
+        elif n.startswith("q_") or n.startswith("w_"):
+            put(n, _normal_basis(xs[f"q_{n[2:]}"]))
+        else:
+            put(n, np.eye(f.size))
+    return np.column_stack(cols)
+
+
+def linearize(sc: Loaded) -> Linearization:
+    x = hover_state(sc)
+    u = np.asarray(loader.load("controller")(x, sc.p, sc.k)[0]).ravel()
+    residual = float(np.abs(np.asarray(loader.load("closed_loop")(x, sc.p, sc.k))).max())
+    A, B = (np.asarray(m) for m in loader.load("full_dynamics_jac")(x, u, sc.p))
+    A_cl = np.asarray(loader.load("closed_loop_jac")(x, sc.p, sc.k))
+    T = tangent_basis(x)
+    eig = np.linalg.eigvals(T.T @ A_cl @ T)
+    return Linearization(x, u, residual, A, B, A_cl, T, eig[np.lexsort((eig.imag, eig.real))])
