@@ -10,7 +10,7 @@ export PYTHONHASHSEED := 0
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[derive,test,dev]'
+	$(PY) -m pip install --quiet -e '.[derive,test,dev,sweep]'
 	touch $(STAMP)
 
 venv: $(STAMP)

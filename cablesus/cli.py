@@ -1,4 +1,4 @@
-"""The ``cablesus`` command line: config, simulate, linearize, info.
+"""The ``cablesus`` command line: config, simulate, sweep, linearize, info.
 
 Bad input gets one line naming the key and the reason, exit status 2, and no
 output file.  A run that diverges or meets a singular command stops cleanly,
@@ -152,6 +152,10 @@ def _linearize(args: argparse.Namespace) -> int:
     print(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= 1e-9 max|lambda|): the plate's x-y position "
           f"and velocity, which the controller leaves free; all others have Re < 0"
           if (lin.eig[~marginal].real < 0).all() else "WARNING: an eigenvalue off the marginal set has Re >= 0")
+    if args.matrices:
+        with np.printoptions(precision=6, linewidth=200, threshold=10**6, suppress=True):
+            for name, M in (("A", lin.A), ("B", lin.B), ("A_cl", lin.A_cl)):
+                print(f"{name} =\n{M}")
     if args.out:
         import io
 
@@ -163,6 +167,29 @@ def _linearize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from cablesus import sweep
+
+    spec = sweep.load_spec(args.sweep)
+    if args.local_workers is not None and args.local_workers < 1:
+        raise config.ScenarioError("--local-workers", f"must be >= 1, got {args.local_workers}")
+    out = Path(args.out) if args.out else Path(args.sweep).with_suffix("").with_name(Path(args.sweep).stem + "_results")
+    if out.exists() and not out.is_dir():
+        raise config.ScenarioError("--out", f"{out} exists and is not a folder")
+    info = sweep.run_sweep(spec, out, scheduler=args.scheduler, local_workers=args.local_workers or 0,
+                           progress=not args.quiet)
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(out / "runs").to_pydict()
+    counts = {s: t["status"].count(s) for s in sorted(set(t["status"]))}
+    print(f"{info['runs']} runs ({info['new']} new, {info['runs'] - info['new']} resumed from {out / 'runs'}) "
+          f"in {info['wall_s']:.2f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    if args.plots:
+        sweep.write_plots(Path(args.plots), out, spec)
+        print(f"wrote {args.plots}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = _Parser(prog="cablesus", description="ball on a plate slung from three quadrotors: simulation toolchain")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -171,7 +198,16 @@ def main(argv: list[str] | None = None) -> int:
     lin = sub.add_parser("linearize", help="A, B and closed-loop eigenvalues at the hover equilibrium")
     lin.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
     lin.add_argument("--out", help="write x, u, A, B, A_cl, T, eig to this .npz")
+    lin.add_argument("--matrices", action="store_true", help="also print A, B and A_cl in full")
     lin.set_defaults(func=_linearize)
+    sw = sub.add_parser("sweep", help="Monte-Carlo / grid / mismatch studies, streamed to Parquet")
+    sw.add_argument("sweep", help="sweep TOML (docs/sweeps.md)")
+    sw.add_argument("--out", help="results folder (default: <sweep>_results); rerun to resume")
+    sw.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    sw.add_argument("--local-workers", type=int, help="run on a local Dask cluster with N workers")
+    sw.add_argument("--plots", help="folder for the convergence map and histograms")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_sweep)
     sim = sub.add_parser("simulate", help="run a scenario")
     sim.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
     sim.add_argument("--t-final", type=float, help="override simulation.t_final [s]")

@@ -224,6 +224,8 @@ def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function
     g0 = bare.build()
     xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
     A = g["A"]
+    p_plant = ca.SX.sym("p_plant", P.size)
+    xdot_mismatch = plant["full_dynamics"](x, g["u"], p_plant)
     return {
         "controller": ca.Function("controller", [x, p, k], ca.cse([g["u"], g["thrust"], g["tension"]]),
                                   ["x", "p", "k"], ["u", "thrust", "tension"]),
@@ -237,4 +239,7 @@ def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function
             ["x", "p", "k"], ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
         "attitude_errors": ca.Function("attitude_errors", [x, p, k], ca.cse([g["e_R"], g["e_W"]]),
                                        ["x", "p", "k"], ["e_R", "e_W"]),
+        # model mismatch: the controller keeps its nominal parameters, the plant has its own
+        "closed_loop_mismatch": ca.Function("closed_loop_mismatch", [x, p_plant, p, k], [ca.cse(xdot_mismatch)],
+                                            ["x", "p_plant", "p_nominal", "k"], ["xdot"]),
     }

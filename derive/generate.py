@@ -47,6 +47,9 @@ DOCS = {
     "attitude_errors": "quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller",
     "step": "one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h",
     "rollout": "50 chained steps of `step` (mapaccum): the state after each, 76 x 50",
+    "closed_loop_mismatch": "full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch",
+    "step_mismatch": "one RKMK4 step of closed_loop_mismatch",
+    "rollout_mismatch": "50 chained steps of `step_mismatch` (mapaccum), 76 x 50",
     "full_dynamics_jac": "A = d xdot/d x (76x76) and B = d xdot/d u (76x12) of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x (76x76) of closed_loop (forward-mode AD, column by column)",
 }
@@ -71,7 +74,7 @@ def build_functions() -> dict[str, ca.Function]:
 
     plant = plant_functions()
     control = controller_functions(plant)
-    return {**plant, **control, **integrator_functions(control["closed_loop"]),
+    return {**plant, **control, **integrator_functions(control["closed_loop"], control["closed_loop_mismatch"]),
             **jacobian_functions(plant["full_dynamics"], control["closed_loop"])}
 
 

@@ -55,9 +55,10 @@ def _flat(M):
     return ca.reshape(M.T, 9, 1)
 
 
-def step_function(vector_field: ca.Function, name: str = "step") -> ca.Function:
-    """One RKMK4 step of ``vector_field(x, p, k) -> xdot``."""
+def step_function(vector_field: ca.Function, name: str = "step", mismatch: bool = False) -> ca.Function:
+    """One RKMK4 step of ``vector_field(x, p, k) -> xdot`` (or ``(x, p_plant, p, k)`` with ``mismatch``)."""
     x, p, k, h = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size), ca.MX.sym("k", K.size), ca.MX.sym("h")
+    p_plant = ca.MX.sym("p_plant", P.size)
     base = {f.name: x[X.slice(f.name)] for f in X}
     group = ROTATIONS + DIRECTIONS
 
@@ -76,7 +77,7 @@ def step_function(vector_field: ca.Function, name: str = "step") -> ca.Function:
 
     def slope(incr: dict[str, ca.MX]) -> dict[str, ca.MX]:
         """d/dt of every increment at the state ``point(incr)``."""
-        xdot = vector_field(point(incr), p, k)
+        xdot = vector_field(point(incr), p_plant, p, k) if mismatch else vector_field(point(incr), p, k)
         xs = {f.name: xdot[X.slice(f.name)] for f in X}
         y = point(incr)
         ys = {f.name: y[X.slice(f.name)] for f in X}
@@ -106,13 +107,20 @@ def step_function(vector_field: ca.Function, name: str = "step") -> ca.Function:
         ys[qn] = q
         ys[wn] = ys[wn] - ca.dot(ys[wn], q) * q
     x_next = ca.vertcat(*[ys[f.name] for f in X])
+    if mismatch:
+        return ca.Function(name, [x, p_plant, p, k, h], [x_next], ["x", "p_plant", "p_nominal", "k", "h"],
+                           ["x_next"])
     return ca.Function(name, [x, p, k, h], [x_next], ["x", "p", "k", "h"], ["x_next"])
 
 
-def integrator_functions(closed_loop: ca.Function) -> dict[str, ca.Function]:
+def integrator_functions(closed_loop: ca.Function, closed_loop_mismatch: ca.Function) -> dict[str, ca.Function]:
     step = step_function(closed_loop)
     x, p, k, h = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size), ca.MX.sym("k", K.size), ca.MX.sym("h")
     acc = step.mapaccum("step_acc", CHUNK, [0], [0])
-    X_steps = acc(x, p, k, h)
-    rollout = ca.Function("rollout", [x, p, k, h], [X_steps], ["x", "p", "k", "h"], ["X"])
-    return {"step": step, "rollout": rollout}
+    rollout = ca.Function("rollout", [x, p, k, h], [acc(x, p, k, h)], ["x", "p", "k", "h"], ["X"])
+    step_m = step_function(closed_loop_mismatch, "step_mismatch", mismatch=True)
+    p_plant = ca.MX.sym("p_plant", P.size)
+    acc_m = step_m.mapaccum("step_mismatch_acc", CHUNK, [0], [0])
+    rollout_m = ca.Function("rollout_mismatch", [x, p_plant, p, k, h], [acc_m(x, p_plant, p, k, h)],
+                            ["x", "p_plant", "p_nominal", "k", "h"], ["X"])
+    return {"step": step, "rollout": rollout, "step_mismatch": step_m, "rollout_mismatch": rollout_m}

@@ -24,10 +24,16 @@
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 8315 instructions
  *   attitude_errors(x[76], p[54], k[12]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 16819 instructions
+ *   closed_loop_mismatch(x[76], p_plant[54], p_nominal[54], k[12]) -> xdot[76x1]
+ *     full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch; 40334 instructions
  *   step(x[76], p[54], k[12], h[1]) -> x_next[76x1]
  *     one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h; 3640 instructions
  *   rollout(x[76], p[54], k[12], h[1]) -> X[76x50]
  *     50 chained steps of `step` (mapaccum): the state after each, 76 x 50; 9 instructions
+ *   step_mismatch(x[76], p_plant[54], p_nominal[54], k[12], h[1]) -> x_next[76x1]
+ *     one RKMK4 step of closed_loop_mismatch; 3641 instructions
+ *   rollout_mismatch(x[76], p_plant[54], p_nominal[54], k[12], h[1]) -> X[76x50]
+ *     50 chained steps of `step_mismatch` (mapaccum), 76 x 50; 11 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -213,6 +219,24 @@ int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define attitude_errors_SZ_RES 2
 #define attitude_errors_SZ_IW 0
 #define attitude_errors_SZ_W 0
+int closed_loop_mismatch(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_mismatch_checkout(void);
+void closed_loop_mismatch_release(int mem);
+void closed_loop_mismatch_incref(void);
+void closed_loop_mismatch_decref(void);
+casadi_int closed_loop_mismatch_n_in(void);
+casadi_int closed_loop_mismatch_n_out(void);
+casadi_real closed_loop_mismatch_default_in(casadi_int i);
+const char* closed_loop_mismatch_name_in(casadi_int i);
+const char* closed_loop_mismatch_name_out(casadi_int i);
+const casadi_int* closed_loop_mismatch_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_mismatch_sparsity_out(casadi_int i);
+int closed_loop_mismatch_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_mismatch_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_mismatch_SZ_ARG 4
+#define closed_loop_mismatch_SZ_RES 1
+#define closed_loop_mismatch_SZ_IW 0
+#define closed_loop_mismatch_SZ_W 0
 int step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int step_checkout(void);
 void step_release(int mem);
@@ -249,6 +273,42 @@ int rollout_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw
 #define rollout_SZ_RES 5
 #define rollout_SZ_IW 0
 #define rollout_SZ_W 12178
+int step_mismatch(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int step_mismatch_checkout(void);
+void step_mismatch_release(int mem);
+void step_mismatch_incref(void);
+void step_mismatch_decref(void);
+casadi_int step_mismatch_n_in(void);
+casadi_int step_mismatch_n_out(void);
+casadi_real step_mismatch_default_in(casadi_int i);
+const char* step_mismatch_name_in(casadi_int i);
+const char* step_mismatch_name_out(casadi_int i);
+const casadi_int* step_mismatch_sparsity_in(casadi_int i);
+const casadi_int* step_mismatch_sparsity_out(casadi_int i);
+int step_mismatch_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int step_mismatch_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define step_mismatch_SZ_ARG 23
+#define step_mismatch_SZ_RES 2
+#define step_mismatch_SZ_IW 0
+#define step_mismatch_SZ_W 3249
+int rollout_mismatch(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int rollout_mismatch_checkout(void);
+void rollout_mismatch_release(int mem);
+void rollout_mismatch_incref(void);
+void rollout_mismatch_decref(void);
+casadi_int rollout_mismatch_n_in(void);
+casadi_int rollout_mismatch_n_out(void);
+casadi_real rollout_mismatch_default_in(casadi_int i);
+const char* rollout_mismatch_name_in(casadi_int i);
+const char* rollout_mismatch_name_out(casadi_int i);
+const casadi_int* rollout_mismatch_sparsity_in(casadi_int i);
+const casadi_int* rollout_mismatch_sparsity_out(casadi_int i);
+int rollout_mismatch_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int rollout_mismatch_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define rollout_mismatch_SZ_ARG 38
+#define rollout_mismatch_SZ_RES 5
+#define rollout_mismatch_SZ_IW 0
+#define rollout_mismatch_SZ_W 15560
 void cablesus_generated_casadi_version(int* major, int* minor, int* patch);
 int cablesus_generated_casadi_int_size(void);
 int cablesus_generated_casadi_real_size(void);

@@ -1,0 +1,549 @@
+"""Sweeps: many runs of one scenario with sampled keys, batched, streamed to Parquet.
+
+A sweep file names a base scenario and the keys to vary::
+
+    scenario = "base.toml"          # optional: the default scenario otherwise
+    [sweep]
+    method = "sobol"                # "sobol", "lhs" (scipy.stats.qmc) or "grid"
+    samples = 64                    # sobol / lhs
+    seed = 1
+    t_final = 10.0                  # optional override
+    batch = 8                       # runs per batch (one mapped rollout call per chunk)
+    [[sweep.vary]]                  # controller and plant both see it
+    key = "initial.r_b[0]"
+    low = -1.0
+    high = 1.0                      # grid: values = [...] or low/high/count
+    [[sweep.mismatch]]              # the plant only: the controller keeps the nominal value
+    key = "ball.mass"
+    low = 0.05
+    high = 0.2
+
+Every run is classified by the first of these that applies:
+- ``diverged``: the state became non-finite, or the step size collapsed;
+- ``singular``: some |mu_i| fell under simulation.min_tension_command;
+- ``not_converged``: the final errors are above the tolerances;
+- ``slack``: the run converged, but some actual cable tension went negative
+  on the way;
+- ``converged``.
+
+The row of a run also holds its sampled values, its final errors, its settle
+time (the last time any error was above tolerance), and its min/max actual
+tension and min |mu_i|.
+
+The runs of a batch advance together through ``rollout_mismatch`` mapped over
+the batch. Each run keeps its own adaptive step (the simulator's scheme), so
+a run's result does not depend on which batch it is in: a sweep on Dask
+workers gives the same rows as in-process. Each finished batch is written as
+its own Parquet part (atomically). An interrupted sweep therefore resumes by
+skipping the run ids already on disk, and no process holds more than one
+batch of states.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cablesus import config
+from cablesus.config import ScenarioError
+
+CHUNK = 50
+DT_MIN = 1e-9
+TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
+SWEEP_KEYS = {"scenario", "sweep"}
+SECTION_KEYS = {"method", "samples", "seed", "t_final", "batch", "vary", "mismatch", "tolerances", "plot"}
+AXIS_KEYS = {"key", "low", "high", "values", "count"}
+METHODS = ("sobol", "lhs", "grid")
+
+
+@dataclass
+class Axis:
+    key: str
+    target: str  # "both" or "plant"
+    low: float | None = None
+    high: float | None = None
+    values: list[float] | None = None
+    count: int | None = None
+
+    @property
+    def column(self) -> str:
+        return ("plant." if self.target == "plant" else "") + self.key
+
+
+@dataclass
+class SweepSpec:
+    base: dict[str, Any]           # the merged base scenario document
+    axes: list[Axis]
+    method: str
+    samples: int
+    seed: int
+    batch: int
+    tolerances: dict[str, float]
+    plot: list[str]
+
+    def to_dict(self) -> dict[str, Any]:  # picklable, for Dask workers
+        return {"base": self.base, "axes": [a.__dict__ for a in self.axes], "method": self.method,
+                "samples": self.samples, "seed": self.seed, "batch": self.batch, "tolerances": self.tolerances,
+                "plot": self.plot}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SweepSpec:
+        return cls(d["base"], [Axis(**a) for a in d["axes"]], d["method"], d["samples"], d["seed"], d["batch"],
+                   d["tolerances"], d["plot"])
+
+
+# -- keys into a scenario document ----------------------------------------------------
+
+_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+
+
+def _path(key: str) -> list[str | int]:
+    parts: list[str | int] = []
+    for tok in key.split("."):
+        m = _TOKEN.match(tok)
+        if not m:
+            raise ScenarioError(key, "not a scenario key (expected e.g. gains.k1, initial.r_b[0], "
+                                     "quadrotor[1].mass)")
+        parts.append(m.group(1))
+        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
+    return parts
+
+
+def set_key(doc: dict[str, Any], key: str, value: float) -> None:
+    node: Any = doc
+    parts = _path(key)
+    for j, part in enumerate(parts):
+        last = j == len(parts) - 1
+        if isinstance(part, str):
+            if not isinstance(node, dict) or part not in node:
+                allowed = list(node) if isinstance(node, dict) else []
+                raise ScenarioError(key, f"no such scenario key {part!r}" + config._suggest(part, allowed))
+        elif not isinstance(node, list) or part >= len(node):
+            raise ScenarioError(key, f"index [{part}] out of range")
+        if last:
+            if isinstance(node[part], (dict, list, str)):
+                raise ScenarioError(key, "must name a number (add an index for arrays, e.g. r_b[0])")
+            node[part] = float(value)
+        else:
+            node = node[part]
+
+
+# -- reading a sweep file ---------------------------------------------------------------
+
+def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
+    if not isinstance(entry, dict):
+        raise ScenarioError(where, "must be a table")
+    config._check_keys(entry, AXIS_KEYS, f"{where}.")
+    if "key" not in entry or not isinstance(entry["key"], str):
+        raise ScenarioError(f"{where}.key", "missing (a scenario key such as gains.k1)")
+    ax = Axis(entry["key"], target)
+    set_key(copy.deepcopy(base), ax.key, 0.0)  # the key must exist and name a number
+    if "values" in entry:
+        vals = entry["values"]
+        if not isinstance(vals, list) or not vals:
+            raise ScenarioError(f"{where}.values", "must be a non-empty array of numbers")
+        ax.values = [config._number(v, f"{where}.values") for v in vals]
+    else:
+        for name in ("low", "high"):
+            if name not in entry:
+                raise ScenarioError(f"{where}.{name}", "missing (give low and high, or values)")
+        ax.low, ax.high = (config._number(entry[n], f"{where}.{n}") for n in ("low", "high"))
+        if ax.high < ax.low:
+            raise ScenarioError(f"{where}.high", f"must be >= low ({ax.low:g}), got {ax.high:g}")
+        if "count" in entry:
+            c = entry["count"]
+            if isinstance(c, bool) or not isinstance(c, int) or c < 1:
+                raise ScenarioError(f"{where}.count", f"must be a positive integer, got {c!r}")
+            ax.count = c
+    return ax
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    import tomllib
+
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
+    config._check_keys(doc, SWEEP_KEYS, "")
+    if "sweep" not in doc or not isinstance(doc["sweep"], dict):
+        raise ScenarioError("sweep", "missing [sweep] table")
+    sec = doc["sweep"]
+    config._check_keys(sec, SECTION_KEYS, "sweep.")
+    if "scenario" in doc:
+        scen = Path(doc["scenario"])
+        scen = scen if scen.is_absolute() else path.parent / scen
+        base_loaded = config.load(scen)
+    else:
+        base_loaded = config.load(None)
+    base = base_loaded.document
+    if "t_final" in sec:
+        base["simulation"]["t_final"] = config._number(sec["t_final"], "sweep.t_final", positive=True)
+    method = sec.get("method", "sobol")
+    if method not in METHODS:
+        raise ScenarioError("sweep.method", f"must be one of {', '.join(METHODS)}, got {method!r}"
+                            + config._suggest(str(method), METHODS))
+    axes = [_axis(e, f"sweep.vary[{j}]", "both", base) for j, e in enumerate(sec.get("vary", []))]
+    axes += [_axis(e, f"sweep.mismatch[{j}]", "plant", base) for j, e in enumerate(sec.get("mismatch", []))]
+    if not axes:
+        raise ScenarioError("sweep.vary", "nothing to sweep: give at least one [[sweep.vary]] or [[sweep.mismatch]]")
+    n = sec.get("samples", 16)
+    if method != "grid" and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ScenarioError("sweep.samples", f"must be a positive integer, got {n!r}")
+    if method == "grid":
+        for j, ax in enumerate(axes):
+            if ax.values is None and ax.count is None:
+                raise ScenarioError(f"sweep axis {ax.key}", "a grid needs values = [...] or count")
+    else:
+        for ax in axes:
+            if ax.values is not None:
+                raise ScenarioError(f"sweep axis {ax.key}", f"{method} samples a range: give low and high")
+    seed = sec.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError("sweep.seed", f"must be an integer, got {seed!r}")
+    batch = sec.get("batch", 8)
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ScenarioError("sweep.batch", f"must be a positive integer, got {batch!r}")
+    tol = dict(TOLERANCES)
+    for k_, v in sec.get("tolerances", {}).items():
+        if k_ not in TOLERANCES:
+            raise ScenarioError(f"sweep.tolerances.{k_}", "unknown key" + config._suggest(k_, TOLERANCES))
+        tol[k_] = config._number(v, f"sweep.tolerances.{k_}", positive=True)
+    plot = sec.get("plot", [a.column for a in axes[:2]])
+    columns = [a.column for a in axes]
+    if not isinstance(plot, list) or len(plot) != 2 or any(c not in columns for c in plot):
+        raise ScenarioError("sweep.plot", f"must name two swept columns out of {columns}")
+    return SweepSpec(base, axes, method, n, seed, batch, tol, plot)
+
+
+def sample_table(spec: SweepSpec) -> np.ndarray:
+    """One row of sampled values per run, in run-id order."""
+    if spec.method == "grid":
+        grids = [ax.values if ax.values is not None else list(np.linspace(ax.low, ax.high, ax.count))
+                 for ax in spec.axes]
+        return np.array(list(itertools.product(*grids)), dtype=float)
+    from scipy.stats import qmc
+
+    d = len(spec.axes)
+    if spec.method == "sobol":
+        import warnings
+
+        with warnings.catch_warnings():  # a non-power-of-2 count only loses balance, which is the user's call
+            warnings.simplefilter("ignore")
+            unit = qmc.Sobol(d, scramble=True, seed=spec.seed).random(spec.samples)
+    else:
+        unit = qmc.LatinHypercube(d, seed=spec.seed).random(spec.samples)
+    lo = np.array([a.low for a in spec.axes])
+    hi = np.array([a.high for a in spec.axes])
+    return lo + unit * (hi - lo)
+
+
+# -- running a batch -------------------------------------------------------------------
+
+_MAPS: dict[tuple[str, int], Any] = {}
+
+
+def _mapped(name: str, n: int):
+    from cablesus import loader
+
+    key = (name, n)
+    if key not in _MAPS:
+        if name == "stats":
+            import casadi as ca
+
+            xm, pp, pn, km = (ca.MX.sym(s, n_) for s, n_ in (("x", 76), ("pp", 54), ("pn", 54), ("k", 12)))
+            u, _, mu = loader.load("controller")(xm, pn, km)
+            T = loader.load("cable_tension")(xm, u, pp)
+            norms = ca.vertcat(*[ca.norm_2(mu[3 * i:3 * i + 3]) for i in range(3)])
+            f = ca.Function("stats", [xm, pp, pn, km], [T, norms])
+        else:
+            f = loader.load(name)
+        _MAPS[key] = f.map(n, "serial")
+    return _MAPS[key]
+
+
+def _prepare(spec: SweepSpec, values: np.ndarray):
+    nominal, plant = copy.deepcopy(spec.base), copy.deepcopy(spec.base)
+    for ax, v in zip(spec.axes, values):
+        set_key(plant, ax.key, v)
+        if ax.target == "both":
+            set_key(nominal, ax.key, v)
+    sc = config.from_document(nominal)
+    p_plant = config.from_document(plant).p
+    return sc, p_plant
+
+
+def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Attitude error [deg], |r_b|, height error of states (76 x N)."""
+    R = x[6:15].T.reshape(-1, 3, 3)
+    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    return ang, np.linalg.norm(x[18:20], axis=0), np.abs(x[2] - z_d)
+
+
+def run_batch(spec_dict: dict[str, Any], run_ids: list[int]) -> list[dict[str, Any]]:
+    """Integrate the given runs together; one summary row each (runs on a Dask worker too)."""
+    spec = SweepSpec.from_dict(spec_dict)
+    table = sample_table(spec)
+    rows: dict[int, dict[str, Any]] = {}
+    runs = []
+    for rid in run_ids:
+        row: dict[str, Any] = {"run_id": rid, **{a.column: float(table[rid, j]) for j, a in enumerate(spec.axes)}}
+        try:
+            sc, p_plant = _prepare(spec, table[rid])
+        except ScenarioError as exc:
+            row.update(status="invalid", message=str(exc))
+            rows[rid] = row
+            continue
+        s = sc.settings
+        runs.append({"id": rid, "x": sc.x0.copy(), "t": 0.0, "h": s.dt, "pp": p_plant, "pn": sc.p, "k": sc.k,
+                     "s": s, "min_T": np.inf, "max_T": -np.inf, "min_mu": np.inf, "settle": 0.0, "stop": "",
+                     "steps": 0, "t0": time.perf_counter()})
+        rows[rid] = row
+    active = list(runs)
+    while active:
+        n = len(active)
+        H = np.array([min(r["h"], r["s"].dt_max, (r["s"].t_final - r["t"]) / CHUNK) for r in active])
+        X = np.column_stack([r["x"] for r in active])
+        PP = np.column_stack([r["pp"] for r in active])
+        PN = np.column_stack([r["pn"] for r in active])
+        K = np.column_stack([r["k"] for r in active])
+        roll = _mapped("rollout_mismatch", n)
+        coarse = np.asarray(roll(X, PP, PN, K, H[None, :]))
+        half = np.asarray(roll(X, PP, PN, K, H[None, :] / 2))
+        ends = half.reshape(76, n, CHUNK)[:, :, -1]
+        half2 = np.asarray(roll(ends, PP, PN, K, H[None, :] / 2))
+        accepted = []
+        for j, r in enumerate(active):
+            c = coarse[:, j * CHUNK:(j + 1) * CHUNK]
+            fine = np.hstack([half[:, j * CHUNK:(j + 1) * CHUNK], half2[:, j * CHUNK:(j + 1) * CHUNK]])
+            s = r["s"]
+            diff = np.abs(c - fine[:, 1::2]) / (s.atol + s.rtol * np.abs(fine[:, 1::2]))
+            err = float(np.max(diff)) / 15.0 if np.isfinite(diff).all() else np.inf
+            r["steps"] += 3 * CHUNK
+            if err > 1.0:
+                r["h"] = H[j] * (max(0.2, 0.9 * err ** -0.2) if np.isfinite(err) else 0.25)
+                if r["h"] < DT_MIN:
+                    r["stop"] = f"diverged: step size collapsed at t = {r['t']:.6g} s"
+                continue
+            accepted.append((r, fine, H[j] / 2))
+            r["h"] = H[j] * (min(2.0, 0.9 * err ** -0.2) if err > 0 else 2.0)
+        if accepted:
+            states = np.hstack([f[:, 1::2] for _, f, _ in accepted])  # every other fine state
+            m = CHUNK
+            reps = [np.repeat(np.column_stack([r[key] for r, _, _ in accepted]), m, axis=1)
+                    for key in ("pp", "pn", "k")]
+            T, norms = (np.asarray(v) for v in _mapped("stats", states.shape[1])(states, *reps))
+            for a, (r, fine, hh) in enumerate(accepted):
+                seg = slice(a * m, (a + 1) * m)
+                ts = r["t"] + hh * np.arange(2, 2 * CHUNK + 1, 2)
+                xs = fine[:, 1::2]
+                z_d = r["k"][-1]
+                bad_state = ~np.isfinite(xs).all(axis=0)
+                mu_low = norms[:, seg].min(axis=0) < r["s"].min_tension_command
+                cut = len(ts)
+                if bad_state.any() or mu_low.any():
+                    first_bad = int(np.argmax(bad_state)) if bad_state.any() else len(ts)
+                    first_mu = int(np.argmax(mu_low)) if mu_low.any() else len(ts)
+                    cut = min(first_bad, first_mu)
+                    r["stop"] = (f"diverged: non-finite state at t = {ts[cut]:.6g} s" if first_bad <= first_mu
+                                 else f"singular: |mu| < {r['s'].min_tension_command:g} N at t = {ts[cut]:.6g} s")
+                if cut:
+                    Tc = T[:, seg][:, :cut]
+                    r["min_T"] = min(r["min_T"], float(Tc.min()))
+                    r["max_T"] = max(r["max_T"], float(Tc.max()))
+                    r["min_mu"] = min(r["min_mu"], float(norms[:, seg][:, :cut].min()))
+                    ang, rb, hz = _errors(xs[:, :cut], z_d)
+                    tol = spec.tolerances
+                    out = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
+                    if out.any():
+                        r["settle"] = float(ts[:cut][np.nonzero(out)[0][-1]])
+                    r["t"], r["x"] = float(ts[cut - 1]), xs[:, cut - 1].copy()
+        still = []
+        for r in active:
+            if r["stop"] or r["t"] >= r["s"].t_final - 1e-12:
+                rows[r["id"]].update(_summary(r, spec))
+            else:
+                still.append(r)
+        active = still
+    return [rows[rid] for rid in run_ids]
+
+
+def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
+    ang, rb, hz = (float(v[0]) for v in _errors(r["x"][:, None], r["k"][-1]))
+    tol = spec.tolerances
+    converged = (not r["stop"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
+    slack = r["min_T"] < 0
+    if r["stop"].startswith("diverged"):
+        status = "diverged"
+    elif r["stop"].startswith("singular"):
+        status = "singular"
+    elif not converged:
+        status = "not_converged"
+    else:
+        status = "slack" if slack else "converged"
+    return {"status": status, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
+            "final_attitude_deg": ang, "final_r_b": rb, "final_height_error": hz,
+            "final_vx": float(r["x"][3]), "final_vy": float(r["x"][4]),
+            "settle_time": r["settle"] if converged else float("nan"),
+            "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
+            "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"]}
+
+
+# -- the sweep: batches, Parquet parts, resume, Dask --------------------------------------
+
+SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool"), ("slack", "bool"),
+                ("t_end", "float64"), ("final_attitude_deg", "float64"), ("final_r_b", "float64"),
+                ("final_height_error", "float64"), ("final_vx", "float64"), ("final_vy", "float64"),
+                ("settle_time", "float64"), ("min_tension", "float64"), ("max_tension", "float64"),
+                ("min_mu", "float64"), ("steps", "int64"), ("wall_s", "float64"), ("message", "string")]
+
+
+def _schema(spec: SweepSpec):
+    import pyarrow as pa
+
+    fields = [pa.field(a.column, pa.float64()) for a in spec.axes]
+    types = {"int64": pa.int64(), "string": pa.string(), "bool": pa.bool_(), "float64": pa.float64()}
+    fields += [pa.field(n, types[t]) for n, t in SCHEMA_FIXED]
+    return pa.schema(fields)
+
+
+def _write_part(folder: Path, rows: list[dict[str, Any]], spec: SweepSpec) -> None:
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from cablesus.outputs import atomic_write_bytes
+
+    schema = _schema(spec)
+    cols = {f.name: [row.get(f.name) for row in rows] for f in schema}
+    for name in ("converged", "slack"):
+        cols[name] = [bool(v) if v is not None else False for v in cols[name]]
+    table = pa.table(cols, schema=schema)
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    first = min(row["run_id"] for row in rows)
+    atomic_write_bytes(folder / f"part-{first:07d}-{len(rows):04d}.parquet", buf.getvalue())
+
+
+def done_ids(folder: Path) -> set[int]:
+    import pyarrow.parquet as pq
+
+    ids: set[int] = set()
+    for part in sorted(folder.glob("part-*.parquet")):
+        ids.update(pq.read_table(part, columns=["run_id"]).column("run_id").to_pylist())
+    return ids
+
+
+def read_results(folder: Path):
+    import pyarrow.parquet as pq
+
+    return pq.read_table(Path(folder) / "runs").to_pandas() if _has_pandas() else pq.read_table(Path(folder) / "runs")
+
+
+def _has_pandas() -> bool:
+    try:
+        import pandas  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(Path(results_dir) / "runs").to_pydict()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    colors = {"converged": "tab:green", "slack": "tab:olive", "not_converged": "tab:orange",
+              "singular": "tab:purple", "diverged": "tab:red", "invalid": "tab:gray"}
+    a, b = spec.plot
+    fig, ax = plt.subplots(figsize=(6, 5))
+    status = np.array(t["status"])
+    for st, col in colors.items():
+        sel = status == st
+        if sel.any():
+            ax.scatter(np.array(t[a])[sel], np.array(t[b])[sel], c=col, s=25, label=f"{st} ({sel.sum()})")
+    ax.set(xlabel=a, ylabel=b, title="convergence map (region of attraction)")
+    ax.legend(fontsize=8, loc="best")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    paths = [folder / "convergence_map.png"]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    settle = np.array([v for v in t["settle_time"] if v is not None and np.isfinite(v)])
+    axes[0].hist(settle, bins=20, color="tab:blue")
+    axes[0].set(xlabel="settle time [s]", ylabel="runs", title=f"settle time ({len(settle)} converged)")
+    tmin = np.array([v for v in t["min_tension"] if v is not None and np.isfinite(v)])
+    axes[1].hist(tmin, bins=20, color="tab:gray")
+    axes[1].axvline(0, color="k", lw=0.8)
+    axes[1].set(xlabel="min actual cable tension [N]", ylabel="runs", title="minimum tension (< 0: slack)")
+    fig.tight_layout()
+    paths.append(folder / "histograms.png")
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def run_sweep(spec: SweepSpec, out: Path, scheduler: str | None = None, local_workers: int = 0,
+              progress: bool = True) -> dict[str, Any]:
+    out = Path(out)
+    parts = out / "runs"
+    parts.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.toml").write_text(config.tomlkit.dumps({"base": spec.base}))
+    n_runs = len(sample_table(spec))
+    todo = [i for i in range(n_runs) if i not in done_ids(parts)]
+    batches = [todo[i:i + spec.batch] for i in range(0, len(todo), spec.batch)]
+    spec_dict = spec.to_dict()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_runs, initial=n_runs - len(todo), unit="run", file=sys.stderr, smoothing=0.1)
+    t0 = time.perf_counter()
+    if scheduler or local_workers:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            futures = [client.submit(run_batch, spec_dict, b, pure=False) for b in batches]
+            for fut in as_completed(futures):
+                rows = fut.result()
+                _write_part(parts, rows, spec)
+                if bar is not None:
+                    bar.update(len(rows))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    else:
+        for b in batches:
+            rows = run_batch(spec_dict, b)
+            _write_part(parts, rows, spec)
+            if bar is not None:
+                bar.update(len(rows))
+    if bar is not None:
+        bar.close()
+    return {"runs": n_runs, "new": len(todo), "wall_s": time.perf_counter() - t0}

@@ -1,0 +1,157 @@
+"""Sweeps: sampling, batching, Dask against in-process, resume, mismatch, classification, errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import samples
+
+from cablesus import cli, loader, sweep
+
+SMALL = """
+[sweep]
+method = "sobol"
+samples = 4
+seed = 3
+t_final = 0.3
+batch = 2
+[[sweep.vary]]
+key = "initial.r_b[0]"
+low = -1.0
+high = 1.0
+[[sweep.mismatch]]
+key = "ball.mass"
+low = 0.08
+high = 0.12
+"""
+
+
+def _file(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _same(a: dict[int, dict], b: dict[int, dict]) -> bool:
+    """Equal run by run (NaN equal to NaN; the wall time is allowed to differ)."""
+    if sorted(a) != sorted(b):
+        return False
+    for rid in a:
+        for key, val in a[rid].items():
+            other = b[rid][key]
+            if key == "wall_s" or other == val:
+                continue
+            if not (isinstance(val, float) and isinstance(other, float) and np.isnan(val) and np.isnan(other)):
+                return False
+    return True
+
+
+def _rows(folder: Path) -> dict[int, dict]:
+    t = pq.read_table(folder / "runs").to_pylist()
+    return {r["run_id"]: r for r in t}
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sweep")
+    spec = sweep.load_spec(_file(tmp, SMALL))
+    info = sweep.run_sweep(spec, tmp / "out", progress=False)
+    return tmp, spec, info
+
+
+def test_sweep_streams_one_row_per_run(in_process):
+    tmp, spec, info = in_process
+    rows = _rows(tmp / "out")
+    assert info["runs"] == 4 and sorted(rows) == [0, 1, 2, 3]
+    table = sweep.sample_table(spec)
+    for rid, row in rows.items():
+        assert row["initial.r_b[0]"] == table[rid, 0] and row["plant.ball.mass"] == table[rid, 1]
+        assert row["status"] in ("converged", "slack", "not_converged", "singular", "diverged")
+        if row["status"] in ("diverged", "singular"):
+            assert row["t_end"] < 0.3 and row["message"].startswith(row["status"])
+        else:
+            assert row["t_end"] == pytest.approx(0.3) and row["message"] == ""
+        assert np.isfinite(row["min_tension"]) and row["max_tension"] >= row["min_tension"]
+    assert len(list((tmp / "out" / "runs").glob("part-*.parquet"))) == 2  # one part per batch
+
+
+def test_local_dask_cluster_matches_in_process_run_by_run(in_process, tmp_path):
+    _, spec, _ = in_process
+    sweep.run_sweep(spec, tmp_path / "dask", local_workers=2, progress=False)
+    assert _same(_rows(in_process[0] / "out"), _rows(tmp_path / "dask"))
+
+
+def test_interrupted_sweep_resumes_without_redoing_runs(in_process, tmp_path):
+    tmp, spec, _ = in_process
+    shutil.copytree(tmp / "out", tmp_path / "out")
+    parts = sorted((tmp_path / "out" / "runs").glob("part-*.parquet"))
+    parts[-1].unlink()  # as if interrupted during the last batch
+    info = sweep.run_sweep(spec, tmp_path / "out", progress=False)
+    assert info["new"] == 2
+    assert _same(_rows(tmp / "out"), _rows(tmp_path / "out"))
+    assert sweep.run_sweep(spec, tmp_path / "out", progress=False)["new"] == 0
+
+
+def test_mismatch_function():
+    x, _, p = samples.problem(4)
+    from test_controller import gains
+
+    k = gains(np.random.default_rng(4))
+    same = np.asarray(loader.load("closed_loop_mismatch")(x, p, p, k))
+    assert np.array_equal(same, np.asarray(loader.load("closed_loop")(x, p, k)))
+    p2 = p.copy()
+    p2[1] *= 1.5  # the plant's ball is heavier than the controller thinks
+    u = np.asarray(loader.load("controller")(x, p, k)[0]).ravel()
+    other = np.asarray(loader.load("closed_loop_mismatch")(x, p2, p, k)).ravel()
+    assert np.allclose(other, np.asarray(loader.load("full_dynamics")(x, u, p2)).ravel(), rtol=1e-12, atol=1e-12)
+    assert not np.allclose(other, same.ravel())
+
+
+def test_singular_runs_are_classified(tmp_path):
+    _file(tmp_path, "[simulation]\nmin_tension_command = 1000.0\n", "base.toml")
+    path = _file(tmp_path, 'scenario = "base.toml"\n' + SMALL.replace("samples = 4", "samples = 2"))
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), "--quiet", "--plots",
+                     str(tmp_path / "plots")]) == 0
+    rows = _rows(tmp_path / "o")
+    assert all(r["status"] == "singular" and "singular" in r["message"] for r in rows.values())
+    assert (tmp_path / "plots" / "convergence_map.png").exists() and (tmp_path / "plots" / "histograms.png").exists()
+
+
+BAD = {
+    "scenario keys at the top": ("[simulation]\nt_final = 1.0\n", "simulation", "unknown key"),
+    "missing sweep": ("", "sweep", "missing [sweep]"),
+    "unknown section key": ("[sweep]\nmethdo = \"sobol\"\n", "sweep.methdo", "did you mean 'method'"),
+    "bad method": ("[sweep]\nmethod = \"random\"\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n",
+                   "sweep.method", "must be one of"),
+    "nothing to sweep": ("[sweep]\nmethod = \"sobol\"\n", "sweep.vary", "nothing to sweep"),
+    "unknown scenario key": ("[sweep]\n[[sweep.vary]]\nkey = \"gains.k11\"\nlow = 1.0\nhigh = 2.0\n",
+                             "gains.k11", "no such scenario key"),
+    "array without index": ("[sweep]\n[[sweep.vary]]\nkey = \"initial.r_b\"\nlow = 1.0\nhigh = 2.0\n",
+                            "initial.r_b", "add an index"),
+    "index out of range": ("[sweep]\n[[sweep.vary]]\nkey = \"initial.r_b[5]\"\nlow = 1.0\nhigh = 2.0\n",
+                           "initial.r_b[5]", "out of range"),
+    "high below low": ("[sweep]\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 2.0\nhigh = 1.0\n",
+                       "sweep.vary[0].high", "must be >= low"),
+    "grid without count": ("[sweep]\nmethod = \"grid\"\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n",
+                           "gains.k1", "needs values"),
+    "samples not positive": ("[sweep]\nsamples = 0\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n",
+                             "sweep.samples", "positive integer"),
+    "non-finite bound": ("[sweep]\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = nan\nhigh = 2.0\n",
+                         "sweep.vary[0].low", "finite"),
+    "bad base scenario": ("scenario = \"nope.toml\"\n[sweep]\n", "nope.toml", "no such file"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_sweep_file(case, tmp_path, capsys):
+    text, key, reason = BAD[case]
+    path = _file(tmp_path, text)
+    code = cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and key in err and reason in err, err
+    assert not (tmp_path / "o").exists()
