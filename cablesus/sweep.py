@@ -222,8 +222,8 @@ def load_spec(path: str | Path) -> SweepSpec:
         tol[k_] = config._number(v, f"sweep.tolerances.{k_}", positive=True)
     plot = sec.get("plot", [a.column for a in axes[:2]])
     columns = [a.column for a in axes]
-    if not isinstance(plot, list) or len(plot) != 2 or any(c not in columns for c in plot):
-        raise ScenarioError("sweep.plot", f"must name two swept columns out of {columns}")
+    if not isinstance(plot, list) or len(plot) not in (1, 2) or any(c not in columns for c in plot):
+        raise ScenarioError("sweep.plot", f"must name one or two swept columns out of {columns}")
     return SweepSpec(base, axes, method, n, seed, batch, tol, plot)
 
 
@@ -472,14 +472,16 @@ def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     colors = {"converged": "tab:green", "slack": "tab:olive", "not_converged": "tab:orange",
               "singular": "tab:purple", "diverged": "tab:red", "invalid": "tab:gray"}
-    a, b = spec.plot
+    a, b = (spec.plot + ["t_end"])[:2]  # one swept column: plotted against how far each run got
     fig, ax = plt.subplots(figsize=(6, 5))
     status = np.array(t["status"])
     for st, col in colors.items():
         sel = status == st
         if sel.any():
-            ax.scatter(np.array(t[a])[sel], np.array(t[b])[sel], c=col, s=25, label=f"{st} ({sel.sum()})")
-    ax.set(xlabel=a, ylabel=b, title="convergence map (region of attraction)")
+            ax.scatter(np.array(t[a])[sel], np.array(t[b], dtype=float)[sel], c=col, s=25,
+                       label=f"{st} ({sel.sum()})")
+    ax.set(xlabel=a, ylabel=b if b != "t_end" else "time reached [s]",
+           title="convergence map (region of attraction)")
     ax.legend(fontsize=8, loc="best")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()

@@ -170,15 +170,45 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     print(f"  peak memory of this process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
+def bench_sweep(n_runs: int, t_sim: float) -> None:
+    """Throughput of a sweep of the paper's scenario: in-process batches and a 2-worker local Dask cluster."""
+    import shutil
+
+    from cablesus import config, simulate, sweep
+
+    print(f"\nsweep of the paper's scenario: {n_runs} runs of {t_sim:g} s (initial r_b[0] within 1 %):")
+    one = config.load(None, t_final=t_sim)
+    simulate.run(one)
+    single = min(simulate.run(one).wall_s for _ in range(3))
+    rtf_single = t_sim / single
+    print(f"  single run: {single:.3f} s wall, real-time factor {rtf_single:.3g}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "sweep.toml"
+        path.write_text(f'[sweep]\nmethod = "lhs"\nsamples = {n_runs}\nseed = 1\nt_final = {t_sim}\nbatch = 8\n'
+                        '[[sweep.vary]]\nkey = "initial.r_b[0]"\nlow = 0.99\nhigh = 1.01\n')
+        spec = sweep.load_spec(path)
+        for label, kw in (("in-process (1 core)", {}), ("local Dask, 2 workers", {"local_workers": 2})):
+            out = Path(tmp) / label.split()[0]
+            info = sweep.run_sweep(spec, out, progress=False, **kw)
+            rate = n_runs * t_sim / info["wall_s"]
+            print(f"  {label}: {info['wall_s']:.2f} s wall, {rate:.3g} simulated s per wall s "
+                  f"= {rate / rtf_single:.2f}x the single-run real-time factor")
+            shutil.rmtree(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["functions", "simulation"], help="run one part")
+    ap.add_argument("--only", choices=["functions", "simulation", "sweep"], help="run one part")
+    ap.add_argument("--sweep-runs", type=int, default=1000, help="runs in the sweep benchmark")
+    ap.add_argument("--sweep-t", type=float, default=0.05, help="simulated seconds per sweep run")
     args = ap.parse_args(argv)
-    if args.only != "simulation":
+    if args.only in (None, "functions"):
         bench_plant(args.n)
-    if args.only != "functions":
+    if args.only in (None, "simulation"):
         bench_simulation()
+    if args.only in (None, "sweep"):
+        bench_sweep(args.sweep_runs, args.sweep_t)
     return 0
 
 
