@@ -176,8 +176,10 @@ def _sweep(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.sweep).with_suffix("").with_name(Path(args.sweep).stem + "_results")
     if out.exists() and not out.is_dir():
         raise config.ScenarioError("--out", f"{out} exists and is not a folder")
+    if args.threads is not None and args.threads < 1:
+        raise config.ScenarioError("--threads", f"must be >= 1, got {args.threads}")
     info = sweep.run_sweep(spec, out, scheduler=args.scheduler, local_workers=args.local_workers or 0,
-                           progress=not args.quiet)
+                           progress=not args.quiet, threads=args.threads)
     import pyarrow.parquet as pq
 
     t = pq.read_table(out / "runs").to_pydict()
@@ -205,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("--out", help="results folder (default: <sweep>_results); rerun to resume")
     sw.add_argument("--scheduler", help="address of a Dask distributed scheduler")
     sw.add_argument("--local-workers", type=int, help="run on a local Dask cluster with N workers")
+    sw.add_argument("--threads", type=int, help="threads for in-process batches (default: every core)")
     sw.add_argument("--plots", help="folder for the convergence map and histograms")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=_sweep)

@@ -187,9 +187,3 @@ LAYOUTS: dict[str, VectorLayout] = {"x": X, "x_bp": X_BP, "u": U, "p": P, "k": K
 
 assert (X.size, U.size, P.size, K.size) == (76, 12, 54, 12)
 
-
-def quad(name: str, i: int) -> str:
-    """Field name of quadrotor ``i``'s ``name`` block, e.g. ``quad('R', 1) == 'R_1'``."""
-    if not 0 <= i < N_QUAD:
-        raise IndexError(f"quadrotor index {i} out of range 0..{N_QUAD - 1}")
-    return f"{name}_{i}"

@@ -33,6 +33,16 @@ def quaternion(R: np.ndarray) -> np.ndarray:
     return out
 
 
+def _save(fig, folder: Path, name: str, written: list[Path]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = folder / f"{name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+
+
 def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.ndarray]) -> list[Path]:
     import matplotlib
 
@@ -58,11 +68,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.set(title=title, xlabel="time [s]", ylabel=f"[{unit}]" if unit else "")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best")
-        fig.tight_layout()
-        path = folder / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        _save(fig, folder, name, written)
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for i in range(N_QUAD):
@@ -73,11 +79,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
     ax.set(title="cable tensions (negative: a real cable would be slack)", xlabel="time [s]", ylabel="[N]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    path = folder / "cable_tensions.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    _save(fig, folder, "cable_tensions", written)
 
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for i in range(N_QUAD):
@@ -88,9 +90,5 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
     for ax in axes:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    path = folder / "quadrotor_attitude_errors.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    _save(fig, folder, "quadrotor_attitude_errors", written)
     return written

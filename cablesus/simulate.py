@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
@@ -77,14 +78,18 @@ class Recorder:
         return np.array(self.t), np.array(self.x)
 
 
+@cache
+def _mapped_health(n: int):
+    return loader.load("controller_health").map(n)
+
+
 def _check(ts: np.ndarray, xs: np.ndarray, sc: Loaded) -> tuple[int, str] | None:
     """Index and cause of the first bad state in a chunk, if any."""
     finite = np.isfinite(xs).all(axis=0)
     if not finite.all():
         j = int(np.argmin(finite))
         return j, f"non-finite state at t = {ts[j]:.6g} s (diverged)"
-    health = loader.load("controller_health").map(xs.shape[1])
-    min_mu = np.asarray(health(xs, sc.p, sc.k)[0]).ravel()
+    min_mu = np.asarray(_mapped_health(xs.shape[1])(xs, sc.p, sc.k)[0]).ravel()
     low = min_mu < sc.settings.min_tension_command
     if low.any():
         j = int(np.argmax(low))

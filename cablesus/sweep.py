@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import os
 import re
 import sys
 import time
@@ -57,6 +58,7 @@ from cablesus.config import ScenarioError
 
 CHUNK = 50
 DT_MIN = 1e-9
+
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
 SWEEP_KEYS = {"scenario", "sweep"}
 SECTION_KEYS = {"method", "samples", "seed", "t_final", "batch", "vary", "mismatch", "tolerances", "plot"}
@@ -251,13 +253,13 @@ def sample_table(spec: SweepSpec) -> np.ndarray:
 
 # -- running a batch -------------------------------------------------------------------
 
-_MAPS: dict[tuple[str, int], Any] = {}
+_MAPS: dict[tuple[str, int, int], Any] = {}
 
 
-def _mapped(name: str, n: int):
+def _mapped(name: str, n: int, threads: int = 1):
     from cablesus import loader
 
-    key = (name, n)
+    key = (name, n, threads)
     if key not in _MAPS:
         if name == "stats":
             import casadi as ca
@@ -269,7 +271,9 @@ def _mapped(name: str, n: int):
             f = ca.Function("stats", [xm, pp, pn, km], [T, norms])
         else:
             f = loader.load(name)
-        _MAPS[key] = f.map(n, "serial")
+        # the runs of a batch are independent columns: threads change the speed, not the numbers
+        threads = min(n, threads)
+        _MAPS[key] = f.map(n, "thread", threads) if threads > 1 else f.map(n, "serial")
     return _MAPS[key]
 
 
@@ -291,8 +295,8 @@ def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return ang, np.linalg.norm(x[18:20], axis=0), np.abs(x[2] - z_d)
 
 
-def run_batch(spec_dict: dict[str, Any], run_ids: list[int]) -> list[dict[str, Any]]:
-    """Integrate the given runs together; one summary row each (runs on a Dask worker too)."""
+def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
+    """Integrate the given runs together, on ``threads`` threads; one summary row each (runs on Dask too)."""
     spec = SweepSpec.from_dict(spec_dict)
     table = sample_table(spec)
     rows: dict[int, dict[str, Any]] = {}
@@ -318,7 +322,7 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int]) -> list[dict[str, A
         PP = np.column_stack([r["pp"] for r in active])
         PN = np.column_stack([r["pn"] for r in active])
         K = np.column_stack([r["k"] for r in active])
-        roll = _mapped("rollout_mismatch", n)
+        roll = _mapped("rollout_mismatch", n, threads)
         coarse = np.asarray(roll(X, PP, PN, K, H[None, :]))
         half = np.asarray(roll(X, PP, PN, K, H[None, :] / 2))
         ends = half.reshape(76, n, CHUNK)[:, :, -1]
@@ -343,7 +347,7 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int]) -> list[dict[str, A
             m = CHUNK
             reps = [np.repeat(np.column_stack([r[key] for r, _, _ in accepted]), m, axis=1)
                     for key in ("pp", "pn", "k")]
-            T, norms = (np.asarray(v) for v in _mapped("stats", states.shape[1])(states, *reps))
+            T, norms = (np.asarray(v) for v in _mapped("stats", states.shape[1], threads)(states, *reps))
             for a, (r, fine, hh) in enumerate(accepted):
                 seg = slice(a * m, (a + 1) * m)
                 ts = r["t"] + hh * np.arange(2, 2 * CHUNK + 1, 2)
@@ -446,20 +450,6 @@ def done_ids(folder: Path) -> set[int]:
     return ids
 
 
-def read_results(folder: Path):
-    import pyarrow.parquet as pq
-
-    return pq.read_table(Path(folder) / "runs").to_pandas() if _has_pandas() else pq.read_table(Path(folder) / "runs")
-
-
-def _has_pandas() -> bool:
-    try:
-        import pandas  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
     import matplotlib
 
@@ -504,7 +494,8 @@ def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
 
 
 def run_sweep(spec: SweepSpec, out: Path, scheduler: str | None = None, local_workers: int = 0,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, threads: int | None = None) -> dict[str, Any]:
+    """In-process on ``threads`` threads (default: every core), or one thread per Dask worker."""
     out = Path(out)
     parts = out / "runs"
     parts.mkdir(parents=True, exist_ok=True)
@@ -541,8 +532,9 @@ def run_sweep(spec: SweepSpec, out: Path, scheduler: str | None = None, local_wo
             if cluster is not None:
                 cluster.close()
     else:
+        threads = threads or os.cpu_count() or 1
         for b in batches:
-            rows = run_batch(spec_dict, b)
+            rows = run_batch(spec_dict, b, threads)
             _write_part(parts, rows, spec)
             if bar is not None:
                 bar.update(len(rows))

@@ -187,8 +187,10 @@ def bench_sweep(n_runs: int, t_sim: float) -> None:
         path.write_text(f'[sweep]\nmethod = "lhs"\nsamples = {n_runs}\nseed = 1\nt_final = {t_sim}\nbatch = 8\n'
                         '[[sweep.vary]]\nkey = "initial.r_b[0]"\nlow = 0.99\nhigh = 1.01\n')
         spec = sweep.load_spec(path)
-        for label, kw in (("in-process (1 core)", {}), ("local Dask, 2 workers", {"local_workers": 2})):
-            out = Path(tmp) / label.split()[0]
+        cases = (("in-process, 1 thread", {"threads": 1}), ("in-process, 2 threads", {"threads": 2}),
+                 ("local Dask, 2 workers", {"local_workers": 2}))
+        for label, kw in cases:
+            out = Path(tmp) / label.replace(" ", "_").replace(",", "")
             info = sweep.run_sweep(spec, out, progress=False, **kw)
             rate = n_runs * t_sim / info["wall_s"]
             print(f"  {label}: {info['wall_s']:.2f} s wall, {rate:.3g} simulated s per wall s "

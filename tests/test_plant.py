@@ -76,13 +76,16 @@ def _power(x, u, p) -> float:
     return total
 
 
+def _energy_gradient() -> ca.Function:
+    # AD needs the serialized (SX) function; the compiled one has no derivatives
+    xs, ps = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size)
+    T, V = loader.load("energy", "casadi")(xs, ps)
+    return ca.Function("grad_E", [xs, ps], [ca.gradient(T + V, xs)])
+
+
 def test_energy_balance():
     """dE/dt along full_dynamics (by AD of the generated energy) equals the input power."""
-    # AD needs the serialized (SX) function; the compiled one has no derivatives
-    energy, fd = loader.load("energy", "casadi"), loader.load("full_dynamics")
-    xs, ps = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size)
-    T, V = energy(xs, ps)
-    grad = ca.Function("grad_E", [xs, ps], [ca.gradient(T + V, xs)])
+    grad, fd = _energy_gradient(), loader.load("full_dynamics")
     for x, u, p in _problems()[:100]:
         xdot = np.asarray(fd(x, u, p)).ravel()
         dE = float(np.asarray(grad(x, p)).ravel() @ xdot)
@@ -93,11 +96,7 @@ def test_energy_balance():
 
 def test_energy_conserved_without_inputs():
     """With f_i = 0, M_i = 0 the system is conservative: dE/dt = 0."""
-    # AD needs the serialized (SX) function; the compiled one has no derivatives
-    energy, fd = loader.load("energy", "casadi"), loader.load("full_dynamics")
-    xs, ps = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size)
-    T, V = energy(xs, ps)
-    grad = ca.Function("grad_E", [xs, ps], [ca.gradient(T + V, xs)])
+    grad, fd = _energy_gradient(), loader.load("full_dynamics")
     for x, _, p in _problems()[:50]:
         terms = np.asarray(grad(x, p)).ravel() * np.asarray(fd(x, np.zeros(U.size), p)).ravel()
         assert abs(terms.sum()) <= 1e-11 * np.abs(terms).max()

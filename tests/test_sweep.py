@@ -59,7 +59,7 @@ def _rows(folder: Path) -> dict[int, dict]:
 def in_process(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep")
     spec = sweep.load_spec(_file(tmp, SMALL))
-    info = sweep.run_sweep(spec, tmp / "out", progress=False)
+    info = sweep.run_sweep(spec, tmp / "out", progress=False, threads=2)
     return tmp, spec, info
 
 
