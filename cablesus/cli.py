@@ -53,6 +53,11 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise config.ScenarioError("--t-final", f"must be > 0, got {args.t_final:g}")
     if args.animate is not None and Path(args.animate).suffix not in (".gif", ".mp4"):
         raise config.ScenarioError("--animate", f"{args.animate}: the file must end in .gif or .mp4")
+    if args.animate is not None and Path(args.animate).suffix == ".mp4":
+        import shutil
+
+        if shutil.which("ffmpeg") is None:
+            raise config.ScenarioError("--animate", "MP4 needs ffmpeg, which is not installed (use a .gif)")
     for opt in ("out", "csv", "animate"):
         val = getattr(args, opt)
         if val is not None and Path(val).is_dir():

@@ -138,3 +138,14 @@ def test_initial_state_is_put_on_the_manifold():
         assert abs(xs[f"w_{i}"] @ xs[f"q_{i}"]) < 1e-15
         R = xs[f"R_{i}"]
         assert np.abs(R.T @ R - np.eye(3)).max() < 4e-15  # a few ulps
+
+
+def test_mp4_without_ffmpeg_is_refused_before_running(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    real = shutil.which
+    monkeypatch.setattr(shutil, "which", lambda name, *a, **k: None if name == "ffmpeg" else real(name, *a, **k))
+    out = tmp_path / "r.npz"
+    code, _, err = run_cli(["simulate", "--animate", str(tmp_path / "a.mp4"), "--out", str(out), "--quiet"], capsys)
+    assert code == 2 and "ffmpeg" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
