@@ -48,6 +48,19 @@ def _config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_writable(key: str, path: Path) -> None:
+    """The first existing ancestor of ``path``'s folder must be a writable folder."""
+    import os
+
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise config.ScenarioError(key, f"{path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK):
+        raise config.ScenarioError(key, f"{path}: {parent} is not writable")
+
+
 def _check_paths(args: argparse.Namespace) -> None:
     if args.t_final is not None and not (np.isfinite(args.t_final) and args.t_final > 0):
         raise config.ScenarioError("--t-final", f"must be > 0, got {args.t_final:g}")
@@ -58,10 +71,13 @@ def _check_paths(args: argparse.Namespace) -> None:
 
         if shutil.which("ffmpeg") is None:
             raise config.ScenarioError("--animate", "MP4 needs ffmpeg, which is not installed (use a .gif)")
-    for opt in ("out", "csv", "animate"):
+    for opt in ("out", "csv", "animate", "plots"):
         val = getattr(args, opt)
-        if val is not None and Path(val).is_dir():
+        if val is None:
+            continue
+        if opt != "plots" and Path(val).is_dir():
             raise config.ScenarioError(f"--{opt}", f"{val} is a folder, not a file")
+        _check_writable(f"--{opt}", Path(val))
     if args.plots is not None and Path(args.plots).exists() and not Path(args.plots).is_dir():
         raise config.ScenarioError("--plots", f"{args.plots} exists and is not a folder")
 
@@ -240,6 +256,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except loader.LoaderError as exc:
         print(f"cablesus: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. the disk filled up while writing an output
+        print(f"cablesus: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("cablesus: interrupted", file=sys.stderr)

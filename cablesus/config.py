@@ -91,8 +91,12 @@ def _check_keys(section: dict, allowed, where: str) -> None:
 def _number(value: Any, key: str, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(key, f"must be finite, got {value!r}")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # TOML integers have no size limit
+        finite = False
+    if not finite:
+        raise ScenarioError(key, f"must be finite, got {str(value)[:20]}")
     if positive and value <= 0:
         raise ScenarioError(key, f"must be > 0, got {value!r}")
     return float(value)
@@ -271,6 +275,10 @@ def load(path: str | Path | None, t_final: float | None = None) -> Loaded:
         text = path.read_text()
     except FileNotFoundError:
         raise ScenarioError(str(path), "no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(str(path), "is a folder, not a scenario file") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(str(path), "not UTF-8 text") from None
     except OSError as exc:
         raise ScenarioError(str(path), f"cannot read ({exc.strerror})") from None
     try:

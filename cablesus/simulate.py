@@ -9,7 +9,8 @@ and h then grows or shrinks by the usual 1/5-power rule.  The paper's
 scenario needs ~1e-5 s steps in its first second and ~5e-3 s after, so a
 fixed step would be either wrong early or slow late.
 
-``rkmk4-fixed`` keeps h = simulation.dt throughout.  ``dop853`` is the
+``rkmk4-fixed`` keeps h = simulation.dt (not capped by dt_max), except that
+the last chunk's steps shrink so that it ends exactly at t_final.  ``dop853`` is the
 high-accuracy adaptive reference: SciPy's DOP853 on the compiled closed loop.
 
 A run stops cleanly, keeping everything so far, when the state stops being
@@ -109,7 +110,7 @@ def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
     chunks: list[tuple[float, float]] = []
     t0 = time.perf_counter()
     while t < s.t_final - 1e-12 and not stop:
-        h = min(h, s.dt_max, (s.t_final - t) / CHUNK)
+        h = min(h, s.dt_max, (s.t_final - t) / CHUNK) if adaptive else min(s.dt, (s.t_final - t) / CHUNK)
         if adaptive:
             coarse = np.asarray(rollout(x, sc.p, sc.k, h))
             half = np.asarray(rollout(x, sc.p, sc.k, h / 2))
@@ -117,6 +118,11 @@ def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
             scale = s.atol + s.rtol * np.abs(fine[:, 1::2])
             diff = np.abs(coarse - fine[:, 1::2]) / scale
             err = float(np.nanmax(diff)) / 15.0 if np.isfinite(diff).all() else np.inf
+            if not np.isfinite(fine).all() and h < 1e-6:
+                # still non-finite at micro-steps: a divergence, not a step-size problem
+                j = int(np.argmin(np.isfinite(fine).all(axis=0)))
+                stop = f"non-finite state at t = {t + (h / 2) * (j + 1):.6g} s (diverged)"
+                break
             if err > 1.0:
                 h *= max(0.2, 0.9 * err ** -0.2) if np.isfinite(err) else 0.25
                 if h < DT_MIN:
@@ -152,8 +158,9 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
 
     f = loader.load("closed_loop")
     s = sc.settings
-    grid = np.arange(0.0, s.t_final, s.record_dt)
-    grid = np.append(grid, s.t_final)
+    n = int(np.floor(s.t_final / s.record_dt * (1 - 1e-12)))
+    grid = np.append(s.record_dt * np.arange(n + 1), s.t_final)
+    grid = grid[np.concatenate([np.diff(grid) > 1e-12 * s.t_final, [True]])]
 
     def rhs(t, x):
         if progress is not None:
@@ -165,15 +172,20 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     wall = time.perf_counter() - t0
     xs, ts = sol.y, sol.t
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
-    bad = _check(ts, xs, sc) if xs.shape[1] else None
+    bad = _check(ts[1:], xs[:, 1:], sc) if xs.shape[1] > 1 else None  # x0 was checked by run()
     if bad is not None:
         j, stop = bad
-        xs, ts = xs[:, :j], ts[:j]
+        xs, ts = xs[:, :j + 1], ts[:j + 1]
     return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_steps=sol.nfev)
 
 
 def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     integrator = integrator or sc.settings.integrator
+    bad = _check(np.zeros(1), sc.x0[:, None], sc)
+    if bad is not None:  # the same for every integrator: keep x0 as the only state
+        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, bad[1])
+        traj.events = tension_events(traj, sc)
+        return traj
     if integrator == "rkmk4":
         traj = _rkmk4(sc, adaptive=True, progress=progress)
     elif integrator == "rkmk4-fixed":

@@ -140,13 +140,19 @@ def set_key(doc: dict[str, Any], key: str, value: float) -> None:
 
 # -- reading a sweep file ---------------------------------------------------------------
 
+PLANT_SECTIONS = ("gravity", "plate", "ball", "quadrotor")  # what a plant mismatch can change
+
+
 def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
     if not isinstance(entry, dict):
-        raise ScenarioError(where, "must be a table")
+        raise ScenarioError(where, "must be a table (write [[sweep.vary]] / [[sweep.mismatch]])")
     config._check_keys(entry, AXIS_KEYS, f"{where}.")
     if "key" not in entry or not isinstance(entry["key"], str):
         raise ScenarioError(f"{where}.key", "missing (a scenario key such as gains.k1)")
     ax = Axis(entry["key"], target)
+    if target == "plant" and _path(ax.key)[0] not in PLANT_SECTIONS:
+        raise ScenarioError(f"{where}.key", f"{ax.key}: a mismatch changes the plant's physical parameters "
+                                            f"({', '.join(PLANT_SECTIONS)}); use [[sweep.vary]] for the rest")
     set_key(copy.deepcopy(base), ax.key, 0.0)  # the key must exist and name a number
     if "values" in entry:
         vals = entry["values"]
@@ -176,6 +182,10 @@ def load_spec(path: str | Path) -> SweepSpec:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ScenarioError(str(path), "no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(str(path), "is a folder, not a sweep file") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(str(path), "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
     config._check_keys(doc, SWEEP_KEYS, "")
@@ -184,6 +194,8 @@ def load_spec(path: str | Path) -> SweepSpec:
     sec = doc["sweep"]
     config._check_keys(sec, SECTION_KEYS, "sweep.")
     if "scenario" in doc:
+        if not isinstance(doc["scenario"], str):
+            raise ScenarioError("scenario", f"must be a file name, got {doc['scenario']!r}")
         scen = Path(doc["scenario"])
         scen = scen if scen.is_absolute() else path.parent / scen
         base_loaded = config.load(scen)
@@ -196,8 +208,16 @@ def load_spec(path: str | Path) -> SweepSpec:
     if method not in METHODS:
         raise ScenarioError("sweep.method", f"must be one of {', '.join(METHODS)}, got {method!r}"
                             + config._suggest(str(method), METHODS))
+    for name in ("vary", "mismatch"):
+        if not isinstance(sec.get(name, []), list):
+            raise ScenarioError(f"sweep.{name}", f"must be an array of tables ([[sweep.{name}]])")
     axes = [_axis(e, f"sweep.vary[{j}]", "both", base) for j, e in enumerate(sec.get("vary", []))]
     axes += [_axis(e, f"sweep.mismatch[{j}]", "plant", base) for j, e in enumerate(sec.get("mismatch", []))]
+    seen: set[str] = set()
+    for ax in axes:
+        if ax.column in seen:
+            raise ScenarioError(f"sweep axis {ax.column}", "appears twice")
+        seen.add(ax.column)
     if not axes:
         raise ScenarioError("sweep.vary", "nothing to sweep: give at least one [[sweep.vary]] or [[sweep.mismatch]]")
     n = sec.get("samples", 16)
@@ -212,12 +232,14 @@ def load_spec(path: str | Path) -> SweepSpec:
             if ax.values is not None:
                 raise ScenarioError(f"sweep axis {ax.key}", f"{method} samples a range: give low and high")
     seed = sec.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ScenarioError("sweep.seed", f"must be an integer, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError("sweep.seed", f"must be a non-negative integer, got {seed!r}")
     batch = sec.get("batch", 8)
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ScenarioError("sweep.batch", f"must be a positive integer, got {batch!r}")
     tol = dict(TOLERANCES)
+    if not isinstance(sec.get("tolerances", {}), dict):
+        raise ScenarioError("sweep.tolerances", "must be a table")
     for k_, v in sec.get("tolerances", {}).items():
         if k_ not in TOLERANCES:
             raise ScenarioError(f"sweep.tolerances.{k_}", "unknown key" + config._suggest(k_, TOLERANCES))
@@ -496,11 +518,19 @@ def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
 def run_sweep(spec: SweepSpec, out: Path, scheduler: str | None = None, local_workers: int = 0,
               progress: bool = True, threads: int | None = None) -> dict[str, Any]:
     """In-process on ``threads`` threads (default: every core), or one thread per Dask worker."""
+    import json
+
+    from cablesus.outputs import atomic_write_bytes
+
     out = Path(out)
+    n_runs = len(sample_table(spec))
+    record = json.dumps(spec.to_dict(), sort_keys=True, indent=1)
+    if (out / "sweep.json").exists() and (out / "sweep.json").read_text() != record:
+        raise ScenarioError(str(out), "holds the results of a different sweep (its sweep.json differs): "
+                                      "use another --out, or delete it to start over")
     parts = out / "runs"
     parts.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.toml").write_text(config.tomlkit.dumps({"base": spec.base}))
-    n_runs = len(sample_table(spec))
+    atomic_write_bytes(out / "sweep.json", record.encode())
     todo = [i for i in range(n_runs) if i not in done_ids(parts)]
     batches = [todo[i:i + spec.batch] for i in range(0, len(todo), spec.batch)]
     spec_dict = spec.to_dict()

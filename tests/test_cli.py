@@ -64,6 +64,7 @@ BAD = {
     "integrator": ("[simulation]\nintegrator = \"rk5\"\n", "simulation.integrator", "must be one of"),
     "malformed TOML": ("[plate\nmass = 1\n", "scenario.toml", "malformed TOML"),
     "table expected": ("plate = 3\n", "plate", "must be a table"),
+    "huge integer": ("gravity = " + "1" * 400 + "\n", "gravity", "finite"),
 }
 
 
@@ -149,3 +150,19 @@ def test_mp4_without_ffmpeg_is_refused_before_running(tmp_path, capsys, monkeypa
     code, _, err = run_cli(["simulate", "--animate", str(tmp_path / "a.mp4"), "--out", str(out), "--quiet"], capsys)
     assert code == 2 and "ffmpeg" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_non_utf8_file(tmp_path, capsys):
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"gravity = 9.81 # \xff\n")
+    code, _, err = run_cli(["simulate", str(path), "--quiet"], capsys)
+    assert code == 2 and "bin.toml: not UTF-8 text" in err and len(err.strip().splitlines()) == 1
+
+
+def test_output_under_a_file_is_refused_before_running(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run_cli(["simulate", "--out", str(blocker / "r.npz"), "--csv", str(tmp_path / "r.csv"),
+                            "--quiet"], capsys)
+    assert code == 2 and "--out" in err and "not a folder" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r.csv").exists()

@@ -157,3 +157,24 @@ def test_other_integrators_agree_on_a_short_run(integrator):
     traj = simulate.run(other, integrator)
     assert traj.complete
     assert np.abs(traj.x[-1] - base.x[-1]).max() < 1e-4
+
+
+@pytest.mark.parametrize("integrator", ["rkmk4", "rkmk4-fixed", "dop853"])
+def test_singular_initial_state_is_handled_alike(integrator):
+    sc = config.from_document({"simulation": {"min_tension_command": 1000.0, "t_final": 0.1}})
+    traj = simulate.run(sc, integrator)
+    assert not traj.complete and "singular tension command at t = 0 s" in traj.stop_reason
+    assert traj.t.tolist() == [0.0] and np.array_equal(traj.x[0], sc.x0)
+
+
+def test_dop853_record_grid_with_round_t_final():
+    """0.07 / 0.01 is where np.arange used to repeat t_final in the output grid."""
+    sc = config.from_document({"simulation": {"t_final": 0.07, "record_dt": 0.01, "integrator": "dop853"}})
+    traj = simulate.run(sc)
+    assert traj.complete and np.all(np.diff(traj.t) > 0) and traj.t[-1] == 0.07 and len(traj.t) == 8
+
+
+def test_adaptive_divergence_is_reported_as_non_finite():
+    sc = config.from_document({"initial": {"W_p": [300.0, 300.0, 300.0]}, "simulation": {"t_final": 0.3}})
+    traj = simulate.run(sc)
+    assert not traj.complete and "diverged" in traj.stop_reason

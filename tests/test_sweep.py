@@ -143,6 +143,19 @@ BAD = {
     "non-finite bound": ("[sweep]\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = nan\nhigh = 2.0\n",
                          "sweep.vary[0].low", "finite"),
     "bad base scenario": ("scenario = \"nope.toml\"\n[sweep]\n", "nope.toml", "no such file"),
+    "scenario not a name": ("scenario = 3\n[sweep]\n", "scenario", "must be a file name"),
+    "vary not an array": ("[sweep]\nvary = 3\n", "sweep.vary", "array of tables"),
+    "single-bracket vary": ("[sweep.vary]\nkey = \"gains.k1\"\n", "sweep.vary", "array of tables"),
+    "tolerances not a table": ("[sweep]\ntolerances = 3\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\n"
+                               "high = 2.0\n", "sweep.tolerances", "must be a table"),
+    "negative seed": ("[sweep]\nseed = -1\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n",
+                      "sweep.seed", "non-negative"),
+    "duplicate axis": ("[sweep]\n[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n"
+                       "[[sweep.vary]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n", "gains.k1", "appears twice"),
+    "mismatch of a gain": ("[sweep]\n[[sweep.mismatch]]\nkey = \"gains.k1\"\nlow = 1.0\nhigh = 2.0\n",
+                           "sweep.mismatch[0].key", "physical parameters"),
+    "mismatch of the initial state": ("[sweep]\n[[sweep.mismatch]]\nkey = \"initial.r_b[0]\"\nlow = 1.0\n"
+                                      "high = 2.0\n", "sweep.mismatch[0].key", "physical parameters"),
 }
 
 
@@ -155,3 +168,19 @@ def test_bad_sweep_file(case, tmp_path, capsys):
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and key in err and reason in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_resume_refuses_a_different_sweep(in_process, tmp_path, capsys):
+    tmp, _, _ = in_process
+    shutil.copytree(tmp / "out", tmp_path / "out")
+    other = _file(tmp_path, SMALL.replace("seed = 3", "seed = 4"))
+    code = cli.main(["sweep", str(other), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "different sweep" in err and len(err.strip().splitlines()) == 1
+    assert len(list((tmp_path / "out" / "runs").glob("*.parquet"))) == 2  # untouched
+
+
+def test_sweep_file_that_is_a_folder(tmp_path, capsys):
+    code = cli.main(["sweep", str(tmp_path), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "is a folder" in err
