@@ -148,6 +148,8 @@ class DerivedSystem:
     U: sp.Expr
     virtual_work: sp.Expr
     equations: dict[str, sp.Matrix]
+    u: Symbols | None = None             # the full system's inputs
+    mu: list[sp.Matrix] | None = None    # the ball-plate system's cable forces
 
 
 @cache
@@ -175,9 +177,7 @@ def full_system() -> DerivedSystem:
         thrust = u.scalar(f"f_{i}") * x[f"R_{i}"] * E3
         dW += thrust.dot(system.vary(kin.quad_position(i))) + u[f"M_{i}"].dot(eta[f"R_{i}"])
 
-    sysd = DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW))
-    sysd.u = u  # type: ignore[attr-defined]
-    return sysd
+    return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), u=u)
 
 
 @cache
@@ -194,6 +194,4 @@ def ball_plate_system() -> DerivedSystem:
     V = sp.Add(*[v for _, v in parts])
     mu = [vector_symbols(f"mu_{i}", 3) for i in range(N_QUAD)]
     dW = sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(N_QUAD)])
-    sysd = DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW))
-    sysd.mu = mu  # type: ignore[attr-defined]
-    return sysd
+    return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), mu=mu)

@@ -224,7 +224,7 @@ def vars_from(sysd, mu: list[sp.Matrix] | None = None) -> Vars:
     x, p, acc = sysd.x, sysd.p, sysd.acc
     n = len(acc.dw) if "q_0" in x.fields else 0
     n_attach = 3
-    u = getattr(sysd, "u", None)
+    u = sysd.u
     return Vars(
         o=x["o_p"], do=x["v_p"], R=x["R_p"], W=x["W_p"], r=x["r_b"], dr=x["v_b"],
         m_p=p.scalar("m_p"), m_b=p.scalar("m_b"), J_p=p["J_p"], g=p.scalar("g"),

@@ -46,7 +46,7 @@ class Plant:
         self.x, self.u, self.p = _inputs(X, U, P)
         conv = SympyToSX({})
         _bind(conv, s.x.flat, self.x)
-        _bind(conv, s.u.flat, self.u)  # type: ignore[attr-defined]
+        _bind(conv, s.u.flat, self.u)
         _bind(conv, s.p.flat, self.p)
         self.conv, self.sym, self.structure = conv, s, st
 
@@ -104,7 +104,7 @@ class Plant:
             accel = s.system.ddt(s.system.on_velocities(s.system.ddt(o_i)))
             q = s.x[f"q_{i}"]
             m, g = s.p.scalar(f"m_{i}"), s.p.scalar("g")
-            thrust = s.u.scalar(f"f_{i}") * s.x[f"R_{i}"] * sp.Matrix([0, 0, 1])  # type: ignore[attr-defined]
+            thrust = s.u.scalar(f"f_{i}") * s.x[f"R_{i}"] * sp.Matrix([0, 0, 1])
             force = thrust - m * g * sp.Matrix([0, 0, 1]) - m * accel
             out.append(conv(q.dot(force)))
         return ca.vertcat(*out)

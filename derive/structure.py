@@ -118,7 +118,7 @@ def ball_plate_blocks() -> BallPlateBlocks:
     (M21, M22), N2_with_forces = affine_split(plate, unknowns, [acc.a_b, a])
     forces = s.system.generalized_forces(s.virtual_work)
     wrench = sp.Matrix.vstack(forces["o_p"], forces["R_p"])
-    mu = [m for block in s.mu for m in block]  # type: ignore[attr-defined]
+    mu = [m for block in s.mu for m in block]
     N2 = at_zero(N2_with_forces, sp.Matrix(mu))
     if not _is_zero(forces["r_b"]):
         raise StructureError("cable forces do work on the ball")

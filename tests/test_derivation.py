@@ -73,12 +73,12 @@ def point(sysd, seed: int) -> dict[sp.Symbol, sp.Rational]:
         put(p[f"l_{i}"], [sp.Rational(rng.randint(1, 20), rng.randint(1, 9))])
         put(p[f"J_{i}"], rational_spd(rng))
         put(p[f"x_{i}"], [_rat(rng), _rat(rng), 0])
-    u = getattr(sysd, "u", None)
+    u = sysd.u
     if u is not None:
         for i in range(N_QUAD):
             put(u[f"f_{i}"], [sp.Rational(rng.randint(1, 40), 3)])
             put(u[f"M_{i}"], [_rat(rng) for _ in range(3)])
-    for block in getattr(sysd, "mu", []):
+    for block in sysd.mu or []:
         put(block, [_rat(rng) for _ in range(3)])
     return vals
 
@@ -255,7 +255,7 @@ def test_erratum_N2_m_b():
 def test_cable_forces_give_the_papers_wrench():
     b = ball_plate_blocks()
     s = b.system
-    mu = s.mu  # type: ignore[attr-defined]
+    mu = s.mu
     F = sum(mu, sp.zeros(3, 1))
     tau = sum((hat(s.p[f"x_{i}"]) * s.x["R_p"].T * mu[i] for i in range(N_QUAD)), sp.zeros(3, 1))
     vals = point(s, 2)
