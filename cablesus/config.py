@@ -266,23 +266,27 @@ def _initial_state(init: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
     return X.pack(vals), commanded
 
 
-def load(path: str | Path | None, t_final: float | None = None) -> Loaded:
-    """Read and validate a scenario file (None: the default scenario)."""
-    if path is None:
-        return from_document({}, t_final)
+def read_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:
+    """Parse a TOML file; any failure is one ScenarioError naming the file."""
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
         raise ScenarioError(str(path), "no such file") from None
     except IsADirectoryError:
-        raise ScenarioError(str(path), "is a folder, not a scenario file") from None
+        raise ScenarioError(str(path), f"is a folder, not a {what} file") from None
     except UnicodeDecodeError:
         raise ScenarioError(str(path), "not UTF-8 text") from None
     except OSError as exc:
         raise ScenarioError(str(path), f"cannot read ({exc.strerror})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
-    return from_document(doc, t_final)
+
+
+def load(path: str | Path | None, t_final: float | None = None) -> Loaded:
+    """Read and validate a scenario file (None: the default scenario)."""
+    if path is None:
+        return from_document({}, t_final)
+    return from_document(read_toml(path), t_final)

@@ -175,19 +175,8 @@ def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
 
 
 def load_spec(path: str | Path) -> SweepSpec:
-    import tomllib
-
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(str(path), "no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError(str(path), "is a folder, not a sweep file") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(str(path), "not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
+    doc = config.read_toml(path, "sweep")
     config._check_keys(doc, SWEEP_KEYS, "")
     if "sweep" not in doc or not isinstance(doc["sweep"], dict):
         raise ScenarioError("sweep", "missing [sweep] table")
