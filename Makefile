@@ -1,23 +1,31 @@
-# cablesus — every target that needs Python sets up .venv first.
-PYTHON ?= python3
+# cablesus — every target that needs Python sets up .venv first, from the
+# pinned set: constraints.txt holds every package make installs, exactly, and
+# pip applies it to the isolated build of cablesus too (docs/toolchain.md).
+# CPython 3.11 is the one the pins (and generated/manifest.json) are for.
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || echo python3)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 export PYTHONHASHSEED := 0
+export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
+export PIP_BUILD_CONSTRAINT := $(CURDIR)/constraints.txt
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: venv regenerate test bench lint info simulate clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet pip setuptools wheel
 	$(PY) -m pip install --quiet -e '.[derive,test,dev,sweep]'
 	touch $(STAMP)
 
 venv: $(STAMP)
 $(VENV): $(STAMP)
 
+# Refuses (one line) with a CasADi/SymPy/Python other than the pins;
+# `make regenerate TOOLCHAIN_CHANGE=1` regenerates with them anyway (docs/toolchain.md).
 regenerate: $(STAMP)
-	$(PY) -m derive.generate
+	$(PY) -m derive.generate $(if $(TOOLCHAIN_CHANGE),--toolchain-change)
 
 test: $(STAMP)
 	$(PY) -m pytest -q

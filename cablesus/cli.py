@@ -36,10 +36,14 @@ def _info(args: argparse.Namespace) -> int:
         print(f"  {name}({ins}) -> {outs}   {fn['n_instructions']} instructions")
         print(f"      {fn['doc']}")
     st = loader.status()
-    print(f"C source matches manifest: {'yes' if st['c_source_matches_manifest'] else 'NO'}")
-    print(f"compiler: {st['compiler'] or 'none found'}")
-    built = "built and verified" if st["library_built_and_verified"] else "not built yet"
-    print(f"compiled library: {st['library']} ({built})")
+    print(f"compiler: {st['compiler'] or 'none found'}; build mode: {st['build_mode']}")
+    for unit, info in st["units"].items():
+        print(f"C unit {unit} ({info['source']}, matches manifest: {'yes' if info['matches_manifest'] else 'NO'})")
+        for level, lib in info["levels"].items():
+            built = "built and verified" if lib["built_and_verified"] else "not built yet"
+            print(f"  {level}: {lib['library']} ({built})")
+    if "casadi_installed" in st:
+        print(f"CasADi installed {st['casadi_installed']}, generated/ written by {st.get('casadi_wrote_generated')}")
     return 0
 
 

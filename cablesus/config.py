@@ -36,7 +36,7 @@ from cablesus.layout import N_QUAD, K, P, X
 UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
 ROT_TOL = 1e-6
-INTEGRATORS = ("rkmk4", "rkmk4-fixed", "dop853")
+INTEGRATORS = ("lie-dop853", "rkmk4-fixed", "dop853")
 
 
 class ScenarioError(ValueError):
@@ -65,8 +65,9 @@ def default_document() -> dict[str, Any]:
         "quadrotor": quads,
         "gains": dict(paper.GAINS),
         "initial": initial,
-        "simulation": {"t_final": 20.0, "integrator": "rkmk4", "rtol": 1e-8, "atol": 1e-8,
-                       "dt": 1e-4, "dt_max": 5e-3, "record_dt": 0.01, "min_tension_command": 1e-6},
+        "simulation": {"t_final": 20.0, "integrator": "lie-dop853", "rtol": 1e-8, "atol": 1e-8,
+                       "dt": 1e-4, "dt_max": math.inf, "record_dt": 0.01, "min_tension_command": 1e-6,
+                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4},
     }
 
 
@@ -88,13 +89,15 @@ def _check_keys(section: dict, allowed, where: str) -> None:
             raise ScenarioError(f"{where}{key}", "unknown key" + _suggest(key, allowed))
 
 
-def _number(value: Any, key: str, positive: bool = False) -> float:
+def _number(value: Any, key: str, positive: bool = False, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
     try:
         finite = math.isfinite(value)
     except OverflowError:  # TOML integers have no size limit
         finite = False
+    if allow_inf and value == math.inf:
+        return math.inf
     if not finite:
         raise ScenarioError(key, f"must be finite, got {str(value)[:20]}")
     if positive and value <= 0:
@@ -141,6 +144,9 @@ class Settings:
     dt_max: float
     record_dt: float
     min_tension_command: float
+    max_speed: float
+    max_rate: float
+    max_steps_per_second: float
 
 
 @dataclass
@@ -214,9 +220,13 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
         integrator=sim["integrator"], rtol=_number(sim["rtol"], "simulation.rtol", positive=True),
         atol=_number(sim["atol"], "simulation.atol", positive=True),
         dt=_number(sim["dt"], "simulation.dt", positive=True),
-        dt_max=_number(sim["dt_max"], "simulation.dt_max", positive=True),
+        dt_max=_number(sim["dt_max"], "simulation.dt_max", positive=True, allow_inf=True),
         record_dt=_number(sim["record_dt"], "simulation.record_dt", positive=True),
         min_tension_command=_number(sim["min_tension_command"], "simulation.min_tension_command", positive=True),
+        max_speed=_number(sim["max_speed"], "simulation.max_speed", positive=True, allow_inf=True),
+        max_rate=_number(sim["max_rate"], "simulation.max_rate", positive=True, allow_inf=True),
+        max_steps_per_second=_number(sim["max_steps_per_second"], "simulation.max_steps_per_second",
+                                     positive=True, allow_inf=True),
     )
     if settings.integrator not in INTEGRATORS:
         raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "

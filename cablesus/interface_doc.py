@@ -11,7 +11,7 @@ from cablesus.layout import LAYOUTS
 UNITS_NOTE = "SI units; the inertial z axis points up, gravity is -g e3; matrices are flattened row by row."
 
 C_EXAMPLE = """```c
-#include "cablesus_generated.h"   /* generated/c/; compile and link cablesus_generated.c */
+#include "cablesus_generated.h"   /* generated/c/; compile and link cablesus_closed_loop.c */
 
 casadi_real x[76], p[54], k[12], xdot[76];            /* layouts above */
 casadi_int n_arg, n_res, n_iw, n_w;
@@ -69,16 +69,19 @@ def render() -> str:
         layout = LAYOUTS[key]
         out += [f"### `{key}` ({layout.size} entries): {layout.doc}", ""] + _layout_table(layout) + [""]
     out += ["## Functions", "",
-            "Each one is saved as `generated/<name>.casadi`. Where *C* says yes, it is also in "
-            "`generated/c/cablesus_generated.c`, under the same name, with CasADi's standard C API "
-            "(`<name>`, `<name>_work`, `<name>_n_in`, `<name>_sparsity_out`, ...). Matrix outputs are "
-            "column-major in CasADi's buffers.", "",
+            "Each one is saved as `generated/<name>.casadi`. Where *C* names a unit, it is also in "
+            "`generated/c/cablesus_<unit>.c` (declared in `cablesus_<unit>.h`; `cablesus_generated.h` "
+            "includes them all), under the same name, with CasADi's standard C API "
+            "(`<name>`, `<name>_work`, `<name>_n_in`, `<name>_sparsity_out`, ...). The units compile "
+            "separately and link together. Matrix outputs are column-major in CasADi's buffers. "
+            "`controller`, `closed_loop`, `controller_health` and `attitude_errors` are views of "
+            "`closed_loop_signals` (their few instructions are a call of it).", "",
             "| name | inputs | outputs | instructions | C | what |", "|---|---|---|---|---|---|"]
     for name, fn in man["functions"].items():
         ins = ", ".join(f"`{i['name']}`[{i['shape'][0]}]" for i in fn["inputs"])
         outs = ", ".join(f"`{o['name']}`[{o['shape'][0]}x{o['shape'][1]}]" for o in fn["outputs"])
         out.append(f"| `{name}` | {ins} | {outs} | {fn['n_instructions']} | "
-                   f"{'yes' if fn.get('in_c', True) else 'no'} | {fn['doc']} |")
+                   f"{fn.get('c_unit') or 'no'} | {fn['doc']} |")
     out += ["", "Trajectory files (`cablesus simulate --out`) hold `t` (N), `x` (N x 76), `u` (N x 12), "
             "`tension` (N x 9, the desired mu_i), `thrust` (N x 9), `cable_tension` (N x 3, actual), "
             "`e_R`, `e_W` (N x 9), `scenario` (the TOML it ran), `complete`, `stop_reason` and `events`.", ""]

@@ -24,18 +24,49 @@ N_QUAD = 3
 """Number of quadrotors (and cables) in the model."""
 
 
+VECTOR, ROTATION, DIRECTION = "vector", "rotation", "direction"
+KINDS = (VECTOR, ROTATION, DIRECTION)
+"""What a field *is*, which decides how it moves and what keeps it valid:
+
+* ``vector``: an entry of R^n, integrated as it is;
+* ``rotation``: a 3x3 matrix on SO(3) with a *body-frame* rate field ``W``:
+  dR/dt = R hat(W), so it moves by R <- R exp(hat(theta));
+* ``direction``: a unit 3-vector on S^2 with a *spatial* rate field ``w``
+  (w . q = 0): dq/dt = w x q, so it moves by q <- exp(hat(phi)) q.
+
+The integrator's groups, the drift checks, the initial-state validation and
+the linearization's tangent basis are all read off these kinds.
+"""
+
+
 @dataclass(frozen=True)
 class Field:
-    """One named block of a flat vector."""
+    """One named block of a flat vector; ``rate`` names the field that moves it (groups only)."""
 
     name: str
     shape: tuple[int, ...]
     unit: str
     doc: str
+    kind: str = VECTOR
+    rate: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"field {self.name!r}: kind must be one of {KINDS}, not {self.kind!r}")
+        if (self.kind == VECTOR) != (self.rate is None):
+            raise ValueError(f"field {self.name!r}: a group field needs its rate field, a vector none")
+        if self.kind == ROTATION and self.shape != (3, 3) or self.kind == DIRECTION and self.shape != (3,):
+            raise ValueError(f"field {self.name!r}: a {self.kind} has shape "
+                             f"{(3, 3) if self.kind == ROTATION else (3,)}, not {self.shape}")
 
     @property
     def size(self) -> int:
         return prod(self.shape)
+
+    @property
+    def tangent_size(self) -> int:
+        """Dimension of the coordinates the integrator moves it by (3 for a group: its algebra)."""
+        return self.size if self.kind == VECTOR else 3
 
 
 class VectorLayout:
@@ -74,6 +105,15 @@ class VectorLayout:
         except KeyError:
             raise KeyError(f"{self.name} has no field {name!r}") from None
 
+    def of_kind(self, kind: str) -> list[Field]:
+        """The fields of one kind, in layout order."""
+        return [f for f in self.fields if f.kind == kind]
+
+    @property
+    def tangent_size(self) -> int:
+        """Size of the integrator's local coordinates: 3 per group field, the size of every vector field."""
+        return sum(f.tangent_size for f in self.fields)
+
     def entry_names(self) -> list[str]:
         """One name per scalar entry, e.g. ``R_p[0][1]``: for docs and CSV headers."""
         out: list[str] = []
@@ -111,9 +151,10 @@ class VectorLayout:
 
 def _quad_state(i: int) -> list[Field]:
     return [
-        Field(f"q_{i}", (3,), "1", f"unit vector along cable {i}, attachment point to quadrotor {i}"),
+        Field(f"q_{i}", (3,), "1", f"unit vector along cable {i}, attachment point to quadrotor {i}",
+              DIRECTION, f"w_{i}"),
         Field(f"w_{i}", (3,), "rad/s", f"cable {i} angular velocity, inertial, w_{i}.q_{i} = 0"),
-        Field(f"R_{i}", (3, 3), "1", f"quadrotor {i} attitude, body to inertial"),
+        Field(f"R_{i}", (3, 3), "1", f"quadrotor {i} attitude, body to inertial", ROTATION, f"W_{i}"),
         Field(f"W_{i}", (3,), "rad/s", f"quadrotor {i} angular velocity, body frame"),
     ]
 
@@ -123,7 +164,7 @@ X = VectorLayout(
     [
         Field("o_p", (3,), "m", "plate centre of mass, inertial"),
         Field("v_p", (3,), "m/s", "plate velocity, inertial"),
-        Field("R_p", (3, 3), "1", "plate attitude, body to inertial"),
+        Field("R_p", (3, 3), "1", "plate attitude, body to inertial", ROTATION, "W_p"),
         Field("W_p", (3,), "rad/s", "plate angular velocity, body frame"),
         Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)"),
         Field("v_b", (2,), "m/s", "ball velocity relative to the plate, plate frame"),

@@ -1,20 +1,32 @@
 """Load the generated functions: compiled C when possible, serialized CasADi otherwise.
 
-On first use the generated C source is compiled (``gcc -O3``) into a shared
-library in a private per-user cache folder keyed by the source's hash.  The
-build happens under a file lock into a temporary file that is renamed into
-place, so concurrent first uses neither corrupt nor half-load it.  A library
-is loaded only if its recorded hashes match: the recorded C hash must equal
-the hash of the package's own generated source, and the library's bytes must
-equal the recorded library hash.  Without a working compiler the serialized
-``.casadi`` functions are used instead, with one warning line.
+The generated C comes in units (``generated/c/cablesus_<unit>.c``, listed in
+the manifest): the plant, the closed loop (the heavy one) and the mismatch
+variant.  A unit is compiled on first use, alone, into a shared library in a
+private per-user cache folder keyed by its source hash, the compiler, the
+flags, the CasADi version and the CPU.  Builds run under a file lock into a
+temporary file that is renamed into place, so concurrent first uses neither
+corrupt nor half-load a library, and a library is loaded only if its recorded
+hashes match (the C it was built from, and its own bytes).
+
+Builds are tiered, because a first run should not wait half a minute for the
+optimizer: ``quick`` (``-O0``, about 2 s for the closed loop) is built at
+once, and an ``optimized`` build (``-O2 -march=native``, about 30 s; see
+``make bench`` for the speed per level) is started in a detached background
+process; the next process that finds it verified uses it.
+
+Without a working compiler the serialized ``.casadi`` functions are used
+instead, with one warning line.
 
 Environment: ``CABLESUS_BACKEND`` = ``auto`` (default), ``compiled`` or
-``casadi``; ``CABLESUS_CACHE_DIR`` overrides the cache folder; ``CC`` the compiler.
+``casadi``; ``CABLESUS_BUILD`` = ``tiered`` (default), ``quick`` or
+``optimized`` (one level only, built in the foreground); ``CABLESUS_CACHE_DIR``
+overrides the cache folder; ``CC`` the compiler.
 """
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import hashlib
 import json
@@ -23,6 +35,7 @@ import platform
 import shutil
 import stat
 import subprocess
+import sys
 import tempfile
 import warnings
 from functools import cache
@@ -31,8 +44,13 @@ from pathlib import Path
 
 import casadi as ca
 
-CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
-LIB_NAME = "libcablesus_generated.so"
+from cablesus import toolchain
+
+LEVELS: dict[str, tuple[str, ...]] = {"quick": ("-O0",), "optimized": ("-O2", "-march=native")}
+COMMON_FLAGS = ("-fPIC", "-shared", "-std=c99")
+BUILD_MODES = ("tiered", "quick", "optimized")
+DRIVER_SOURCE = Path(__file__).resolve().parent / "csrc" / "lie_rk.c"
+DRIVER_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 
 
 class LoaderError(RuntimeError):
@@ -52,12 +70,29 @@ def function_names() -> list[str]:
     return list(manifest()["functions"])
 
 
+def units() -> dict[str, dict]:
+    """The C units of generated/: {unit: {source, header, sha256, functions}}."""
+    return manifest()["c_units"]
+
+
+def unit_of(name: str) -> str | None:
+    """The C unit holding function ``name`` (None: serialized only)."""
+    return manifest()["functions"][name].get("c_unit")
+
+
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc"))
+
+
+def build_mode() -> str:
+    mode = os.environ.get("CABLESUS_BUILD", "tiered")
+    if mode not in BUILD_MODES:
+        raise LoaderError(f"CABLESUS_BUILD must be one of {', '.join(BUILD_MODES)}, not {mode!r}")
+    return mode
 
 
 def cache_root() -> Path:
@@ -79,17 +114,23 @@ def _private_dir(path: Path) -> Path:
     return path
 
 
-def _build_key(c_hash: str, cc: str) -> str:
+@cache
+def _cpu() -> str:
+    """The CPU model: -march=native code is only valid on the CPU that built it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _build_key(c_hash: str, cc: str, flags: tuple[str, ...]) -> str:
     h = hashlib.sha256()
-    for part in (c_hash, os.path.realpath(cc), " ".join(CFLAGS), platform.machine(), ca.__version__):
+    for part in (c_hash, os.path.realpath(cc), " ".join(flags), platform.machine(), _cpu(), ca.__version__):
         h.update(part.encode() + b"\0")
     return h.hexdigest()[:24]
-
-
-def library_dir(c_hash: str | None = None, cc: str | None = None) -> Path:
-    c_hash = c_hash or _sha256(generated_dir() / manifest()["c_source"])
-    cc = cc or _compiler() or "gcc"
-    return cache_root() / _build_key(c_hash, cc)
 
 
 def _record_matches(lib: Path, c_hash: str) -> bool:
@@ -114,19 +155,19 @@ def _atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def compiled_library(build: bool = True) -> Path | None:
-    """Path of the verified compiled library, building it if needed (None if it can't)."""
-    src = generated_dir() / manifest()["c_source"]
+def library_path(src: Path, flags: tuple[str, ...], cc: str | None = None) -> Path:
+    """Where the library built from ``src`` with ``flags`` lives in the cache."""
+    cc = cc or _compiler() or "gcc"
+    return cache_root() / _build_key(_sha256(src), cc, flags) / f"lib{src.stem}.so"
+
+
+def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
+    """The verified library of ``src``, compiling it under the folder's lock if needed."""
     c_hash = _sha256(src)
-    if c_hash != manifest()["c_source_sha256"]:
-        raise LoaderError(f"{src} does not match its manifest (hash differs): regenerate")
-    cc = _compiler()
-    if cc is None:
-        return None
-    folder = _private_dir(library_dir(c_hash, cc))
-    lib = folder / LIB_NAME
-    if _record_matches(lib, c_hash) or not build:
-        return lib if _record_matches(lib, c_hash) else None
+    lib = library_path(src, flags, cc)
+    folder = _private_dir(lib.parent)
+    if _record_matches(lib, c_hash):
+        return lib
     with open(folder / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if _record_matches(lib, c_hash):
@@ -134,17 +175,87 @@ def compiled_library(build: bool = True) -> Path | None:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".build-", suffix=".so")
         os.close(fd)
         try:
-            proc = subprocess.run([cc, *CFLAGS, str(src), "-o", tmp, "-lm"],
-                                  capture_output=True, text=True)
+            proc = subprocess.run([cc, *flags, str(src), "-o", tmp, "-lm"], capture_output=True, text=True)
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["unknown error"])[0]
-                raise LoaderError(f"compiling the generated C failed: {first}")
+                raise LoaderError(f"compiling {src.name} failed: {first}")
             os.replace(tmp, lib)
         finally:
             Path(tmp).unlink(missing_ok=True)
-        record = {"c_source_sha256": c_hash, "lib_sha256": _sha256(lib), "cc": cc, "cflags": list(CFLAGS)}
+        record = {"c_source_sha256": c_hash, "lib_sha256": _sha256(lib), "cc": cc, "cflags": list(flags)}
         _atomic_write(lib.with_suffix(".json"), json.dumps(record, indent=1).encode())
     return lib
+
+
+def _unit_source(unit: str) -> Path:
+    info = units()[unit]
+    src = generated_dir() / info["source"]
+    if _sha256(src) != info["sha256"]:
+        raise LoaderError(f"{src} does not match its manifest (hash differs): regenerate")
+    return src
+
+
+def _start_background(unit: str, level: str) -> None:
+    """Build ``unit`` at ``level`` in a detached process (it outlives this one; its lock serializes twins)."""
+    env = {**os.environ, "CABLESUS_BUILD": level}
+    try:
+        subprocess.Popen([sys.executable, "-m", "cablesus.loader", unit], env=env, start_new_session=True,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        pass  # the quick build serves; the next run tries again
+
+
+def unit_library(unit: str, build: bool = True) -> Path | None:
+    """The best verified library of ``unit``, building what the build mode asks (None without a compiler)."""
+    src = _unit_source(unit)
+    cc = _compiler()
+    if cc is None:
+        return None
+    mode = build_mode()
+    optimized = library_path(src, (*LEVELS["optimized"], *COMMON_FLAGS), cc)
+    if mode != "quick" and _record_matches(optimized, _sha256(src)):
+        return optimized
+    if not build:
+        quick = library_path(src, (*LEVELS["quick"], *COMMON_FLAGS), cc)
+        return quick if mode != "optimized" and _record_matches(quick, _sha256(src)) else None
+    if mode == "optimized":
+        return _build(src, (*LEVELS["optimized"], *COMMON_FLAGS), cc)
+    lib = _build(src, (*LEVELS["quick"], *COMMON_FLAGS), cc)
+    if mode == "tiered":
+        _start_background(unit, "optimized")
+    return lib
+
+
+def compiled_library(unit: str = "closed_loop", build: bool = True) -> Path | None:
+    """Path of a verified compiled library of ``unit`` (None if there is no compiler)."""
+    return unit_library(unit, build)
+
+
+@cache
+def _cdll(path: str) -> ctypes.CDLL:
+    return ctypes.CDLL(path)
+
+
+def c_function(name: str) -> dict[str, int]:
+    """Addresses of the compiled ``name``'s C API (eval, work, checkout, release), for the C driver."""
+    unit = unit_of(name)
+    if unit is None:
+        raise LoaderError(f"{name} is shipped serialized only (not in the generated C)")
+    lib = unit_library(unit)
+    if lib is None:
+        raise LoaderError("no C compiler found (set CC); the compiled integrator needs one")
+    dll = _cdll(str(lib))
+    return {part: ctypes.cast(getattr(dll, name if part == "eval" else f"{name}_{part}"), ctypes.c_void_p).value
+            for part in ("eval", "work", "checkout", "release")}
+
+
+@cache
+def driver() -> ctypes.CDLL:
+    """The compiled integration driver (cablesus/csrc/lie_rk.c), built once per machine."""
+    cc = _compiler()
+    if cc is None:
+        raise LoaderError("no C compiler found (set CC); the compiled integrator needs one")
+    return _cdll(str(_build(DRIVER_SOURCE, DRIVER_FLAGS, cc)))
 
 
 def backend() -> str:
@@ -160,7 +271,7 @@ def _backend() -> str:
     if choice == "casadi":
         return "casadi"
     try:
-        lib = compiled_library()
+        lib = unit_library("plant")
     except LoaderError as exc:
         if choice == "compiled":
             raise
@@ -181,28 +292,43 @@ def load(name: str, which: str | None = None) -> ca.Function:
     if name not in manifest()["functions"]:
         raise KeyError(f"no generated function {name!r}; have {function_names()}")
     which = which or backend()
-    if which == "compiled" and not manifest()["functions"][name].get("in_c", True):
+    if which == "compiled" and unit_of(name) is None:
         which = "casadi"  # shipped serialized only (see the manifest's in_c)
     if which == "compiled":
-        lib = compiled_library()
+        lib = unit_library(unit_of(name))
         if lib is None:
             raise LoaderError("compiled library unavailable")
         return ca.external(name, str(lib))
-    if which == "casadi":
-        return ca.Function.load(str(generated_dir() / manifest()["functions"][name]["file"]))
+    if which == "casadi":  # a file this CasADi cannot read: one line, and the compiled C where it serves
+        unit = unit_of(name)
+        return toolchain.load_serialized(name, generated_dir() / manifest()["functions"][name]["file"], manifest(),
+                                         None if unit is None else (lambda: unit_library(unit)), LoaderError)
     raise ValueError(f"unknown backend {which!r}")
 
 
 def status() -> dict:
-    """For ``cablesus info``: what is built and whether it matches ``generated/``."""
-    src = generated_dir() / manifest()["c_source"]
-    c_hash = _sha256(src)
+    """For ``cablesus info``: each C unit, whether it matches generated/, and which builds are verified."""
     cc = _compiler()
-    lib = library_dir(c_hash, cc or "gcc") / LIB_NAME
-    return {
-        "generated_dir": str(generated_dir()),
-        "c_source_matches_manifest": c_hash == manifest()["c_source_sha256"],
-        "compiler": cc,
-        "library": str(lib),
-        "library_built_and_verified": _record_matches(lib, c_hash),
-    }
+    out = {"generated_dir": str(generated_dir()), "compiler": cc, "build_mode": build_mode(), "units": {},
+           "casadi_installed": ca.__version__, "casadi_wrote_generated": toolchain.writer_version(manifest())}
+    for unit, info in units().items():
+        src = generated_dir() / info["source"]
+        c_hash = _sha256(src)
+        levels = {}
+        for level, flags in LEVELS.items():
+            lib = library_path(src, (*flags, *COMMON_FLAGS), cc)
+            levels[level] = {"library": str(lib), "built_and_verified": _record_matches(lib, c_hash)}
+        out["units"][unit] = {"source": info["source"], "matches_manifest": c_hash == info["sha256"],
+                              "functions": info["functions"], "levels": levels}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cablesus.loader UNIT...``: build units at CABLESUS_BUILD's level (the background build)."""
+    for unit in (argv if argv is not None else sys.argv[1:]) or list(units()):
+        unit_library(unit)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

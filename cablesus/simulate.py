@@ -1,39 +1,34 @@
-"""Integrate the closed loop: compiled Lie-group steps, adaptive per chunk.
+"""Simulate the closed loop: the compiled Lie-group integrator, or SciPy's DOP853 as a reference.
 
-``rkmk4`` (the default) calls the generated ``rollout``: 50 RKMK4 steps of
-the compiled closed loop in one C call, so no Python runs per step.  The
-step size adapts *per chunk* by step doubling. Each chunk is integrated with
-h and again with h/2. Their difference estimates the error of the finer run
-(divided by 2^4 - 1); the finer run is kept when that is within rtol/atol,
-and h then grows or shrinks by the usual 1/5-power rule.  The paper's
-scenario needs ~1e-5 s steps in its first second and ~5e-3 s after, so a
-fixed step would be either wrong early or slow late.
-
-``rkmk4-fixed`` keeps h = simulation.dt (not capped by dt_max), except that
-the last chunk's steps shrink so that it ends exactly at t_final.  ``dop853`` is the
-high-accuracy adaptive reference: SciPy's DOP853 on the compiled closed loop.
+``lie-dop853`` (the default) and ``rkmk4-fixed`` run in the one compiled
+driver of :mod:`cablesus.integrate` (docs/integration.md): Dormand--Prince
+8(5,3), resp. classical RK4 with h = simulation.dt, in Runge--Kutta--Munthe-Kaas
+form on the generated ``closed_loop_signals``, with no Python per step.
+``dop853`` is SciPy's ``solve_ivp(method="DOP853")`` on the compiled
+``closed_loop``: the reference that a user would otherwise write, and the
+fallback when there is no C compiler.
 
 A run stops cleanly, keeping everything so far, when the state stops being
 finite, when a desired tension's norm falls under simulation.min_tension_command
-(q_id = mu_i/|mu_i| is then undefined), or when the step size collapses.
-Negative actual cable tensions do not stop it (the model's cables are rigid
-links), but every interval where one occurs is reported.
+(q_id = mu_i/|mu_i| is then undefined), when the step size collapses, when a
+speed or rate passes simulation.max_speed / max_rate (it has diverged), or
+when it stalls (fewer simulated seconds per attempt than
+simulation.max_steps_per_second allows).  Negative actual cable tensions do
+not stop it (the model's cables are rigid links), but every interval where
+one occurs is reported.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
-from functools import cache
 
 import numpy as np
 
-from cablesus import loader
-from cablesus.config import Loaded
-from cablesus.layout import N_QUAD, X
-
-CHUNK = 50
-DT_MIN = 1e-9
+from cablesus import integrate, loader
+from cablesus.config import Loaded, Settings
+from cablesus.layout import DIRECTION, ROTATION, X, VectorLayout
 
 
 @dataclass
@@ -51,106 +46,61 @@ class Trajectory:
     stop_reason: str
     events: list[Event] = field(default_factory=list)
     wall_s: float = 0.0
-    n_steps: int = 0
-    chunks: list[tuple[float, float]] = field(default_factory=list)  # (t at chunk start, h) accepted
+    n_eval: int = 0       # closed-loop evaluations
+    n_accept: int = 0     # accepted steps (SciPy: its steps)
+    n_reject: int = 0
 
 
-class Recorder:
-    """Keeps the states at (about) every record_dt, plus the first and last."""
-
-    def __init__(self, t0: float, x0: np.ndarray, record_dt: float) -> None:
-        self.t, self.x = [t0], [x0]
-        self.next_t = t0 + record_dt
-        self.dt = record_dt
-
-    def add(self, ts: np.ndarray, xs: np.ndarray) -> None:
-        for j, t in enumerate(ts):
-            if t >= self.next_t - 1e-12:
-                self.t.append(float(t))
-                self.x.append(xs[:, j].copy())
-                self.next_t += self.dt * max(1, np.floor((t - self.next_t) / self.dt) + 1)
-
-    def close(self, t: float, x: np.ndarray) -> None:
-        if self.t[-1] != t:
-            self.t.append(float(t))
-            self.x.append(x.copy())
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array(self.t), np.array(self.x)
+def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
+    """The one line for a singular command at state x."""
+    norms = np.asarray(loader.load("controller_health")(x, sc.p, sc.k)[3]).ravel()
+    cable = int(np.argmin(norms))
+    return (f"singular tension command at t = {t:.6g} s: |mu_{cable}| = {norms[cable]:.3g} N "
+            f"< {sc.settings.min_tension_command:g} N, so q_{cable}d is undefined")
 
 
-@cache
-def _mapped_health(n: int):
-    return loader.load("controller_health").map(n)
+def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout = X) -> str:
+    """One line for each way the driver stops (the singular case needs the model: see singular_message)."""
+    if res.status == "nonfinite":
+        return f"non-finite state at t = {res.stop_t:.6g} s (diverged)"
+    if res.status == "collapse":
+        return f"step size collapsed below {integrate.DT_MIN:g} s at t = {res.stop_t:.6g} s (diverged)"
+    if res.status == "stalled":
+        return (f"stalled at t = {res.stop_t:.6g} s: {integrate.STALL_WINDOW} attempts advanced t by less "
+                f"than {integrate.STALL_WINDOW / s.max_steps_per_second:.3g} s "
+                f"(simulation.max_steps_per_second = {s.max_steps_per_second:g})")
+    if res.status == "bound":
+        name = layout.entry_names()[res.stop_index]
+        fld = next(f for f in layout if layout.slice(f.name).start <= res.stop_index < layout.slice(f.name).stop)
+        key, lim = ("simulation.max_speed", s.max_speed) if fld.unit == "m/s" else ("simulation.max_rate",
+                                                                                    s.max_rate)
+        return (f"diverged at t = {res.stop_t:.6g} s: {name} = {res.stop_value:.3g} {fld.unit} is beyond "
+                f"{key} = {lim:g}")
+    if res.status == "failed":
+        return f"the generated function failed to evaluate at t = {res.stop_t:.6g} s"
+    return ""
 
 
-def _check(ts: np.ndarray, xs: np.ndarray, sc: Loaded) -> tuple[int, str] | None:
-    """Index and cause of the first bad state in a chunk, if any."""
-    finite = np.isfinite(xs).all(axis=0)
-    if not finite.all():
-        j = int(np.argmin(finite))
-        return j, f"non-finite state at t = {ts[j]:.6g} s (diverged)"
-    min_mu = np.asarray(_mapped_health(xs.shape[1])(xs, sc.p, sc.k)[0]).ravel()
-    low = min_mu < sc.settings.min_tension_command
-    if low.any():
-        j = int(np.argmax(low))
-        norms = np.asarray(loader.load("controller_health")(xs[:, j], sc.p, sc.k)[3]).ravel()
-        cable = int(np.argmin(norms))
-        return j, (f"singular tension command at t = {ts[j]:.6g} s: |mu_{cable}| = {norms[cable]:.3g} N "
-                   f"< {sc.settings.min_tension_command:g} N, so q_{cable}d is undefined")
-    return None
+def driver_settings(s: Settings) -> dict:
+    """The integrate() keywords a scenario's [simulation] gives."""
+    return {"t_final": s.t_final, "record_dt": s.record_dt, "rtol": s.rtol, "atol": s.atol, "dt": s.dt,
+            "dt_max": s.dt_max, "min_tension_command": s.min_tension_command, "max_speed": s.max_speed,
+            "max_rate": s.max_rate, "max_steps_per_second": s.max_steps_per_second}
 
 
-def _rkmk4(sc: Loaded, adaptive: bool, progress=None) -> Trajectory:
-    rollout = loader.load("rollout")
-    s = sc.settings
-    t, x, h = 0.0, sc.x0.copy(), s.dt
-    rec = Recorder(0.0, x, s.record_dt)
-    n_steps, stop = 0, ""
-    chunks: list[tuple[float, float]] = []
-    t0 = time.perf_counter()
-    while t < s.t_final - 1e-12 and not stop:
-        h = min(h, s.dt_max, (s.t_final - t) / CHUNK) if adaptive else min(s.dt, (s.t_final - t) / CHUNK)
-        if adaptive:
-            coarse = np.asarray(rollout(x, sc.p, sc.k, h))
-            half = np.asarray(rollout(x, sc.p, sc.k, h / 2))
-            fine = np.hstack([half, np.asarray(rollout(half[:, -1], sc.p, sc.k, h / 2))])
-            scale = s.atol + s.rtol * np.abs(fine[:, 1::2])
-            diff = np.abs(coarse - fine[:, 1::2]) / scale
-            err = float(np.nanmax(diff)) / 15.0 if np.isfinite(diff).all() else np.inf
-            if not np.isfinite(fine).all() and h < 1e-6:
-                # still non-finite at micro-steps: a divergence, not a step-size problem
-                j = int(np.argmin(np.isfinite(fine).all(axis=0)))
-                stop = f"non-finite state at t = {t + (h / 2) * (j + 1):.6g} s (diverged)"
-                break
-            if err > 1.0:
-                h *= max(0.2, 0.9 * err ** -0.2) if np.isfinite(err) else 0.25
-                if h < DT_MIN:
-                    stop = f"step size collapsed below {DT_MIN:g} s at t = {t:.6g} s (diverged)"
-                continue
-            xs, ts = fine, t + (h / 2) * np.arange(1, 2 * CHUNK + 1)
-            n_steps += 3 * CHUNK
-            chunks.append((t, h / 2))
-        else:
-            xs = np.asarray(rollout(x, sc.p, sc.k, h))
-            ts = t + h * np.arange(1, CHUNK + 1)
-            n_steps += CHUNK
-            err = 0.0
-        bad = _check(ts, xs, sc)
-        if bad is not None:
-            j, stop = bad
-            xs, ts = xs[:, :j], ts[:j]
-        rec.add(ts, xs)
-        if len(ts):
-            t, x = float(ts[-1]), xs[:, -1]
-        if progress is not None:
-            progress(t)
-        if adaptive and not stop:
-            h *= min(2.0, 0.9 * err ** -0.2) if err > 0 else 2.0
-    rec.close(t, x)
-    tt, xx = rec.arrays()
-    return Trajectory(tt, xx, not stop, stop or "reached t_final", wall_s=time.perf_counter() - t0, n_steps=n_steps,
-                      chunks=chunks)
+def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
+    res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, X, method_name=method,
+                              progress=progress, **driver_settings(sc.settings))
+    if res.status == "singular":
+        stop = singular_message(res.stop_t, res.stop_x, sc)
+    else:
+        stop = stop_message(res, sc.settings)
+    return Trajectory(res.t, res.x, res.status == "done", stop or "reached t_final", wall_s=res.wall_s,
+                      n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
+
+
+def _min_mu(xs: np.ndarray, sc: Loaded) -> np.ndarray:
+    return np.asarray(loader.load("controller_health").map(xs.shape[1])(xs, sc.p, sc.k)[0]).ravel()
 
 
 def _dop853(sc: Loaded, progress=None) -> Trajectory:
@@ -158,9 +108,7 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
 
     f = loader.load("closed_loop")
     s = sc.settings
-    n = int(np.floor(s.t_final / s.record_dt * (1 - 1e-12)))
-    grid = np.append(s.record_dt * np.arange(n + 1), s.t_final)
-    grid = grid[np.concatenate([np.diff(grid) > 1e-12 * s.t_final, [True]])]
+    grid = integrate.record_grid(s.t_final, s.record_dt)
 
     def rhs(t, x):
         if progress is not None:
@@ -168,28 +116,34 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
         return np.asarray(f(x, sc.p, sc.k)).ravel()
 
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, s.t_final), sc.x0, method="DOP853", rtol=s.rtol, atol=s.atol, t_eval=grid)
+    sol = solve_ivp(rhs, (0.0, s.t_final), sc.x0, method="DOP853", rtol=s.rtol, atol=s.atol, t_eval=grid,
+                    max_step=s.dt_max)
     wall = time.perf_counter() - t0
     xs, ts = sol.y, sol.t
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
-    bad = _check(ts[1:], xs[:, 1:], sc) if xs.shape[1] > 1 else None  # x0 was checked by run()
-    if bad is not None:
-        j, stop = bad
-        xs, ts = xs[:, :j + 1], ts[:j + 1]
-    return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_steps=sol.nfev)
+    if not np.isfinite(xs).all():
+        j = int(np.argmin(np.isfinite(xs).all(axis=0)))
+        stop, xs, ts = f"non-finite state at t = {ts[j]:.6g} s (diverged)", xs[:, :j], ts[:j]
+    low = np.flatnonzero(_min_mu(xs, sc) < s.min_tension_command) if xs.shape[1] else []
+    if len(low):
+        j = int(low[0])
+        stop, xs, ts = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j]
+    return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev,
+                      n_accept=len(ts))
 
 
 def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     integrator = integrator or sc.settings.integrator
-    bad = _check(np.zeros(1), sc.x0[:, None], sc)
-    if bad is not None:  # the same for every integrator: keep x0 as the only state
-        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, bad[1])
+    if _min_mu(sc.x0[:, None], sc)[0] < sc.settings.min_tension_command:
+        # the same for every integrator: keep x0 as the only state
+        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, singular_message(0.0, sc.x0, sc))
         traj.events = tension_events(traj, sc)
         return traj
-    if integrator == "rkmk4":
-        traj = _rkmk4(sc, adaptive=True, progress=progress)
-    elif integrator == "rkmk4-fixed":
-        traj = _rkmk4(sc, adaptive=False, progress=progress)
+    if integrator in ("lie-dop853", "rkmk4-fixed") and loader.backend() != "compiled":
+        warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
+        integrator = "dop853"
+    if integrator in ("lie-dop853", "rkmk4-fixed"):
+        traj = _compiled(sc, integrator, progress=progress)
     elif integrator == "dop853":
         traj = _dop853(sc, progress=progress)
     else:
@@ -199,17 +153,14 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
 
 
 def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
-    """Inputs, tensions and attitude errors along the recorded trajectory (compiled, batched)."""
+    """Inputs, tensions and attitude errors along the recorded trajectory: one batched closed_loop_signals."""
+    f = loader.load("closed_loop_signals")
     n = len(traj.t)
+    names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
     if n == 0:
-        return {"u": np.zeros((0, 12)), "tension": np.zeros((0, 9)), "thrust": np.zeros((0, 9)),
-                "cable_tension": np.zeros((0, 3)), "e_R": np.zeros((0, 9)), "e_W": np.zeros((0, 9))}
-    xs = traj.x.T
-    u, thrust, mu = (np.asarray(v).T for v in loader.load("controller").map(n)(xs, sc.p, sc.k))
-    health = loader.load("controller_health").map(n)(xs, sc.p, sc.k)
-    e_R, e_W = (np.asarray(v).T for v in loader.load("attitude_errors").map(n)(xs, sc.p, sc.k))
-    return {"u": u, "thrust": thrust, "tension": mu, "cable_tension": np.asarray(health[4]).T,
-            "mu_norm": np.asarray(health[3]).T, "e_R": e_R, "e_W": e_W}
+        return {name: np.zeros((0, f.size1_out(name))) for name in names}
+    out = f.map(n).call({"x": traj.x.T, "p": sc.p, "k": sc.k})
+    return {name: np.asarray(out[name]).T for name in names}
 
 
 def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
@@ -218,7 +169,7 @@ def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
         return []
     T = signals(traj, sc)["cable_tension"]
     events = []
-    for i in range(N_QUAD):
+    for i in range(T.shape[1]):
         neg = T[:, i] < 0
         j = 0
         while j < len(neg):
@@ -236,17 +187,17 @@ def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     return sorted(events, key=lambda e: e.t)
 
 
-def constraint_drift(x: np.ndarray) -> float:
-    """Worst |R^T R - I|, ||q| - 1|, |w . q| over the recorded states."""
+def constraint_drift(x: np.ndarray, layout: VectorLayout = X) -> float:
+    """Worst |R^T R - I| over the rotations, ||q| - 1| and |w . q| over the directions (from the kinds)."""
     if len(x) == 0:
         return 0.0
-    xs = X.unpack(x)
+    xs = layout.unpack(x)
     worst = 0.0
-    for name in ["R_p"] + [f"R_{i}" for i in range(N_QUAD)]:
-        R = xs[name]
+    for f in layout.of_kind(ROTATION):
+        R = xs[f.name]
         worst = max(worst, float(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max()))
-    for i in range(N_QUAD):
-        q, w = xs[f"q_{i}"], xs[f"w_{i}"]
+    for f in layout.of_kind(DIRECTION):
+        q, w = xs[f.name], xs[f.rate]
         worst = max(worst, float(np.abs(np.linalg.norm(q, axis=1) - 1).max()),
                     float(np.abs(np.einsum("ni,ni->n", q, w)).max()))
     return worst

@@ -8,7 +8,7 @@ A sweep file names a base scenario and the keys to vary::
     samples = 64                    # sobol / lhs
     seed = 1
     t_final = 10.0                  # optional override
-    batch = 8                       # runs per batch (one mapped rollout call per chunk)
+    batch = 8                       # runs per batch (one Parquet part; its runs share the threads)
     [[sweep.vary]]                  # controller and plant both see it
     key = "initial.r_b[0]"
     low = -1.0
@@ -19,7 +19,9 @@ A sweep file names a base scenario and the keys to vary::
     high = 0.2
 
 Every run is classified by the first of these that applies:
-- ``diverged``: the state became non-finite, or the step size collapsed;
+- ``diverged``: the state became non-finite, passed a divergence bound
+  (simulation.max_speed / max_rate), or the step size collapsed;
+- ``stalled``: the integration stopped advancing (simulation.max_steps_per_second);
 - ``singular``: some |mu_i| fell under simulation.min_tension_command;
 - ``not_converged``: the final errors are above the tolerances;
 - ``slack``: the run converged, but some actual cable tension went negative
@@ -30,9 +32,11 @@ The row of a run also holds its sampled values, its final errors, its settle
 time (the last time any error was above tolerance), and its min/max actual
 tension and min |mu_i|.
 
-The runs of a batch advance together through ``rollout_mismatch`` mapped over
-the batch. Each run keeps its own adaptive step (the simulator's scheme), so
-a run's result does not depend on which batch it is in: a sweep on Dask
+Each run is integrated by the simulator's driver (cablesus.integrate), on
+``closed_loop_signals``, or on ``closed_loop_mismatch_signals`` when its plant
+differs from the controller's model; the runs of a batch share the batch's
+threads, and each keeps its own steps, so a run's result does not depend on
+which batch or thread it is in: a sweep on Dask
 workers gives the same rows as in-process. Each finished batch is written as
 its own Parquet part (atomically). An interrupted sweep therefore resumes by
 skipping the run ids already on disk, and no process holds more than one
@@ -55,9 +59,8 @@ import numpy as np
 
 from cablesus import config
 from cablesus.config import ScenarioError
+from cablesus.layout import K, X
 
-CHUNK = 50
-DT_MIN = 1e-9
 
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
 SWEEP_KEYS = {"scenario", "sweep"}
@@ -120,9 +123,12 @@ def _path(key: str) -> list[str | int]:
 
 
 def set_key(doc: dict[str, Any], key: str, value: float) -> None:
+    """Set the number ``key`` names; an off-diagonal inertia entry sets its mirror too (J stays symmetric)."""
     node: Any = doc
     parts = _path(key)
+    visited: list[Any] = []
     for j, part in enumerate(parts):
+        visited.append(node)
         last = j == len(parts) - 1
         if isinstance(part, str):
             if not isinstance(node, dict) or part not in node:
@@ -134,6 +140,8 @@ def set_key(doc: dict[str, Any], key: str, value: float) -> None:
             if isinstance(node[part], (dict, list, str)):
                 raise ScenarioError(key, "must name a number (add an index for arrays, e.g. r_b[0])")
             node[part] = float(value)
+            if len(parts) >= 3 and parts[-3] == "inertia" and isinstance(parts[-2], int) and parts[-2] != part:
+                visited[-2][part][parts[-2]] = float(value)  # J[c][r] = J[r][c]
         else:
             node = node[part]
 
@@ -264,29 +272,6 @@ def sample_table(spec: SweepSpec) -> np.ndarray:
 
 # -- running a batch -------------------------------------------------------------------
 
-_MAPS: dict[tuple[str, int, int], Any] = {}
-
-
-def _mapped(name: str, n: int, threads: int = 1):
-    from cablesus import loader
-
-    key = (name, n, threads)
-    if key not in _MAPS:
-        if name == "stats":
-            import casadi as ca
-
-            xm, pp, pn, km = (ca.MX.sym(s, n_) for s, n_ in (("x", 76), ("pp", 54), ("pn", 54), ("k", 12)))
-            u, _, mu = loader.load("controller")(xm, pn, km)
-            T = loader.load("cable_tension")(xm, u, pp)
-            norms = ca.vertcat(*[ca.norm_2(mu[3 * i:3 * i + 3]) for i in range(3)])
-            f = ca.Function("stats", [xm, pp, pn, km], [T, norms])
-        else:
-            f = loader.load(name)
-        # the runs of a batch are independent columns: threads change the speed, not the numbers
-        threads = min(n, threads)
-        _MAPS[key] = f.map(n, "thread", threads) if threads > 1 else f.map(n, "serial")
-    return _MAPS[key]
-
 
 def _prepare(spec: SweepSpec, values: np.ndarray):
     nominal, plant = copy.deepcopy(spec.base), copy.deepcopy(spec.base)
@@ -300,107 +285,76 @@ def _prepare(spec: SweepSpec, values: np.ndarray):
 
 
 def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Attitude error [deg], |r_b|, height error of states (76 x N)."""
-    R = x[6:15].T.reshape(-1, 3, 3)
-    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-    return ang, np.linalg.norm(x[18:20], axis=0), np.abs(x[2] - z_d)
+    """Attitude error [deg], |r_b|, height error of states (one row each)."""
+    xs = X.unpack(x)
+    R = xs["R_p"]
+    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    return ang, np.linalg.norm(xs["r_b"], axis=-1), np.abs(xs["o_p"][..., 2] - z_d)
+
+
+def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str, Any]:
+    """Integrate one run with the simulator's driver and summarize it (status, errors, tensions)."""
+    from cablesus import integrate, loader, simulate
+
+    t0 = time.perf_counter()
+    mismatch = not np.array_equal(p_plant, sc.p)
+    name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
+    args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
+    res = integrate.integrate(name, args, sc.x0, X, method_name="lie-dop853",
+                              **simulate.driver_settings(sc.settings))
+    f = loader.load(name).map(len(res.t))
+    out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
+                          [res.x.T, *args[1:]])))
+    T, min_mu = np.asarray(out["cable_tension"]), np.asarray(out["min_mu"]).ravel()
+    x_end, z_d = res.x[-1], float(sc.k[K.slice("z_d")][0])
+    ang, rb, hz = _errors(res.x, z_d)
+    tol = spec.tolerances
+    outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
+    settle = float(res.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
+    stop = "" if res.status == "done" else (
+        f"singular: {simulate.singular_message(res.stop_t, res.stop_x, sc)}" if res.status == "singular"
+        else f"{'stalled' if res.status == 'stalled' else 'diverged'}: {simulate.stop_message(res, sc.settings)}")
+    return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
+            "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "steps": res.n_accept, "t0": t0}
 
 
 def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
-    """Integrate the given runs together, on ``threads`` threads; one summary row each (runs on Dask too)."""
+    """Integrate the given runs, each with its own steps, on ``threads`` threads; one summary row each.
+
+    The driver releases the GIL, so the threads run in parallel; a run's row
+    does not depend on its batch or thread (Dask workers give the same rows).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     spec = SweepSpec.from_dict(spec_dict)
     table = sample_table(spec)
     rows: dict[int, dict[str, Any]] = {}
-    runs = []
+    todo = []
     for rid in run_ids:
         row: dict[str, Any] = {"run_id": rid, **{a.column: float(table[rid, j]) for j, a in enumerate(spec.axes)}}
         try:
             sc, p_plant = _prepare(spec, table[rid])
         except ScenarioError as exc:
             row.update(status="invalid", message=str(exc))
-            rows[rid] = row
-            continue
-        s = sc.settings
-        runs.append({"id": rid, "x": sc.x0.copy(), "t": 0.0, "h": s.dt, "pp": p_plant, "pn": sc.p, "k": sc.k,
-                     "s": s, "min_T": np.inf, "max_T": -np.inf, "min_mu": np.inf, "settle": 0.0, "stop": "",
-                     "steps": 0, "t0": time.perf_counter()})
+        else:
+            todo.append((rid, sc, p_plant))
         rows[rid] = row
-    active = list(runs)
-    while active:
-        n = len(active)
-        H = np.array([min(r["h"], r["s"].dt_max, (r["s"].t_final - r["t"]) / CHUNK) for r in active])
-        X = np.column_stack([r["x"] for r in active])
-        PP = np.column_stack([r["pp"] for r in active])
-        PN = np.column_stack([r["pn"] for r in active])
-        K = np.column_stack([r["k"] for r in active])
-        roll = _mapped("rollout_mismatch", n, threads)
-        coarse = np.asarray(roll(X, PP, PN, K, H[None, :]))
-        half = np.asarray(roll(X, PP, PN, K, H[None, :] / 2))
-        ends = half.reshape(76, n, CHUNK)[:, :, -1]
-        half2 = np.asarray(roll(ends, PP, PN, K, H[None, :] / 2))
-        accepted = []
-        for j, r in enumerate(active):
-            c = coarse[:, j * CHUNK:(j + 1) * CHUNK]
-            fine = np.hstack([half[:, j * CHUNK:(j + 1) * CHUNK], half2[:, j * CHUNK:(j + 1) * CHUNK]])
-            s = r["s"]
-            diff = np.abs(c - fine[:, 1::2]) / (s.atol + s.rtol * np.abs(fine[:, 1::2]))
-            err = float(np.max(diff)) / 15.0 if np.isfinite(diff).all() else np.inf
-            r["steps"] += 3 * CHUNK
-            if err > 1.0:
-                r["h"] = H[j] * (max(0.2, 0.9 * err ** -0.2) if np.isfinite(err) else 0.25)
-                if r["h"] < DT_MIN:
-                    r["stop"] = f"diverged: step size collapsed at t = {r['t']:.6g} s"
-                continue
-            accepted.append((r, fine, H[j] / 2))
-            r["h"] = H[j] * (min(2.0, 0.9 * err ** -0.2) if err > 0 else 2.0)
-        if accepted:
-            states = np.hstack([f[:, 1::2] for _, f, _ in accepted])  # every other fine state
-            m = CHUNK
-            reps = [np.repeat(np.column_stack([r[key] for r, _, _ in accepted]), m, axis=1)
-                    for key in ("pp", "pn", "k")]
-            T, norms = (np.asarray(v) for v in _mapped("stats", states.shape[1], threads)(states, *reps))
-            for a, (r, fine, hh) in enumerate(accepted):
-                seg = slice(a * m, (a + 1) * m)
-                ts = r["t"] + hh * np.arange(2, 2 * CHUNK + 1, 2)
-                xs = fine[:, 1::2]
-                z_d = r["k"][-1]
-                bad_state = ~np.isfinite(xs).all(axis=0)
-                mu_low = norms[:, seg].min(axis=0) < r["s"].min_tension_command
-                cut = len(ts)
-                if bad_state.any() or mu_low.any():
-                    first_bad = int(np.argmax(bad_state)) if bad_state.any() else len(ts)
-                    first_mu = int(np.argmax(mu_low)) if mu_low.any() else len(ts)
-                    cut = min(first_bad, first_mu)
-                    r["stop"] = (f"diverged: non-finite state at t = {ts[cut]:.6g} s" if first_bad <= first_mu
-                                 else f"singular: |mu| < {r['s'].min_tension_command:g} N at t = {ts[cut]:.6g} s")
-                if cut:
-                    Tc = T[:, seg][:, :cut]
-                    r["min_T"] = min(r["min_T"], float(Tc.min()))
-                    r["max_T"] = max(r["max_T"], float(Tc.max()))
-                    r["min_mu"] = min(r["min_mu"], float(norms[:, seg][:, :cut].min()))
-                    ang, rb, hz = _errors(xs[:, :cut], z_d)
-                    tol = spec.tolerances
-                    out = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
-                    if out.any():
-                        r["settle"] = float(ts[:cut][np.nonzero(out)[0][-1]])
-                    r["t"], r["x"] = float(ts[cut - 1]), xs[:, cut - 1].copy()
-        still = []
-        for r in active:
-            if r["stop"] or r["t"] >= r["s"].t_final - 1e-12:
-                rows[r["id"]].update(_summary(r, spec))
-            else:
-                still.append(r)
-        active = still
+    with ThreadPoolExecutor(max(1, min(threads, len(todo) or 1))) as pool:
+        done = pool.map(lambda job: (job[0], run_one(spec, job[1], job[2])), todo)
+        for rid, r in done:
+            rows[rid].update(_summary(r, spec))
     return [rows[rid] for rid in run_ids]
 
 
 def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
-    ang, rb, hz = (float(v[0]) for v in _errors(r["x"][:, None], r["k"][-1]))
+    ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][K.slice("z_d")][0])))
     tol = spec.tolerances
     converged = (not r["stop"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
     slack = r["min_T"] < 0
     if r["stop"].startswith("diverged"):
         status = "diverged"
+    elif r["stop"].startswith("stalled"):
+        status = "stalled"
     elif r["stop"].startswith("singular"):
         status = "singular"
     elif not converged:
@@ -409,7 +363,7 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
         status = "slack" if slack else "converged"
     return {"status": status, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
             "final_attitude_deg": ang, "final_r_b": rb, "final_height_error": hz,
-            "final_vx": float(r["x"][3]), "final_vy": float(r["x"][4]),
+            "final_vx": float(r["x"][X.slice("v_p")][0]), "final_vy": float(r["x"][X.slice("v_p")][1]),
             "settle_time": r["settle"] if converged else float("nan"),
             "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
             "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"]}

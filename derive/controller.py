@@ -214,7 +214,29 @@ def _cond_frobenius(B: ca.SX) -> ca.SX:
     return ca.norm_fro(B) * ca.norm_fro(inv)
 
 
+SIGNALS = ("xdot", "min_mu", "u", "thrust", "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt",
+           "e_R", "e_W")
+"""Outputs of ``closed_loop_signals``, the one heavy body every closed-loop function calls."""
+
+
+def _wrapper(name: str, body: ca.Function, outputs: list[str]) -> ca.Function:
+    """A thin MX function returning some outputs of ``body``: C and ``.casadi`` carry the body once."""
+    args = [ca.MX.sym(body.name_in(j), body.sparsity_in(j)) for j in range(body.n_in())]
+    res = body.call(dict(zip(body.name_in(), args)))
+    return ca.Function(name, args, [res[o] for o in outputs], body.name_in(), outputs)
+
+
 def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function]:
+    """The Section III closed loop: one heavy SX body and the contract's functions as views of it.
+
+    ``closed_loop_signals(x, p, k)`` computes, with one CSE pass, the closed-loop
+    xdot (paper eqs. (10)-(14) driven by the controller of (23)-(35)), the
+    smallest desired tension norm (the integrator's singular-command stop),
+    u, the thrust vectors, mu_i, the actual tensions, cond(A A^T) and the
+    attitude errors.  ``controller``, ``closed_loop``, ``controller_health``
+    and ``attitude_errors`` are views of it, so the generated C holds the
+    fourth-order command derivatives once instead of four times.
+    """
     full = ControllerBuilder(plant, feedforward=True)
     g = full.build()
     x, p, k = full.x, full.p, full.k
@@ -224,22 +246,27 @@ def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function
     g0 = bare.build()
     xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
     A = g["A"]
+    values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
+              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
+              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
+              "e_R": g["e_R"], "e_W": g["e_W"]}
+    signals = ca.Function("closed_loop_signals", [x, p, k], ca.cse([values[n] for n in SIGNALS]),
+                          ["x", "p", "k"], list(SIGNALS))
+    # model mismatch: the controller keeps its nominal parameters, the plant has its own
     p_plant = ca.SX.sym("p_plant", P.size)
-    xdot_mismatch = plant["full_dynamics"](x, g["u"], p_plant)
+    mismatch = ca.Function("closed_loop_mismatch_signals", [x, p_plant, p, k],
+                           ca.cse([plant["full_dynamics"](x, g["u"], p_plant), values["min_mu"],
+                                   plant["cable_tension"](x, g["u"], p_plant)]),
+                           ["x", "p_plant", "p_nominal", "k"], ["xdot", "min_mu", "cable_tension"])
     return {
-        "controller": ca.Function("controller", [x, p, k], ca.cse([g["u"], g["thrust"], g["tension"]]),
-                                  ["x", "p", "k"], ["u", "thrust", "tension"]),
-        "closed_loop": ca.Function("closed_loop", [x, p, k], [ca.cse(xdot)], ["x", "p", "k"], ["xdot"]),
+        "closed_loop_signals": signals,
+        "controller": _wrapper("controller", signals, ["u", "thrust", "tension"]),
+        "closed_loop": _wrapper("closed_loop", signals, ["xdot"]),
         "closed_loop_no_feedforward": ca.Function("closed_loop_no_feedforward", [bare.x, bare.p, bare.k],
                                                   [ca.cse(xdot0)], ["x", "p", "k"], ["xdot"]),
-        "controller_health": ca.Function(
-            "controller_health", [x, p, k],
-            ca.cse([ca.mmin(g["mu_norm"]), _cond_frobenius(ca.mtimes(A, A.T)), ca.mmin(tension),
-                    g["mu_norm"], tension]),
-            ["x", "p", "k"], ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
-        "attitude_errors": ca.Function("attitude_errors", [x, p, k], ca.cse([g["e_R"], g["e_W"]]),
-                                       ["x", "p", "k"], ["e_R", "e_W"]),
-        # model mismatch: the controller keeps its nominal parameters, the plant has its own
-        "closed_loop_mismatch": ca.Function("closed_loop_mismatch", [x, p_plant, p, k], [ca.cse(xdot_mismatch)],
-                                            ["x", "p_plant", "p_nominal", "k"], ["xdot"]),
+        "controller_health": _wrapper("controller_health", signals,
+                                      ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
+        "attitude_errors": _wrapper("attitude_errors", signals, ["e_R", "e_W"]),
+        "closed_loop_mismatch_signals": mismatch,
+        "closed_loop_mismatch": _wrapper("closed_loop_mismatch", mismatch, ["xdot"]),
     }

@@ -25,12 +25,22 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import LAYOUTS
+from derive import toolchain
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "generated"
 C_NAME = "cablesus_generated"
-# What the artifacts are built from (paper.py is only checked against, so it is not listed).
-SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name != "paper.py"),
+# One C file per unit, compiled separately (in parallel, and only the units a
+# command needs): the plant is small, the closed loop holds the heavy body.
+C_UNITS = {
+    "plant": ["full_dynamics", "ball_plate_blocks", "energy", "cable_tension"],
+    "closed_loop": ["closed_loop_signals", "controller", "closed_loop", "closed_loop_no_feedforward",
+                    "controller_health", "attitude_errors"],
+    "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
+}
+# What the artifacts are built from (paper.py is only checked against and toolchain.py
+# holds the pins, which the manifest's "tools" records, so neither is listed).
+SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name not in ("paper.py", "toolchain.py")),
                   ROOT / "cablesus" / "layout.py"])
 
 DOCS = {
@@ -45,11 +55,12 @@ DOCS = {
     "controller_health": "min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, "
                          "|mu_i| and actual tensions under the controller",
     "attitude_errors": "quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller",
-    "step": "one RKMK4 (Lie-group Runge-Kutta, order 4) step of closed_loop with step h",
-    "rollout": "50 chained steps of `step` (mapaccum): the state after each, 76 x 50",
+    "closed_loop_signals": "the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, "
+                           "|mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions "
+                           "above are views of it",
+    "closed_loop_mismatch_signals": "xdot, min |mu_i| and actual tensions with the controller on p_nominal "
+                                    "and the plant on p_plant",
     "closed_loop_mismatch": "full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch",
-    "step_mismatch": "one RKMK4 step of closed_loop_mismatch",
-    "rollout_mismatch": "50 chained steps of `step_mismatch` (mapaccum), 76 x 50",
     "full_dynamics_jac": "A = d xdot/d x (76x76) and B = d xdot/d u (76x12) of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x (76x76) of closed_loop (forward-mode AD, column by column)",
 }
@@ -68,14 +79,15 @@ def sources_hash() -> str:
 
 def build_functions() -> dict[str, ca.Function]:
     from derive.controller import controller_functions
-    from derive.integrator import integrator_functions
     from derive.jacobians import jacobian_functions
     from derive.plant import plant_functions
 
     plant = plant_functions()
     control = controller_functions(plant)
-    return {**plant, **control, **integrator_functions(control["closed_loop"], control["closed_loop_mismatch"]),
-            **jacobian_functions(plant["full_dynamics"], control["closed_loop"])}
+    fns = {**plant, **control, **jacobian_functions(plant["full_dynamics"], control["closed_loop"])}
+    in_units = [n for names in C_UNITS.values() for n in names]
+    assert sorted(in_units + sorted(NOT_IN_C)) == sorted(fns), "every function is in one C unit or NOT_IN_C"
+    return fns
 
 
 def _io(f: ca.Function, kind: str) -> list[dict]:
@@ -92,10 +104,10 @@ def _io(f: ca.Function, kind: str) -> list[dict]:
     return out
 
 
-def _banner(fns: dict[str, ca.Function]) -> str:
+def _banner(fns: dict[str, ca.Function], unit: str) -> str:
     lines = [
         "/*",
-        " * cablesus -- GENERATED FILE, DO NOT EDIT.",
+        f" * cablesus -- GENERATED FILE, DO NOT EDIT. C unit '{unit}' of the generated functions.",
         " * Regenerate with `make regenerate` (python -m derive.generate); the hash of",
         " * the derivation sources is in generated/manifest.json (kept out of this file",
         " * so that the C, and the compiled library, change only when the code does).",
@@ -103,9 +115,8 @@ def _banner(fns: dict[str, ca.Function]) -> str:
         " *",
         " * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):",
     ]
-    for name, f in fns.items():
-        if name in NOT_IN_C:
-            continue
+    for name in C_UNITS[unit]:
+        f = fns[name]
         ins = ", ".join(f"{f.name_in(j)}[{f.nnz_in(j)}]" for j in range(f.n_in()))
         outs = ", ".join(f"{f.name_out(j)}[{f.size1_out(j)}x{f.size2_out(j)}]" for j in range(f.n_out()))
         lines.append(f" *   {name}({ins}) -> {outs}")
@@ -125,20 +136,29 @@ def write_all(out_dir: Path) -> dict:
 
     c_dir = out_dir / "c"
     c_dir.mkdir()
-    cg = ca.CodeGenerator(f"{C_NAME}.c", {"with_header": True})
-    for name, f in fns.items():
-        if name not in NOT_IN_C:
-            cg.add(f)
-    cwd = os.getcwd()
-    try:  # CasADi writes relative to the working directory
-        os.chdir(c_dir)
-        cg.generate()
-    finally:
-        os.chdir(cwd)
-    banner = _banner(fns)
-    for suffix in (".c", ".h"):
-        path = c_dir / f"{C_NAME}{suffix}"
-        path.write_text(banner + path.read_text())
+    units = {}
+    for unit, names in C_UNITS.items():
+        base = f"cablesus_{unit}"
+        cg = ca.CodeGenerator(f"{base}.c", {"with_header": True})
+        for name in names:
+            cg.add(fns[name])
+        cwd = os.getcwd()
+        try:  # CasADi writes relative to the working directory
+            os.chdir(c_dir)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        banner = _banner(fns, unit)
+        for suffix in (".c", ".h"):
+            path = c_dir / f"{base}{suffix}"
+            path.write_text(banner + path.read_text())
+        units[unit] = {"source": f"c/{base}.c", "header": f"c/{base}.h", "functions": names,
+                       "sha256": hashlib.sha256((c_dir / f"{base}.c").read_bytes()).hexdigest()}
+    (c_dir / f"{C_NAME}.h").write_text(
+        "/* cablesus -- GENERATED FILE, DO NOT EDIT (make regenerate).\n"
+        " * Every generated C function: include this header and compile and link the units\n"
+        f" * {', '.join(f'cablesus_{u}.c' for u in C_UNITS)}. */\n"
+        + "".join(f'#include "cablesus_{u}.h"\n' for u in C_UNITS))
 
     (out_dir / "__init__.py").write_text(
         '"""Generated model artifacts of cablesus -- generated, do not edit (make regenerate)."""\n')
@@ -148,13 +168,13 @@ def write_all(out_dir: Path) -> dict:
         "tools": {"casadi": ca.__version__, "sympy": sp.__version__,
                   "python": ".".join(map(str, sys.version_info[:2]))},
         "sources_sha256": src_hash,
-        "c_source": f"c/{C_NAME}.c",
         "c_header": f"c/{C_NAME}.h",
-        "c_source_sha256": hashlib.sha256((c_dir / f"{C_NAME}.c").read_bytes()).hexdigest(),
+        "c_units": units,
         "functions": {
             name: {"doc": DOCS[name], "file": f"{name}.casadi", "inputs": _io(f, "in"),
                    "outputs": _io(f, "out"), "n_instructions": f.n_instructions(),
-                   "n_nodes": f.n_nodes(), "in_c": name not in NOT_IN_C}
+                   "n_nodes": f.n_nodes(), "in_c": name not in NOT_IN_C,
+                   "c_unit": next((u for u, names in C_UNITS.items() if name in names), None)}
             for name, f in fns.items()
         },
     }
@@ -182,7 +202,14 @@ def regenerate(target: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="target folder (default: generated/)")
+    ap.add_argument(toolchain.OVERRIDE_FLAG, action="store_true",
+                    help="regenerate with a CasADi/SymPy/Python other than the pins (derive/toolchain.py); "
+                         "the manifest records the versions used (docs/toolchain.md)")
     args = ap.parse_args(argv)
+    refusal = toolchain.refusal()
+    if refusal and not args.toolchain_change:
+        print(refusal, file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     manifest = regenerate(args.out)
     took = time.perf_counter() - t0

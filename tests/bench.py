@@ -52,17 +52,17 @@ CBENCH = Path(__file__).resolve().parent / "cbench" / "bench.c"
 
 
 def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of: dict, n_eval: int = 400000,
-              defines: tuple[str, ...] = ()) -> dict[str, float]:
-    """ns per call of each generated function in a plain C loop (gcc -O3, no Python)."""
+              defines: tuple[str, ...] = (), flags: tuple[str, ...] = ("-O2", "-march=native")) -> dict[str, float]:
+    """ns per call of each generated function in a plain C loop (no Python), compiled with ``flags``."""
     cc = shutil.which("gcc")
     if cc is None:
         return {}
-    src = loader.generated_dir() / loader.manifest()["c_source"]
+    srcs = [str(loader.generated_dir() / info["source"]) for info in loader.units().values()]
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(tmp) / "bench"
-        subprocess.run([cc, "-O3", "-std=c99", *[f"-D{d}" for d in defines], f"-I{src.parent}", str(CBENCH),
-                        str(src), "-lm", "-o", str(exe)], check=True)
+        subprocess.run([cc, *flags, "-std=c99", *[f"-D{d}" for d in defines],
+                        f"-I{loader.generated_dir() / 'c'}", str(CBENCH), *srcs, "-lm", "-o", str(exe)], check=True)
         for name in names:
             sets = [np.concatenate([np.ravel(a) for a in args_of[name](*pr)]) for pr in problems]
             text = f"{len(sets)}\n" + "\n".join(" ".join(repr(float(v)) for v in s) for s in sets)
@@ -70,6 +70,25 @@ def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of:
                                  check=True)
             out[name] = float(run.stdout.split()[0])
     return out
+
+
+def bench_levels() -> None:
+    """closed_loop_signals per optimization level: compile time and C-loop cost (how LEVELS were chosen)."""
+    rng = np.random.default_rng(0)
+    problems = [(*samples.problem(s), _gains(rng)) for s in range(16)]
+    args_of = {"closed_loop_signals": lambda x, u, p, k: (x, p, k)}
+    src = loader.generated_dir() / loader.units()["closed_loop"]["source"]
+    print("\nclosed_loop_signals by optimization level (compile of its unit alone; C-loop cost):")
+    for flags in (("-O0",), ("-O1",), ("-O2",), ("-O2", "-march=native"), ("-O3", "-march=native")):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            subprocess.run(["gcc", *flags, "-fPIC", "-shared", "-std=c99", str(src), "-o", f"{tmp}/u.so", "-lm"],
+                           check=True)
+            compile_s = time.perf_counter() - t0
+        ns = c_loop_ns(["closed_loop_signals"], problems, args_of, n_eval=20000, flags=flags)
+        used = [lvl for lvl, f in loader.LEVELS.items() if f == flags]
+        print(f"  {' '.join(flags):22s} compile {compile_s:5.1f} s, {ns['closed_loop_signals'] / 1000:6.2f} µs"
+              + (f"   <- the loader's '{used[0]}' level" if used else ""))
 
 
 def bench_plant(n: int) -> None:
@@ -82,9 +101,11 @@ def bench_plant(n: int) -> None:
                "energy": lambda x, u, p, k: (x, p), "ball_plate_blocks": lambda x, u, p, k: (x[:22], p),
                "controller": lambda x, u, p, k: (x, p, k), "closed_loop": lambda x, u, p, k: (x, p, k),
                "closed_loop_no_feedforward": lambda x, u, p, k: (x, p, k)}
+    args_of["closed_loop_signals"] = lambda x, u, p, k: (x, p, k)
     c_ns = c_loop_ns(list(args_of), problems, args_of)
-    print("compiled = generated C (gcc -O3) batched through Function.map; C loop = the same code "
-          "called from a plain C loop")
+    del args_of["closed_loop_signals"]
+    print("compiled = generated C (the loader's build) batched through Function.map; C loop = the same code "
+          "(gcc -O2 -march=native) called from a plain C loop")
     print(f"{'function':26s} {'instr':>6s} {'compiled µs':>12s} {'C loop µs':>10s} {'VM µs':>9s} "
           f"{'NumPy µs':>9s} {'VM/compiled':>11s} {'NumPy/compiled':>14s}")
     cases = {
@@ -98,6 +119,8 @@ def bench_plant(n: int) -> None:
                         lambda x, p, k: ref.full_dynamics(x, ref.controller(x, p, k)["u"], p)),
         "closed_loop_no_feedforward": ([cols[0], cols[2], cols[3]],
                                        lambda x, p, k: ref.full_dynamics(x, ref.controller(x, p, k)["u"], p)),
+        "closed_loop_signals": ([cols[0], cols[2], cols[3]],
+                                lambda x, p, k: ref.full_dynamics(x, ref.controller(x, p, k)["u"], p)),
     }
     for name, (args, numpy_fn) in cases.items():
         comp = per_eval_us(loader.load(name, "compiled"), args, n)
@@ -110,42 +133,112 @@ def bench_plant(n: int) -> None:
               f"{vm / comp:11.1f}x {t_ref / comp:13.0f}x")
 
 
+def _final_error(x: np.ndarray, ref_x: np.ndarray) -> float:
+    return float(np.max(np.abs(x - ref_x) / np.maximum(1.0, np.abs(ref_x))))
+
+
 def bench_simulation(t_sim: float = 10.0) -> None:
-    """The paper's scenario: compiled runtime vs the NumPy reference closed loop under solve_ivp."""
+    """The paper's scenario: our driver vs SciPy DOP853 and CasADi CVODES on the same closed loop."""
     import resource
     import sys
 
+    import casadi as ca
     from scipy.integrate import solve_ivp
 
     from cablesus import config, simulate
+    from cablesus.layout import K, P, X
 
-    print(f"\nsimulation of the paper's scenario, {t_sim:g} s simulated (one process, one core):")
     sc = config.load(None, t_final=t_sim)
-    simulate.run(sc)  # warm: library loaded, caches filled
-    runs = [simulate.run(sc) for _ in range(3)]
-    best = min(r.wall_s for r in runs)
-    print(f"  runtime, default (adaptive RKMK4 at rtol=atol={sc.settings.rtol:g}): {best:.3f} s wall, "
-          f"real-time factor {t_sim / best:.3g}, {runs[0].n_steps} RKMK4 steps (4 closed_loop calls each)")
-    ch = np.array(runs[0].chunks)
-    for a, b in ((0, 0.25), (0.25, 1), (1, 3), (3, t_sim)):
-        sel = (ch[:, 0] >= a) & (ch[:, 0] < b)
-        if sel.any():
-            print(f"    t in [{a:g}, {b:g}) s: step {ch[sel, 1].min():.2e}..{ch[sel, 1].max():.2e} s, "
-                  f"{3 * 50 * sel.sum()} steps")
+    tol = sc.settings.rtol
+    f = loader.load("closed_loop")
+    print(f"\nsimulation of the paper's scenario, {t_sim:g} s simulated, rtol = atol = {tol:g} unless stated "
+          "(one process, one core); error = final state vs SciPy DOP853 at 1e-12, relative to max(1, |x|):")
+
+    def scipy_run(rtol):
+        n = [0]
+
+        def rhs(t, x):
+            n[0] += 1
+            return np.asarray(f(x, sc.p, sc.k)).ravel()
+
+        t0 = time.perf_counter()
+        sol = solve_ivp(rhs, (0, t_sim), sc.x0, method="DOP853", rtol=rtol, atol=rtol)
+        return time.perf_counter() - t0, n[0], sol.y[:, -1]
+
+    t0 = time.perf_counter()
+    _, ref_n, ref_x = scipy_run(1e-12)
+    print(f"  reference: SciPy DOP853 at 1e-12, {ref_n} evaluations, {time.perf_counter() - t0:.1f} s")
+
+    def ours(rtol, method="lie-dop853"):
+        run = config.load(None, t_final=t_sim)
+        run.settings.rtol = run.settings.atol = rtol
+        simulate.run(run, method)  # warm
+        trajs = [simulate.run(run, method) for _ in range(3)]
+        return min(r.wall_s for r in trajs), trajs[0]
+
+    wall, traj = ours(tol)
+    err = _final_error(traj.x[-1], ref_x)
+    sp_wall, sp_n, sp_x = min((scipy_run(tol) for _ in range(2)), key=lambda r: r[0])
+    sp_err = _final_error(sp_x, ref_x)
+
+    xs, ps, ks = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size), ca.MX.sym("k", K.size)
+    cl = loader.load("closed_loop", "casadi")
+    dae = {"x": xs, "p": ca.vertcat(ps, ks), "ode": cl(xs, ps, ks)}
+
+    def cvodes_run(rtol):
+        opts = {"abstol": rtol, "reltol": rtol, "linear_multistep_method": "adams",
+                "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 7}
+        integ = ca.integrator("cv", "cvodes", dae, 0.0, t_sim, opts)
+        t0 = time.perf_counter()
+        out = integ(x0=sc.x0, p=np.concatenate([sc.p, sc.k]))
+        return time.perf_counter() - t0, integ.stats().get("nfevals", -1), np.asarray(out["xf"]).ravel()
+
+    cv_wall, cv_n, cv_x = cvodes_run(tol)
+    cv_err = _final_error(cv_x, ref_x)
+    rival = min(sp_wall, cv_wall)
+    print(f"  {'integrator':52s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
+    print(f"  {'cablesus lie-dop853 (compiled driver)':52s} {wall:8.3f} {traj.n_eval:8d} {err:12.2e} "
+          f"{rival / wall:8.1f}x")
+    print(f"  {'SciPy solve_ivp DOP853, compiled closed_loop':52s} {sp_wall:8.3f} {sp_n:8d} {sp_err:12.2e}")
+    print(f"  {'CasADi cvodes (Adams, functional), closed_loop.casadi':52s} {cv_wall:8.3f} {cv_n:8d} "
+          f"{cv_err:12.2e}")
+    print(f"  lie-dop853: {traj.n_accept} steps accepted, {traj.n_reject} rejected, "
+          f"{wall / traj.n_eval * 1e6:.2f} µs per evaluation; constraint drift {simulate.constraint_drift(traj.x):.1e}")
+    print("  lie-dop853 by tolerance (error should fall with it):")
+    for rtol in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
+        w, tr = ours(rtol)
+        e = _final_error(tr.x[-1], ref_x)
+        beats = [name for name, (rw, re) in {"SciPy": (sp_wall, sp_err), "cvodes": (cv_wall, cv_err)}.items()
+                 if e <= re]
+        print(f"    {rtol:7.0e}: {w:6.3f} s, {tr.n_eval:6d} evals, error {e:.2e}"
+              + "".join(f"; as accurate as {b} at {tol:g}: {dict(SciPy=sp_wall, cvodes=cv_wall)[b] / w:.1f}x"
+                        for b in beats))
     fixed = config.load(None, t_final=t_sim)
     fixed.settings.dt = 5e-3
     traj = simulate.run(fixed, "rkmk4-fixed")
-    print(f"  runtime, fixed RKMK4 at dt = 5 ms (stability limit of the attitude loop; not accurate "
-          f"here): {traj.wall_s:.3f} s wall, real-time factor {traj.t[-1] / traj.wall_s:.3g}, "
-          f"{'complete' if traj.complete else traj.stop_reason}")
+    print(f"  rkmk4-fixed at dt = 5 ms (the attitude loop's stability limit; a reference, not accurate here): "
+          f"{traj.wall_s:.3f} s, {traj.stop_reason}")
 
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "cablesus.cli", "simulate", "--t-final", f"{t_sim:g}",
-                           "--quiet"], capture_output=True, text=True)
-    whole = time.perf_counter() - t0
+    import os
+
+    for label, cache in (("first use, empty cache", tempfile.mkdtemp()), ("warm cache", None)):
+        env = {**os.environ, **({"CABLESUS_CACHE_DIR": cache} if cache else {})}
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "cablesus.cli", "simulate", "--quiet"], env=env,
+                              capture_output=True, text=True)
+        print(f"  whole `cablesus simulate` (20 s simulated), {label}: {time.perf_counter() - t0:.2f} s "
+              f"(exit {proc.returncode})")
+        if cache:
+            shutil.rmtree(cache, ignore_errors=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "cablesus.cli", "simulate", "--out", f"{tmp}/p.npz", "--csv",
+                               f"{tmp}/p.csv", "--plots", f"{tmp}/plots", "--animate", f"{tmp}/p.gif", "--quiet"],
+                              capture_output=True, text=True)
+        print(f"  warm `make simulate` equivalent (npz, CSV, plots, GIF): {time.perf_counter() - t0:.2f} s "
+              f"(exit {proc.returncode})")
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"  whole `cablesus simulate --t-final {t_sim:g}` process (no plots): {whole:.2f} s "
-          f"(exit {proc.returncode}), peak memory {peak:.0f} MiB")
+    print(f"  peak memory of a child process {peak:.0f} MiB")
 
     # The hand-written reference has no command derivatives, and without them the loop diverges on
     # this scenario at t = 0.04 s (docs/controller.md), so it cannot run the 10 s.  Same dynamics,
@@ -163,25 +256,25 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     our_wall, our_sol = min((timed(lambda t, x: np.asarray(compiled(x, sc.p, sc.k)).ravel()) for _ in range(3)),
                             key=lambda r: r[0])
     agree = np.abs(ref_sol.y[:, -1] - our_sol.y[:, -1]).max()
-    print(f"  no-feedforward loop, first {t_ref:g} s, solve_ivp DOP853: NumPy reference {ref_wall:.3f} s "
-          f"(real-time factor {t_ref / ref_wall:.3g}), compiled RHS {our_wall:.4f} s (real-time factor "
-          f"{t_ref / our_wall:.3g}); ratio {ref_wall / our_wall:.0f}x (Python-bound: {our_sol.nfev} calls); "
+    print(f"  no-feedforward loop, first {t_ref:g} s, solve_ivp DOP853: NumPy reference {ref_wall:.3f} s, "
+          f"compiled RHS {our_wall:.4f} s; ratio {ref_wall / our_wall:.0f}x ({our_sol.nfev} calls); "
           f"end states agree to {agree:.1e}")
-    print(f"  peak memory of this process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
 def bench_sweep(n_runs: int, t_sim: float) -> None:
-    """Throughput of a sweep of the paper's scenario: in-process batches and a 2-worker local Dask cluster."""
-    import shutil
+    """A sweep of the paper's scenario at its full horizon: per-run cost on 1 and 2 threads, and Dask."""
+    from scipy.integrate import solve_ivp
 
-    from cablesus import config, simulate, sweep
+    from cablesus import config, sweep
 
     print(f"\nsweep of the paper's scenario: {n_runs} runs of {t_sim:g} s (initial r_b[0] within 1 %):")
     one = config.load(None, t_final=t_sim)
-    simulate.run(one)
-    single = min(simulate.run(one).wall_s for _ in range(3))
-    rtf_single = t_sim / single
-    print(f"  single run: {single:.3f} s wall, real-time factor {rtf_single:.3g}")
+    f = loader.load("closed_loop")
+    t0 = time.perf_counter()
+    solve_ivp(lambda t, x: np.asarray(f(x, one.p, one.k)).ravel(), (0, t_sim), one.x0, method="DOP853",
+              rtol=one.settings.rtol, atol=one.settings.atol)
+    scipy_one = time.perf_counter() - t0
+    print(f"  one SciPy DOP853 run (same tolerance): {scipy_one:.2f} s")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "sweep.toml"
         path.write_text(f'[sweep]\nmethod = "lhs"\nsamples = {n_runs}\nseed = 1\nt_final = {t_sim}\nbatch = 8\n'
@@ -192,21 +285,23 @@ def bench_sweep(n_runs: int, t_sim: float) -> None:
         for label, kw in cases:
             out = Path(tmp) / label.replace(" ", "_").replace(",", "")
             info = sweep.run_sweep(spec, out, progress=False, **kw)
-            rate = n_runs * t_sim / info["wall_s"]
-            print(f"  {label}: {info['wall_s']:.2f} s wall, {rate:.3g} simulated s per wall s "
-                  f"= {rate / rtf_single:.2f}x the single-run real-time factor")
+            per_run = info["wall_s"] / n_runs
+            print(f"  {label}: {info['wall_s']:.2f} s wall, {per_run:.3f} s per run "
+                  f"= 1/{scipy_one / per_run:.1f} of one SciPy run")
             shutil.rmtree(out)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["functions", "simulation", "sweep"], help="run one part")
-    ap.add_argument("--sweep-runs", type=int, default=1000, help="runs in the sweep benchmark")
-    ap.add_argument("--sweep-t", type=float, default=0.05, help="simulated seconds per sweep run")
+    ap.add_argument("--only", choices=["functions", "levels", "simulation", "sweep"], help="run one part")
+    ap.add_argument("--sweep-runs", type=int, default=16, help="runs in the sweep benchmark")
+    ap.add_argument("--sweep-t", type=float, default=10.0, help="simulated seconds per sweep run")
     args = ap.parse_args(argv)
     if args.only in (None, "functions"):
         bench_plant(args.n)
+    if args.only in (None, "levels"):
+        bench_levels()
     if args.only in (None, "simulation"):
         bench_simulation()
     if args.only in (None, "sweep"):

@@ -84,10 +84,9 @@ def symbolic():
     plant_field = plant["full_dynamics"](x, inputs, p)
     info = g["info"]
     qd = ca.vertcat(*info["q_d"])
-    dqd = ca.jtimes(qd, x, nominal)
     xdot = plant["full_dynamics"](x, g["u"], p)
     out = {
-        "U1": law.U1, "U2": law.U2, "q_d": qd, "dq_d": dqd, "ddq_d": ca.jtimes(dqd, x, nominal),
+        "U1": law.U1, "U2": law.U2, "q_d": qd,
         "w_d": ca.vertcat(*info["w_d"]), "dw_d": ca.vertcat(*info["dw_d"]), "nominal": nominal,
         "u": g["thrust"], "du": g["du"], "ddu": g["ddu"], "plant_field": plant_field,
         "e_R": g["e_R"], "e_W": g["e_W"],
@@ -165,17 +164,61 @@ def _central(name, x, p, k, field, h):
     return (ev(name, x + h * field, p, k) - ev(name, x - h * field, p, k)) / (2 * h)
 
 
+def _reference_ball_plate_field(p, k):
+    """The design closed loop of the ball-plate subsystem, from tests/reference.py (not from derive/):
+    ddot o_p = U1, dot W_p = U2, ddot r_b = -k4 r_b - k3 v_b + E^T hat(E r_b) U2."""
+    ks = K.unpack(k)
+
+    def field(x_bp):
+        s = ref.unpack_x_bp(x_bp)
+        U1, U2, _ = ref.pfl_inputs(x_bp, p, k)
+        ddr = -ks["k4"] * s.r_b - ks["k3"] * s.v_b + E_PLANE.T @ hat(E_PLANE @ s.r_b) @ U2
+        return np.concatenate([s.v_p, U1, (s.R_p @ hat(s.W_p)).ravel(), U2, s.v_b, ddr])
+    return field
+
+
+def _along_flow(x, field, h, n_sub=8):
+    """x with x_bp moved along ``field`` to t = -2h, -h, 0, h, 2h (RK4, n_sub substeps per h)."""
+    def advance(z, dt):
+        for _ in range(n_sub):
+            a = field(z)
+            b = field(z + dt / (2 * n_sub) * a)
+            c = field(z + dt / (2 * n_sub) * b)
+            d = field(z + dt / n_sub * c)
+            z = z + dt / (6 * n_sub) * (a + 2 * b + 2 * c + d)
+        return z
+    zs = {0: x[:X_BP.size].copy()}
+    for sgn in (1, -1):
+        zs[sgn] = advance(zs[0], sgn * h)
+        zs[2 * sgn] = advance(zs[sgn], sgn * h)
+    return [np.concatenate([zs[j], x[X_BP.size:]]) for j in (-2, -1, 0, 1, 2)]
+
+
+def _d_dt(values, h):
+    """Five-point derivative at the middle of values at t = -2h .. 2h (error O(h^4))."""
+    vm2, vm1, _, vp1, vp2 = values
+    return (vm2 - 8 * vm1 + 8 * vp1 - vp2) / (12 * h)
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_cable_command_derivatives(seed):
+    """The feedforward omega_id, dot omega_id of (32) are the rates of q_id = mu_i/|mu_i| along the
+    design ball-plate motion: dot q_id = omega_id x q_id, omega_id . q_id = 0, and dot omega_id is
+    the rate of omega_id.  The motion is integrated here from tests/reference.py's PFL inputs and
+    mu_i is the generated controller's: nothing is differentiated by CasADi on expressions built here."""
     x, p, k = problem(seed)
-    N = ev("nominal", x, p, k)
-    h = 1e-5 / max(1.0, np.max(np.abs(N)))
-    assert rel(ev("dq_d", x, p, k), _central("q_d", x, p, k, N, h)) <= 1e-6
-    assert rel(ev("ddq_d", x, p, k), _central("dq_d", x, p, k, N, h)) <= 1e-6
-    # and w_d, dw_d are what (32) needs: q_d x dq_d and its derivative
-    qd, dqd, ddqd = (ev(n, x, p, k).reshape(3, 3) for n in ("q_d", "dq_d", "ddq_d"))
-    assert rel(ev("w_d", x, p, k).reshape(3, 3), np.cross(qd, dqd)) <= 1e-12
-    assert rel(ev("dw_d", x, p, k).reshape(3, 3), np.cross(qd, ddqd)) <= 1e-12
+    field = _reference_ball_plate_field(p, k)
+    h = 1e-3 / max(1.0, np.max(np.abs(field(x[:X_BP.size]))))
+    xs = _along_flow(x, field, h)
+    ctrl = loader.load("controller")
+    q_d = [(lambda mu: mu / np.linalg.norm(mu, axis=1, keepdims=True))(np.asarray(ctrl(xt, p, k)[2]).reshape(3, 3))
+           for xt in xs]
+    w_d = [ev("w_d", xt, p, k).reshape(3, 3) for xt in xs]
+    dw_d = ev("dw_d", x, p, k).reshape(3, 3)
+    dq = _d_dt(q_d, h)
+    assert rel(np.cross(w_d[2], q_d[2]), dq) <= 1e-8
+    assert np.abs(np.sum(w_d[2] * q_d[2], axis=1)).max() <= 1e-12 * max(1.0, np.abs(w_d[2]).max())
+    assert rel(dw_d, _d_dt(w_d, h)) <= 1e-8
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -206,10 +249,12 @@ def test_plant_field_is_the_closed_loop_where_u_depends():
 # -- the generated functions agree with each other and with the reference -------------------
 
 @pytest.mark.parametrize("seed", range(30))
-def test_closed_loop_is_full_dynamics_of_controller(seed):
+def test_closed_loop_is_the_reference_plant_under_the_controller(seed):
+    """closed_loop against tests/reference.py's plant driven by the generated controller's u (not against
+    full_dynamics: closed_loop is defined as full_dynamics of controller, so that comparison restates it)."""
     x, p, k = problem(seed)
     u = np.asarray(loader.load("controller")(x, p, k)[0]).ravel()
-    assert rel(loader.load("closed_loop")(x, p, k), loader.load("full_dynamics")(x, u, p)) <= 1e-11
+    assert rel(loader.load("closed_loop")(x, p, k), ref.full_dynamics(x, u, p)) <= 1e-10
 
 
 @pytest.mark.parametrize("seed", range(30))

@@ -34,6 +34,10 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 def test_generated_is_fresh(tmp_path):
     """Regenerate into a temporary folder (with a different hash seed) and diff."""
+    from derive import toolchain  # other CasADi/SymPy give other bytes: say so, not "stale" (docs/toolchain.md)
+
+    problem = toolchain.freshness_problem(json.loads((GENERATED / "manifest.json").read_text())["tools"])
+    assert problem is None, problem
     out = tmp_path / "generated"
     env = {**os.environ, "PYTHONHASHSEED": "12345"}
     subprocess.run([sys.executable, "-m", "derive.generate", "--out", str(out)], cwd=ROOT, env=env,
@@ -72,10 +76,17 @@ def test_manifest_matches_contract():
 
 
 def test_c_files_carry_the_banner():
-    for suffix in (".c", ".h"):
-        head = (GENERATED / "c" / f"cablesus_generated{suffix}").read_text()[:2000]
-        assert "GENERATED FILE, DO NOT EDIT" in head
-        assert "instructions" in head
+    units = json.loads((GENERATED / "manifest.json").read_text())["c_units"]
+    assert set(units) == {"plant", "closed_loop", "mismatch"}
+    for info in units.values():
+        for key in ("source", "header"):
+            head = (GENERATED / info[key]).read_text()[:4000]
+            assert "GENERATED FILE, DO NOT EDIT" in head
+            assert "instructions" in head
+            for name in info["functions"]:
+                assert f" *   {name}(" in head
+    umbrella = (GENERATED / "c" / "cablesus_generated.h").read_text()
+    assert all(f'#include "{Path(info["header"]).name}"' in umbrella for info in units.values())
 
 
 def test_layout_matches_contract():
@@ -113,9 +124,15 @@ def test_layout_pack_unpack_roundtrip():
 # exercised with a stand-in compiler that copies the library the default cache
 # already holds (built once per machine by the first load) and logs each call.
 
+@pytest.fixture(autouse=True)
+def _one_level(monkeypatch):
+    # one build level in the foreground: the tiered default would start background builds
+    monkeypatch.setenv("CABLESUS_BUILD", "quick")
+
+
 @pytest.fixture(scope="module")
 def fake_cc(tmp_path_factory):
-    real = loader.compiled_library()
+    real = loader.unit_library("plant")
     assert real is not None, "these tests need a C compiler"
     folder = tmp_path_factory.mktemp("fakecc")
     log = folder / "calls.log"
@@ -141,26 +158,44 @@ def test_compiled_library_is_cached_and_verified(tmp_path, monkeypatch, fake_cc)
     monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", str(cc))
     before = _calls(log)
-    lib = loader.compiled_library()
+    lib = loader.unit_library("plant")
     assert lib is not None and lib.is_file() and _calls(log) == before + 1
     assert (lib.parent.stat().st_mode & 0o777) == 0o700
-    assert loader.compiled_library() == lib and _calls(log) == before + 1  # cached: no rebuild
+    assert loader.unit_library("plant") == lib and _calls(log) == before + 1  # cached: no rebuild
     good = lib.read_bytes()
     lib.write_bytes(good[:-16] + b"\0" * 16)  # tampered: the record no longer matches
-    assert loader.compiled_library(build=False) is None
-    assert loader.compiled_library() == lib and lib.read_bytes() == good and _calls(log) == before + 2
+    assert loader.unit_library("plant", build=False) is None
+    assert loader.unit_library("plant") == lib and lib.read_bytes() == good and _calls(log) == before + 2
     record = json.loads(lib.with_suffix(".json").read_text())
-    assert record["c_source_sha256"] == loader.manifest()["c_source_sha256"]
+    assert record["c_source_sha256"] == loader.units()["plant"]["sha256"]
+
+
+def test_tiered_build_prefers_a_verified_optimized_library(tmp_path, monkeypatch, fake_cc):
+    cc, log = fake_cc
+    monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("CABLESUS_BUILD", "optimized")
+    opt = loader.unit_library("plant")
+    assert "-march=native" in json.loads(opt.with_suffix(".json").read_text())["cflags"]
+    monkeypatch.setenv("CABLESUS_BUILD", "tiered")
+    assert loader.unit_library("plant") == opt  # found verified: used, nothing built
+    monkeypatch.setenv("CABLESUS_BUILD", "quick")
+    quick = loader.unit_library("plant")
+    assert quick != opt and "-O0" in json.loads(quick.with_suffix(".json").read_text())["cflags"]
+    monkeypatch.setenv("CABLESUS_BUILD", "fast")
+    with pytest.raises(loader.LoaderError, match="CABLESUS_BUILD must be one of"):
+        loader.unit_library("plant")
 
 
 def test_loader_refuses_a_shared_cache_folder(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     monkeypatch.setenv("CABLESUS_CACHE_DIR", str(cache))
-    folder = loader.library_dir()
+    src = loader.generated_dir() / loader.units()["plant"]["source"]
+    folder = loader.library_path(src, (*loader.LEVELS["quick"], *loader.COMMON_FLAGS)).parent
     folder.mkdir(parents=True)
     folder.chmod(0o777)
     with pytest.raises(loader.LoaderError, match="writable by others"):
-        loader.compiled_library()
+        loader.unit_library("plant")
 
 
 _SNIPPET = """
@@ -182,7 +217,7 @@ def test_concurrent_first_builds(tmp_path, fake_cc):
     """Three processes start on an empty cache at once: one builds, all load the same library."""
     cc, log = fake_cc
     before = _calls(log)
-    env = {**os.environ, "CABLESUS_CACHE_DIR": str(tmp_path / "cache"), "CC": str(cc)}
+    env = {**os.environ, "CABLESUS_CACHE_DIR": str(tmp_path / "cache"), "CC": str(cc), "CABLESUS_BUILD": "quick"}
     procs = [subprocess.Popen([sys.executable, "-c", _SNIPPET], env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(3)]
     outs = [p.communicate(timeout=300) for p in procs]

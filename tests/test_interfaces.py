@@ -26,11 +26,16 @@ def _gains(seed: int) -> np.ndarray:
 
 
 def test_generated_c_compiles_cleanly(tmp_path):
-    proc = subprocess.run(["gcc", "-c", "-std=c99", "-Wall", "-O0", str(GENERATED / "c" / "cablesus_generated.c"),
-                           "-o", str(tmp_path / "g.o")], capture_output=True, text=True)
+    for unit, info in loader.units().items():
+        proc = subprocess.run(["gcc", "-c", "-std=c99", "-Wall", "-O0", str(GENERATED / info["source"]),
+                               "-o", str(tmp_path / f"{unit}.o")], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert "warning" not in proc.stderr, proc.stderr
+    # the units link together: every exported name is defined once
+    proc = subprocess.run(["gcc", "-shared", *[str(tmp_path / f"{u}.o") for u in loader.units()], "-o",
+                           str(tmp_path / "all.so")], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert "warning" not in proc.stderr, proc.stderr
-    header = (GENERATED / "c" / "cablesus_generated.h").read_text()
+    header = "".join((GENERATED / info["header"]).read_text() for info in loader.units().values())
     for name, fn in loader.manifest()["functions"].items():
         if fn["in_c"]:
             for suffix in ("", "_work", "_n_in", "_n_out", "_sparsity_in", "_checkout", "_release"):
@@ -38,7 +43,7 @@ def test_generated_c_compiles_cleanly(tmp_path):
 
 
 def test_c_example_matches_python(tmp_path):
-    lib = loader.compiled_library()
+    lib = loader.unit_library("closed_loop")
     assert lib is not None
     work = tmp_path / "c"
     shutil.copytree(ROOT / "examples" / "c", work)

@@ -194,11 +194,44 @@ def test_newton_euler_quadrotors(seed):
         lhs = pr.m[i] * a_q[i]
         rhs = uvec[i] - pr.m[i] * pr.g * E3 - T[i] * st.quads[i].q
         assert np.allclose(lhs, rhs, atol=1e-10 * scale_of(lhs, rhs, uvec), rtol=0)
-    # quadrotor attitude: J dW + W x J W = M
-    _, Mq = ref.unpack_u(u)
-    for i in range(3):
-        W, dW = st.quads[i].W, xd.quads[i].W
-        assert np.allclose(pr.J[i] @ dW + np.cross(W, pr.J[i] @ W), Mq[i], atol=1e-12)
+    # (J dW + W x J W = M is not checked here: it inverts reference.py's own solve for dW_i and
+    # could not fail; test_quadrotor_angular_momentum checks the attitude law independently)
+
+
+@pytest.mark.parametrize("seed", SEEDS[:6])
+def test_quadrotor_angular_momentum(seed):
+    """Euler's law in the inertial frame: L_i = R_i J_i W_i changes at the applied moment,
+    L_i(t) - L_i(0) = int_0^t R_i M_i dt, along a short integration of (R_i, W_i) with
+    reference.full_dynamics' rates; with M_i = 0 this is conservation of angular momentum, which
+    fixes the sign of the gyroscopic term (kinetic energy and |J W| do not)."""
+    x, u, p = random_problem(seed)
+    pr = ref.unpack_p(p)
+    for scale in (0.0, 1.0):
+        f, M = ref.unpack_u(u)
+        uu = ref.pack_u(f, scale * M)
+        for i in range(3):
+            s = 22 + 18 * i
+
+            def rates(z, i=i, s=s):
+                """d/dt of (R_i, W_i, int R_i M_i dt) from reference.full_dynamics at x with (R_i, W_i) = z."""
+                xx = x.copy()
+                xx[s + 6:s + 18] = z[:12]
+                xd = ref.full_dynamics(xx, uu, p)
+                R = z[:9].reshape(3, 3)
+                return np.concatenate([xd[s + 6:s + 18], R @ (scale * M[i])])
+
+            z = np.concatenate([x[s + 6:s + 18], np.zeros(3)])
+            L0 = z[:9].reshape(3, 3) @ pr.J[i] @ z[9:12]
+            dt = 2e-3
+            for _ in range(25):  # 0.05 s of RK4: error about 5e-10 of |L|; a flipped W x J W gives 0.1
+                a = rates(z)
+                b = rates(z + dt / 2 * a)
+                c = rates(z + dt / 2 * b)
+                d = rates(z + dt * c)
+                z = z + dt / 6 * (a + 2 * b + 2 * c + d)
+            L = z[:9].reshape(3, 3) @ pr.J[i] @ z[9:12]
+            change = np.linalg.norm(L - L0)
+            assert np.linalg.norm(L - L0 - z[12:]) <= 1e-8 * np.linalg.norm(L0), (i, scale, change)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

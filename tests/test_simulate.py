@@ -71,15 +71,24 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 def test_divergence_stops_cleanly_and_keeps_the_data(tmp_path, capsys):
     # a fixed step far beyond the attitude loop's stability limit
-    path = _write(tmp_path, "[simulation]\nintegrator = \"rkmk4-fixed\"\ndt = 0.02\ndt_max = 0.02\nt_final = 5.0\n")
+    path = _write(tmp_path, "[simulation]\nintegrator = \"rkmk4-fixed\"\ndt = 0.02\nt_final = 5.0\n")
     out = tmp_path / "run.npz"
     code = cli.main(["simulate", str(path), "--out", str(out), "--quiet"])
     stdout = capsys.readouterr().out
     assert code == 1
-    assert "PARTIAL" in stdout and "non-finite state at t =" in stdout
+    # it stops at the documented rate bound, before any value is absurd
+    assert "PARTIAL" in stdout and "diverged at t =" in stdout and "is beyond simulation.max_" in stdout
     data = np.load(out)
     assert not bool(data["complete"]) and "diverged" in str(data["stop_reason"])
     assert len(data["t"]) >= 1 and np.isfinite(data["x"]).all()
+    assert np.abs(data["x"][:, 15:18]).max() <= 1e6  # every kept state is within the bounds
+
+
+def test_without_bounds_the_same_run_goes_non_finite(tmp_path, capsys):
+    path = _write(tmp_path, "[simulation]\nintegrator = \"rkmk4-fixed\"\ndt = 0.02\nt_final = 5.0\n"
+                            "max_rate = inf\nmax_speed = inf\n")
+    code = cli.main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--quiet"])
+    assert code == 1 and "non-finite state at t =" in capsys.readouterr().out
 
 
 def test_singular_command_stops_cleanly(tmp_path, capsys):
@@ -159,7 +168,7 @@ def test_other_integrators_agree_on_a_short_run(integrator):
     assert np.abs(traj.x[-1] - base.x[-1]).max() < 1e-4
 
 
-@pytest.mark.parametrize("integrator", ["rkmk4", "rkmk4-fixed", "dop853"])
+@pytest.mark.parametrize("integrator", ["lie-dop853", "rkmk4-fixed", "dop853"])
 def test_singular_initial_state_is_handled_alike(integrator):
     sc = config.from_document({"simulation": {"min_tension_command": 1000.0, "t_final": 0.1}})
     traj = simulate.run(sc, integrator)

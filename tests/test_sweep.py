@@ -1,4 +1,4 @@
-"""Sweeps: sampling, batching, Dask against in-process, resume, mismatch, classification, errors."""
+"""Contract and regression: sweep sampling, batching, Dask against in-process, resume, mismatch, errors."""
 
 from __future__ import annotations
 
@@ -70,12 +70,19 @@ def test_sweep_streams_one_row_per_run(in_process):
     table = sweep.sample_table(spec)
     for rid, row in rows.items():
         assert row["initial.r_b[0]"] == table[rid, 0] and row["plant.ball.mass"] == table[rid, 1]
-        assert row["status"] in ("converged", "slack", "not_converged", "singular", "diverged")
-        if row["status"] in ("diverged", "singular"):
-            assert row["t_end"] < 0.3 and row["message"].startswith(row["status"])
-        else:
-            assert row["t_end"] == pytest.approx(0.3) and row["message"] == ""
+        # 0.3 s into the paper's transient (plate 90 deg off, ball about 1 m out) no run can have
+        # settled.  The one sample with r_b[0] < -0.9 (-0.934, plant ball 16 % heavier than the
+        # controller's) blows up at t = 0.2266 s: scipy's DOP853 on closed_loop_mismatch at 1e-9
+        # stops there too.  Each outcome on its own: test_sweep_classification.py
+        if row["initial.r_b[0]"] < -0.9:
+            assert row["status"] == "diverged" and row["message"].startswith("diverged"), row
+            assert 0.2 < row["t_end"] < 0.2275, row
+            continue
+        assert row["status"] == "not_converged", (row["status"], row["message"])
+        assert row["t_end"] == pytest.approx(0.3) and row["message"] == ""
+        assert not row["converged"] and row["final_r_b"] > 0.1
         assert np.isfinite(row["min_tension"]) and row["max_tension"] >= row["min_tension"]
+    assert sum(row["initial.r_b[0]"] < -0.9 for row in rows.values()) == 1
     assert len(list((tmp / "out" / "runs").glob("part-*.parquet"))) == 2  # one part per batch
 
 

@@ -1,6 +1,6 @@
 #define _POSIX_C_SOURCE 199309L
 /* Times the generated C functions in a plain C loop (no Python, no CasADi
- * runtime): make bench compiles this together with generated/c/ at -O3.
+ * runtime): make bench compiles this together with the generated C units.
  * Usage: bench NAME N_EVAL < inputs  (inputs: n_sets, then n_sets blocks of
  * every input's doubles, concatenated).  Prints ns per evaluation. */
 #include <stdio.h>
@@ -19,7 +19,7 @@ struct entry { const char *name; eval_t f; work_t work; count_t n_in, n_out; sp_
 static const struct entry table[] = {
     ENTRY(full_dynamics), ENTRY(cable_tension), ENTRY(energy), ENTRY(ball_plate_blocks),
     ENTRY(controller), ENTRY(closed_loop), ENTRY(closed_loop_no_feedforward),
-    ENTRY(controller_health), ENTRY(attitude_errors),
+    ENTRY(controller_health), ENTRY(attitude_errors), ENTRY(closed_loop_signals),
 };
 
 static casadi_int nnz(const casadi_int *sp) {

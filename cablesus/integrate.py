@@ -1,0 +1,281 @@
+"""The one integration driver: compiled Runge--Kutta--Munthe-Kaas over a generated closed loop.
+
+``simulate`` and ``sweep`` both call :func:`integrate`; it hands a generated
+function (``closed_loop_signals`` or ``closed_loop_mismatch_signals``) and the
+layout's kinds to the C driver ``cablesus/csrc/lie_rk.c``, which takes every
+step without Python.  Python only starts it and collects records, in slices
+of ``SLICE`` attempts so that a progress bar can move.  The ctypes calls
+release the GIL, so a sweep's threads each run their own integration, with
+their own steps.
+
+Methods (``docs/integration.md`` says why):
+
+* ``lie-dop853``: Dormand--Prince 8(5,3) in RKMK form, with exact dexp^{-1}
+  of so(3), so order 8, the embedded 5th/3rd-order error estimate and the
+  7th-order continuous extension all carry over.  The tableau is SciPy's
+  (``scipy.integrate.DOP853``), read at run time, so SciPy's DOP853 on the same
+  closed loop is a like-for-like reference.  Per-step accept/reject with
+  Hairer's PI (Lund-stabilised) controller; the record grid comes from the
+  dense output, so recording never shortens a step.
+* ``rkmk4-fixed``: classical RK4 in the same RKMK form, with h = ``dt``.
+
+Stops, each with one line and the data so far: a non-finite state, a
+singular command (min |mu_i| from the FSAL evaluation, so free), a step
+below ``DT_MIN``, a state beyond the divergence bounds (``max_speed`` on
+every m/s field, ``max_rate`` on every rad/s field), and a stall: a window of
+``STALL_WINDOW`` attempts that advances t by less than
+``STALL_WINDOW / max_steps_per_second``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from cablesus import loader
+from cablesus.layout import DIRECTION, ROTATION, VECTOR, VectorLayout
+
+DT_MIN = 1e-9
+"""A step below this (s) is a collapse: the run stops."""
+STALL_WINDOW = 2000
+"""Attempts per stall window."""
+SLICE = 4000
+"""Attempts per driver call (the progress bar's granularity)."""
+SAFETY, FAC_MIN, FAC_MAX, BETA = 0.9, 0.333, 6.0, 0.04
+"""Hairer's step-size controller: safety factor, bounds on h_new/h, Lund's PI exponent beta."""
+
+_KIND_CODE = {VECTOR: 0, ROTATION: 1, DIRECTION: 2}
+STOPS = {1: "done", 2: "nonfinite", 3: "singular", 4: "collapse", 5: "stalled", 6: "bound", 7: "failed"}
+
+_P = ctypes.c_void_p
+_DP, _IP = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+
+
+class _Spec(ctypes.Structure):
+    """Mirror of ``lrk_spec`` in lie_rk.c, field by field."""
+
+    _fields_ = [
+        ("eval", _P), ("work", _P), ("checkout", _P), ("release", _P),
+        ("n_in", ctypes.c_int), ("n_out", ctypes.c_int), ("x_arg", ctypes.c_int), ("xdot_out", ctypes.c_int),
+        ("minmu_out", ctypes.c_int),
+        ("fixed_args", ctypes.POINTER(_DP)),
+        ("nx", ctypes.c_int), ("nt", ctypes.c_int), ("nseg", ctypes.c_int),
+        ("seg_kind", _IP), ("seg_x", _IP), ("seg_t", _IP), ("seg_n", _IP), ("seg_rate", _IP),
+        ("stages", ctypes.c_int), ("A", _DP), ("B", _DP), ("C", _DP),
+        ("adaptive", ctypes.c_int), ("E3", _DP), ("E5", _DP),
+        ("n_extra", ctypes.c_int), ("A_extra", _DP), ("D", _DP), ("n_dense", ctypes.c_int),
+        ("err_exponent", ctypes.c_double),
+        ("rtol", ctypes.c_double), ("atol", ctypes.c_double), ("h_init", ctypes.c_double),
+        ("h_max", ctypes.c_double), ("h_min", ctypes.c_double), ("t_final", ctypes.c_double),
+        ("safety", ctypes.c_double), ("fac_min", ctypes.c_double), ("fac_max", ctypes.c_double),
+        ("beta", ctypes.c_double), ("min_mu", ctypes.c_double), ("bound", _DP),
+        ("stall_window", ctypes.c_long), ("stall_min_dt", ctypes.c_double),
+    ]
+
+
+@dataclass(frozen=True)
+class Method:
+    """An explicit Runge--Kutta tableau, with what the adaptive method adds (else None)."""
+
+    name: str
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    adaptive: bool
+    E3: np.ndarray | None = None
+    E5: np.ndarray | None = None
+    A_extra: np.ndarray | None = None
+    D: np.ndarray | None = None
+    error_order: int = 0
+
+
+@cache
+def method(name: str) -> Method:
+    """``lie-dop853`` (SciPy's DOP853 coefficients) or ``rkmk4-fixed`` (classical RK4)."""
+    if name == "lie-dop853":
+        from scipy.integrate import DOP853 as D
+
+        return Method(name, np.asarray(D.A, float), np.asarray(D.B, float), np.asarray(D.C, float), True,
+                      np.asarray(D.E3, float), np.asarray(D.E5, float), np.asarray(D.A_EXTRA, float),
+                      np.asarray(D.D, float), int(D.error_estimator_order))
+    if name == "rkmk4-fixed":
+        A = np.zeros((4, 4))
+        A[1, 0], A[2, 1], A[3, 2] = 0.5, 0.5, 1.0
+        return Method(name, A, np.array([1, 2, 2, 1]) / 6, np.array([0, 0.5, 0.5, 1.0]), False)
+    raise ValueError(f"unknown method {name!r}")
+
+
+def segments(layout: VectorLayout) -> np.ndarray:
+    """Rows (kind, x offset, tangent offset, size, rate's x offset): the driver's view of the layout's kinds."""
+    rows, t = [], 0
+    for f in layout:
+        sl = layout.slice(f.name)
+        rate = layout.slice(f.rate).start if f.rate else -1
+        rows.append((_KIND_CODE[f.kind], sl.start, t, f.size, rate))
+        t += f.tangent_size
+    return np.array(rows, dtype=np.intc).reshape(-1, 5)
+
+
+def bounds(layout: VectorLayout, max_speed: float, max_rate: float) -> np.ndarray:
+    """Per-entry divergence bound: ``max_speed`` on m/s fields, ``max_rate`` on rad/s fields, else none."""
+    out = np.full(layout.size, math.inf)
+    for f in layout:
+        if f.unit == "m/s":
+            out[layout.slice(f.name)] = max_speed
+        elif f.unit == "rad/s":
+            out[layout.slice(f.name)] = max_rate
+    return out
+
+
+@dataclass
+class Result:
+    t: np.ndarray           # recorded times
+    x: np.ndarray           # recorded states, one row each
+    status: str             # "done" or a stop in STOPS
+    stop_t: float           # where the stop was met (nan if done)
+    stop_x: np.ndarray | None  # the offending state of a singular/bound stop
+    stop_index: int         # the x entry of a bound stop
+    stop_value: float       # min |mu| of a singular stop, the entry's value of a bound stop
+    n_eval: int
+    n_accept: int
+    n_reject: int
+    wall_s: float
+
+
+def _driver() -> ctypes.CDLL:
+    lib = loader.driver()
+    if not getattr(lib, "_cablesus_typed", False):
+        lib.lrk_new.restype = _P
+        lib.lrk_new.argtypes = [ctypes.POINTER(_Spec), ctypes.c_double, _DP]
+        lib.lrk_free.argtypes = [_P]
+        lib.lrk_advance.restype = ctypes.c_int
+        lib.lrk_advance.argtypes = [_P, ctypes.c_double, ctypes.c_long, _DP, ctypes.c_long,
+                                    ctypes.POINTER(ctypes.c_long), _DP, _DP]
+        for name in ("lrk_t_now", "lrk_stop_t", "lrk_stop_value", "lrk_h_now"):
+            getattr(lib, name).restype = ctypes.c_double
+            getattr(lib, name).argtypes = [_P]
+        for name in ("lrk_x_now", "lrk_x_stop"):
+            getattr(lib, name).restype = _DP
+            getattr(lib, name).argtypes = [_P]
+        for name in ("lrk_stop_index", "lrk_status"):
+            getattr(lib, name).restype = ctypes.c_int
+            getattr(lib, name).argtypes = [_P]
+        lib.lrk_counts.argtypes = [_P, ctypes.POINTER(ctypes.c_long)]
+        lib._cablesus_typed = True
+    return lib
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_DP)
+
+
+def record_grid(t_final: float, record_dt: float) -> np.ndarray:
+    """0, record_dt, 2 record_dt, ... and t_final itself, without a near-duplicate last point."""
+    n = int(np.floor(t_final / record_dt * (1 - 1e-12)))
+    grid = np.append(record_dt * np.arange(n + 1), t_final)
+    return grid[np.concatenate([np.diff(grid) > 1e-12 * t_final, [True]])]
+
+
+def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, layout: VectorLayout, *,
+              method_name: str, t_final: float, record_dt: float, rtol: float, atol: float, dt: float,
+              dt_max: float, min_tension_command: float, max_speed: float, max_rate: float,
+              max_steps_per_second: float, progress: Callable[[float], None] | None = None) -> Result:
+    """Integrate ``function``'s ``xdot`` from x0 at t = 0 to t_final (see the module doc).
+
+    ``args`` are the generated function's inputs in order, with ``None`` in the
+    state's slot; its outputs must include ``xdot`` and ``min_mu``.
+    """
+    m = method(method_name)
+    sym = loader.c_function(function)
+    info = loader.manifest()["functions"][function]
+    in_names = [a["name"] for a in info["inputs"]]
+    out_names = [a["name"] for a in info["outputs"]]
+    x_arg = in_names.index("x")
+    keep: list = []  # everything the C reads must outlive the run
+
+    def arr(a, dtype=np.float64):
+        a = np.ascontiguousarray(a, dtype=dtype)
+        keep.append(a)
+        return a
+
+    fixed = (_DP * len(args))()
+    for j, a in enumerate(args):
+        fixed[j] = _ptr(arr(a)) if a is not None else None
+    seg = arr(segments(layout), np.intc)
+    col = [np.ascontiguousarray(seg[:, j]) for j in range(5)]
+    keep += col
+    s = m.A.shape[0]
+    nk = s + 1 + (0 if m.A_extra is None else m.A_extra.shape[0])
+    spec = _Spec()
+    spec.eval, spec.work, spec.checkout, spec.release = sym["eval"], sym["work"], sym["checkout"], sym["release"]
+    spec.n_in, spec.n_out, spec.x_arg = len(in_names), len(out_names), x_arg
+    spec.xdot_out, spec.minmu_out = out_names.index("xdot"), out_names.index("min_mu")
+    spec.fixed_args = fixed
+    spec.nx, spec.nt, spec.nseg = layout.size, layout.tangent_size, len(seg)
+    spec.seg_kind, spec.seg_x, spec.seg_t, spec.seg_n, spec.seg_rate = (c.ctypes.data_as(_IP) for c in col)
+    spec.stages = s
+    spec.A, spec.B, spec.C = _ptr(arr(m.A)), _ptr(arr(m.B)), _ptr(arr(m.C))
+    spec.adaptive = int(m.adaptive)
+    if m.adaptive:
+        spec.E3, spec.E5 = _ptr(arr(m.E3)), _ptr(arr(m.E5))
+        spec.n_extra = m.A_extra.shape[0]
+        spec.A_extra = _ptr(arr(m.A_extra[:, :nk]))
+        spec.D, spec.n_dense = _ptr(arr(m.D[:, :nk])), m.D.shape[0]
+        spec.err_exponent = 1.0 / (m.error_order + 1)
+        spec.h_init = 0.0
+    else:
+        spec.h_init = dt
+    spec.rtol, spec.atol, spec.h_max, spec.h_min, spec.t_final = rtol, atol, dt_max, DT_MIN, t_final
+    spec.safety, spec.fac_min, spec.fac_max, spec.beta = SAFETY, FAC_MIN, FAC_MAX, BETA
+    spec.min_mu = min_tension_command
+    spec.bound = _ptr(arr(bounds(layout, max_speed, max_rate)))
+    spec.stall_window = STALL_WINDOW if m.adaptive else 0  # a fixed step cannot stall
+    spec.stall_min_dt = STALL_WINDOW / max_steps_per_second
+
+    grid = record_grid(t_final, record_dt)
+    if m.adaptive:
+        rec_t = grid[1:]
+    else:  # every step end at or after a grid time is recorded, with its own time
+        rec_t = grid[1:]
+    rec_x = np.full((len(rec_t), layout.size), np.nan)
+    rec_tout = np.full(len(rec_t), np.nan)
+    nxt = ctypes.c_long(0)
+    x0 = arr(x0)
+    lib = _driver()
+    t0 = time.perf_counter()
+    S = lib.lrk_new(ctypes.byref(spec), 0.0, _ptr(x0))
+    if not S:
+        raise MemoryError("the integrator could not allocate its work arrays")
+    try:
+        status = lib.lrk_status(S)
+        while status == 0:
+            status = lib.lrk_advance(S, t_final, SLICE, _ptr(rec_t), len(rec_t), ctypes.byref(nxt),
+                                     _ptr(rec_x), _ptr(rec_tout))
+            if progress is not None:
+                progress(lib.lrk_t_now(S))
+        wall = time.perf_counter() - t0
+        counts = (ctypes.c_long * 3)()
+        lib.lrk_counts(S, counts)
+        n = nxt.value
+        t_rec = np.concatenate([[0.0], rec_tout[:n]])
+        x_rec = np.vstack([x0[None, :], rec_x[:n]])
+        t_now = lib.lrk_t_now(S)
+        if STOPS[status] != "done" and t_now > t_rec[-1]:  # keep the last good state too
+            t_rec = np.append(t_rec, t_now)
+            x_rec = np.vstack([x_rec, np.ctypeslib.as_array(lib.lrk_x_now(S), (layout.size,)).copy()])
+        stop_x = None
+        if STOPS[status] in ("singular", "bound"):
+            stop_x = np.ctypeslib.as_array(lib.lrk_x_stop(S), (layout.size,)).copy()
+        keepers = np.concatenate([np.diff(t_rec) > 0, [True]]) if len(t_rec) > 1 else np.ones(1, bool)
+        keepers[0] = True
+        return Result(t_rec[keepers], x_rec[keepers], STOPS[status],
+                      math.nan if STOPS[status] == "done" else lib.lrk_stop_t(S), stop_x,
+                      lib.lrk_stop_index(S), lib.lrk_stop_value(S), counts[0], counts[1], counts[2], wall)
+    finally:
+        lib.lrk_free(S)
