@@ -1,4 +1,4 @@
-"""Scenario validation and the command line: one clear line per mistake, exit 2, no output."""
+"""Contract: scenario validation and the command line: one clear line per mistake, exit 2, no output."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The closed loop of Section III: PFL identity, error dynamics, exact command derivatives."""
+"""Independent reference and property: the Section III closed loop against tests/reference.py, and its PFL identity, error dynamics and command derivatives."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The derived equations against the paper's printed ones, in exact arithmetic.
+"""Independent reference (and two property checks): the derived equations against the paper's printed ones, in exact arithmetic.
 
 Every check substitutes random *rational* points -- rotations from the Cayley
 map, unit vectors from the inverse stereographic projection, w_i = q_i x r --
@@ -232,6 +232,9 @@ def test_ball_plate_blocks_match_printed(seed):
 
 
 def test_M_bp_is_the_kinetic_metric_and_positive_definite():
+    """Property check, not an independent one: M_bp and the Hessian both come from the derived T (a
+    1.01 error in the ball's kinetic energy passes it); test_kinetic_energy_is_the_printed_one_on_the_manifold
+    and test_ball_plate_blocks_match_printed check T and M_bp against the paper."""
     s = ball_plate_system()
     b = ball_plate_blocks()
     vel = sp.Matrix.vstack(s.x["v_b"], s.x["v_p"], s.x["W_p"])

@@ -1,4 +1,4 @@
-"""generated/ is fresh, complete and matches the public contract; the loader is safe."""
+"""Regression and contract: generated/ is fresh, complete and matches the public contract; the loader is safe."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Other tools use the generated model: C, plain CasADi, Jacobians, linearization, docs."""
+"""Contract and property: other tools use the generated model (C, plain CasADi, docs); Jacobians and linearization."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The generated plant functions: against the NumPy reference, and physics."""
+"""Independent reference and property: the generated plant against tests/reference.py, and physics of the derived model itself."""
 
 from __future__ import annotations
 
@@ -84,7 +84,11 @@ def _energy_gradient() -> ca.Function:
 
 
 def test_energy_balance():
-    """dE/dt along full_dynamics (by AD of the generated energy) equals the input power."""
+    """dE/dt along full_dynamics (by AD of the generated energy) equals the input power.
+
+    Property check, not an independent one: energy and field both come from the derived T, so a
+    model error in T (the ball's kinetic energy scaled by 1.01) passes it; test_energy_matches_reference
+    and test_full_dynamics_matches_reference are the checks against an independent model."""
     grad, fd = _energy_gradient(), loader.load("full_dynamics")
     for x, u, p in _problems()[:100]:
         xdot = np.asarray(fd(x, u, p)).ravel()
@@ -95,7 +99,7 @@ def test_energy_balance():
 
 
 def test_energy_conserved_without_inputs():
-    """With f_i = 0, M_i = 0 the system is conservative: dE/dt = 0."""
+    """With f_i = 0, M_i = 0 the system is conservative: dE/dt = 0 (property check, as above)."""
     grad, fd = _energy_gradient(), loader.load("full_dynamics")
     for x, _, p in _problems()[:50]:
         terms = np.asarray(grad(x, p)).ravel() * np.asarray(fd(x, np.zeros(U.size), p)).ravel()

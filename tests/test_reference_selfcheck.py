@@ -1,4 +1,4 @@
-"""Self-checks of tests/reference.py (NumPy only).
+"""Property (of the independent reference): tests/reference.py against Newton-Euler, momentum and energy laws (NumPy only).
 
 The reference is checked against itself and against an independent
 Newton-Euler statement of the same mechanics:
