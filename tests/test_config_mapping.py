@@ -1,4 +1,4 @@
-"""Contract: every scenario key and every sweep key lands in exactly its entry of p, k and x0 (offsets of shared/interface.md)."""
+"""Contract: every scenario and sweep key lands in exactly its entries of p, k and x0 (shared/interface.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Contract: every validation rule of scenarios and sweeps, for every key it covers, rejects its bad input with one line naming exactly that key."""
+"""Contract: every validation rule of scenarios and sweeps, for every key, gives one line naming exactly that key."""
 
 from __future__ import annotations
 
@@ -78,7 +78,6 @@ def _cases_for(key: str, val) -> list[tuple[str, object, str]]:
             out += [("-1", -1.0, POSITIVE), ("0", 0.0, POSITIVE)]
         return out
     arr = np.array(val, dtype=float)
-    shape = arr.shape
     entry = (0,) * arr.ndim
 
     def with_entry(v):

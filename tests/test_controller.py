@@ -1,4 +1,8 @@
-"""Independent reference and property: the Section III closed loop against tests/reference.py, and its PFL identity, error dynamics and command derivatives."""
+"""Independent reference and property: the closed loop of Section III.
+
+Independent: the plant, mu_i, the no-feedforward loop and the feedforward rates against tests/reference.py.
+Property: the PFL identity, the error dynamics (36)-(37) and the attitude-command derivatives.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Independent reference (and two property checks): the derived equations against the paper's printed ones, in exact arithmetic.
+"""Independent reference (and two property checks): the derived equations against the printed ones, exactly.
 
 Every check substitutes random *rational* points -- rotations from the Cayley
 map, unit vectors from the inverse stereographic projection, w_i = q_i x r --

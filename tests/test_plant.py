@@ -1,4 +1,4 @@
-"""Independent reference and property: the generated plant against tests/reference.py, and physics of the derived model itself."""
+"""Independent reference and property: the generated plant against tests/reference.py, and physics of itself."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Property (of the independent reference): the NumPy reference controller (tests/reference.py) gives the paper's closed loop.
+"""Property (of the independent reference): tests/reference.py's controller gives the paper's closed loop.
 
 The controller is put, at random states, on the manifold where the design
 assumptions of Section III hold exactly:

@@ -1,4 +1,4 @@
-"""Property (of the independent reference): tests/reference.py against Newton-Euler, momentum and energy laws (NumPy only).
+"""Property (of the independent reference): tests/reference.py against Newton-Euler, momentum and energy laws.
 
 The reference is checked against itself and against an independent
 Newton-Euler statement of the same mechanics:
@@ -212,7 +212,7 @@ def test_quadrotor_angular_momentum(seed):
         for i in range(3):
             s = 22 + 18 * i
 
-            def rates(z, i=i, s=s):
+            def rates(z, i=i, s=s, uu=uu, scale=scale, M=M):
                 """d/dt of (R_i, W_i, int R_i M_i dt) from reference.full_dynamics at x with (R_i, W_i) = z."""
                 xx = x.copy()
                 xx[s + 6:s + 18] = z[:12]

@@ -1,4 +1,4 @@
-"""Regression: one short sweep run per outcome, each built to have a known status, classified exactly (cablesus.sweep)."""
+"""Contract: one short sweep run per documented status, each built to have that outcome, classified exactly."""
 
 from __future__ import annotations
 
@@ -106,6 +106,8 @@ def test_run_is_classified_exactly(name, tmp_path):
         assert row["min_tension"] > 0 and math.isfinite(row["settle_time"])
     if name == "slack":
         assert row["min_tension"] < -1.0
+    if name == "singular":
+        assert row["min_mu"] < 1e-3
 
 
 def test_the_singular_case_has_a_vanishing_desired_tension():
