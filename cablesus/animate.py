@@ -1,9 +1,19 @@
-"""3-D animation of plate, ball, cables and quadrotors (GIF with Pillow, MP4 with ffmpeg)."""
+"""3-D animation of plate, ball, cables and quadrotors (GIF with Pillow, MP4 with ffmpeg).
+
+The artists are made once and only their data change per frame, and each
+frame is drawn once (matplotlib's FuncAnimation draws every frame twice).
+GIF frames are rendered in worker processes, a share of the frames each, and
+quantized there; the parent only writes the file.  Rendering is
+deterministic, so the frames do not depend on how they were shared out.
+"""
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -12,59 +22,110 @@ from cablesus.layout import DIRECTION, P, X
 from cablesus.outputs import atomic_write_bytes
 
 PLATE_HALF = (0.18, 0.155)  # a 0.36 m x 0.31 m plate, the size J_p implies for m_p (docs/scenario.md)
+SPAN = 1.6  # half-width of the view around the plate's centre, m
+DPI = 100
 
 
-def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int = 120, fps: int = 20) -> Path:
-    import matplotlib
+class Scene:
+    """One figure with every artist of the animation; ``show(n)`` moves them to frame n."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
+    def __init__(self, t: np.ndarray, x: np.ndarray, p: np.ndarray) -> None:
+        import matplotlib
 
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        self.t, self.xs, self.ps = t, X.unpack(x), P.unpack(p)
+        self.cables = X.of_kind(DIRECTION)
+        self.fig = plt.figure(figsize=(6, 6), dpi=DPI)
+        ax = self.ax = self.fig.add_subplot(projection="3d")
+        ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+        ax.locator_params(nbins=4)  # tick labels are most of a 3-D frame's drawing time
+        self.plate, = ax.plot([], [], [], color="tab:gray")
+        self.plane, = ax.plot([], [], [], color="tab:gray", ls="--", lw=0.8)
+        self.ball, = ax.plot([], [], [], "o", color="tab:red", ms=6)
+        self.lines = [ax.plot([], [], [], color="k", lw=1)[0] for _ in self.cables]
+        self.quads = [ax.plot([], [], [], "o", color="tab:blue", ms=5)[0] for _ in self.cables]
+        self.axes = [ax.plot([], [], [], color="tab:blue", lw=2)[0] for _ in self.cables]
+        self.title = ax.set_title("")
+
+    @staticmethod
+    def _set(line, pts: np.ndarray) -> None:
+        pts = np.atleast_2d(pts)
+        line.set_data_3d(pts[:, 0], pts[:, 1], pts[:, 2])
+
+    def show(self, n: int) -> None:
+        xs, ps = self.xs, self.ps
+        a, b = PLATE_HALF
+        o, R = xs["o_p"][n], xs["R_p"][n]
+        rect = lambda ea, eb: o + np.array([[ea, eb, 0], [-ea, eb, 0], [-ea, -eb, 0], [ea, -eb, 0],  # noqa: E731
+                                            [ea, eb, 0]]) @ R.T
+        self._set(self.plate, rect(a, b))
+        rb = xs["r_b"][n]
+        off = max(abs(rb[0]) - a, abs(rb[1]) - b)
+        # the model's plate is an unbounded plane: when the ball leaves the drawn plate, draw the plane to it
+        self._set(self.plane, rect(max(a, abs(rb[0])), max(b, abs(rb[1]))) if off > 0 else np.full((1, 3), np.nan))
+        self._set(self.ball, o + R @ np.array([*rb, 0.0]))
+        for i, (line, quad, axis) in enumerate(zip(self.lines, self.quads, self.axes)):
+            att = o + R @ ps[f"x_{i}"]
+            q = att + ps[f"l_{i}"][0] * xs[f"q_{i}"][n]
+            self._set(line, np.stack([att, q]))
+            self._set(quad, q)
+            self._set(axis, np.stack([q, q + 0.3 * xs[f"R_{i}"][n][:, 2]]))
+        self.ax.set(xlim=(o[0] - SPAN, o[0] + SPAN), ylim=(o[1] - SPAN, o[1] + SPAN),
+                    zlim=(o[2] - SPAN, o[2] + SPAN))
+        note = f"\nball {off:.2f} m off the drawn plate (on its plane, dashed)" if off > 0 else ""
+        self.title.set_text(f"t = {self.t[n]:.2f} s (view follows the plate){note}")
+
+    def rgb(self, n: int) -> np.ndarray:
+        self.show(n)
+        self.fig.canvas.draw()
+        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def _render_gif_frames(t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: list[int]) -> list:
+    """Worker: the given frames as palette images (Pillow's fast octree, no dithering)."""
+    from PIL import Image
+
+    scene = Scene(t, x, p)
+    return [Image.fromarray(scene.rgb(n)).quantize(256, method=Image.Quantize.FASTOCTREE,
+                                                   dither=Image.Dither.NONE) for n in frames]
+
+
+def frame_indices(n_states: int, frames: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n_states - 1, min(frames, n_states)).astype(int))
+
+
+def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int = 120, fps: int = 20,
+            workers: int | None = None) -> Path:
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):
         raise ValueError(f"--animate: {path.name}: the file must end in .gif or .mp4")
     if path.suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise ValueError("--animate: MP4 needs ffmpeg, which is not installed (use a .gif)")
-    xs, ps = X.unpack(x), P.unpack(p)
-    cables = X.of_kind(DIRECTION)
-    idx = np.unique(np.linspace(0, len(t) - 1, min(frames, len(t))).astype(int))
-    a, b = PLATE_HALF
-    corners = np.array([[a, b, 0], [-a, b, 0], [-a, -b, 0], [a, -b, 0], [a, b, 0]])
-    fig = plt.figure(figsize=(6, 6))
-    ax = fig.add_subplot(projection="3d")
-
-    def draw(n: int):
-        ax.cla()
-        o, R = xs["o_p"][n], xs["R_p"][n]
-        plate = o + corners @ R.T
-        ax.plot(plate[:, 0], plate[:, 1], plate[:, 2], color="tab:gray")
-        rb = xs["r_b"][n]
-        ball = o + R @ np.array([*rb, 0.0])
-        off = max(abs(rb[0]) - a, abs(rb[1]) - b)
-        if off > 0:  # the model's plate is an unbounded plane: draw it out to the ball, dashed
-            ea, eb = max(a, abs(rb[0])), max(b, abs(rb[1]))
-            plane = o + np.array([[ea, eb, 0], [-ea, eb, 0], [-ea, -eb, 0], [ea, -eb, 0], [ea, eb, 0]]) @ R.T
-            ax.plot(plane[:, 0], plane[:, 1], plane[:, 2], color="tab:gray", ls="--", lw=0.8)
-        ax.scatter(*ball, color="tab:red", s=40)
-        for i in range(len(cables)):
-            att = o + R @ ps[f"x_{i}"]
-            quad = att + ps[f"l_{i}"][0] * xs[f"q_{i}"][n]
-            ax.plot(*np.column_stack([att, quad]), color="k", lw=1)
-            ax.scatter(*quad, color="tab:blue", s=30)
-            axis = quad + 0.3 * xs[f"R_{i}"][n][:, 2]
-            ax.plot(*np.column_stack([quad, axis]), color="tab:blue", lw=2)
-        span = 1.6
-        note = f"\nball {off:.2f} m off the drawn plate (on its plane, dashed)" if off > 0 else ""
-        ax.set(xlim=(o[0] - span, o[0] + span), ylim=(o[1] - span, o[1] + span), zlim=(o[2] - span, o[2] + span),
-               xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title=f"t = {t[n]:.2f} s (view follows the plate){note}")
-        return []
-
-    anim = animation.FuncAnimation(fig, lambda j: draw(idx[j]), frames=len(idx), blit=False)
+    idx = frame_indices(len(t), frames).tolist()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / f"anim{path.suffix}"
-        writer = animation.PillowWriter(fps=fps) if path.suffix == ".gif" else animation.FFMpegWriter(fps=fps)
-        anim.save(out, writer=writer)
-        plt.close(fig)
+        if path.suffix == ".gif":
+            workers = max(1, min(workers or os.cpu_count() or 1, 4, len(idx)))
+            shares = [idx[j::workers] for j in range(workers)]
+            if workers == 1:
+                parts = [_render_gif_frames(t, x, p, idx)]
+            else:
+                with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+                    parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s) for s in shares])))
+            images = [None] * len(idx)
+            for j, part in enumerate(parts):
+                images[j::workers] = part
+            images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+        else:
+            from matplotlib import animation
+
+            scene = Scene(t, x, p)
+            writer = animation.FFMpegWriter(fps=fps)
+            with writer.saving(scene.fig, str(out), DPI):
+                for n in idx:
+                    scene.show(n)
+                    writer.grab_frame()
         atomic_write_bytes(path, out.read_bytes())
     return path

@@ -136,6 +136,16 @@ def _simulate(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.close()
     sig = simulate.signals(traj, sc)
+    gif = None
+    if args.animate and Path(args.animate).suffix == ".gif":
+        # GIF frames render in worker processes: start them first, write the rest meanwhile
+        from concurrent.futures import ThreadPoolExecutor
+
+        from cablesus.animate import animate
+
+        pool = ThreadPoolExecutor(1)
+        gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p)
+        pool.shutdown(wait=False)
     if args.out:
         atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc.toml()))
     if args.csv:
@@ -144,7 +154,9 @@ def _simulate(args: argparse.Namespace) -> int:
         from cablesus.plots import write_plots
 
         write_plots(Path(args.plots), traj.t, traj.x, sig)
-    if args.animate:
+    if gif is not None:
+        gif.result()
+    elif args.animate:
         from cablesus.animate import animate
 
         animate(Path(args.animate), traj.t, traj.x, sc.p)

@@ -11,7 +11,7 @@ hashes match (the C it was built from, and its own bytes).
 
 Builds are tiered, because a first run should not wait half a minute for the
 optimizer: ``quick`` (``-O0``, about 2 s for the closed loop) is built at
-once, and an ``optimized`` build (``-O2 -march=native``, about 30 s; see
+once, and an ``optimized`` build (``-O2 -march=native -fno-math-errno``, about 35 s; see
 ``make bench`` for the speed per level) is started in a detached background
 process; the next process that finds it verified uses it.
 
@@ -46,7 +46,10 @@ import casadi as ca
 
 from cablesus import toolchain
 
-LEVELS: dict[str, tuple[str, ...]] = {"quick": ("-O0",), "optimized": ("-O2", "-march=native")}
+# ``optimized`` was chosen by measurement (make bench --only levels): -O3 is no faster than -O2.
+# -ffp-contract=fast (FMA) would gain another ~5 %, but it changes the rounding, and then a run would
+# depend on which level happened to be built (the quick and optimized builds give the same bits).
+LEVELS: dict[str, tuple[str, ...]] = {"quick": ("-O0",), "optimized": ("-O2", "-march=native", "-fno-math-errno")}
 COMMON_FLAGS = ("-fPIC", "-shared", "-std=c99")
 BUILD_MODES = ("tiered", "quick", "optimized")
 DRIVER_SOURCE = Path(__file__).resolve().parent / "csrc" / "lie_rk.c"

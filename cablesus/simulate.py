@@ -28,7 +28,7 @@ import numpy as np
 
 from cablesus import integrate, loader
 from cablesus.config import Loaded, Settings
-from cablesus.layout import DIRECTION, ROTATION, X, VectorLayout
+from cablesus.layout import DIRECTION, ROTATION, VectorLayout, X
 
 
 @dataclass
@@ -62,9 +62,9 @@ def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
 def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout = X) -> str:
     """One line for each way the driver stops (the singular case needs the model: see singular_message)."""
     if res.status == "nonfinite":
-        return f"non-finite state at t = {res.stop_t:.6g} s (diverged)"
+        return f"diverged: non-finite state at t = {res.stop_t:.6g} s"
     if res.status == "collapse":
-        return f"step size collapsed below {integrate.DT_MIN:g} s at t = {res.stop_t:.6g} s (diverged)"
+        return f"diverged: step size collapsed below {integrate.DT_MIN:g} s at t = {res.stop_t:.6g} s"
     if res.status == "stalled":
         return (f"stalled at t = {res.stop_t:.6g} s: {integrate.STALL_WINDOW} attempts advanced t by less "
                 f"than {integrate.STALL_WINDOW / s.max_steps_per_second:.3g} s "
@@ -123,7 +123,7 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
     if not np.isfinite(xs).all():
         j = int(np.argmin(np.isfinite(xs).all(axis=0)))
-        stop, xs, ts = f"non-finite state at t = {ts[j]:.6g} s (diverged)", xs[:, :j], ts[:j]
+        stop, xs, ts = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j]
     low = np.flatnonzero(_min_mu(xs, sc) < s.min_tension_command) if xs.shape[1] else []
     if len(low):
         j = int(low[0])

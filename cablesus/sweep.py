@@ -61,7 +61,6 @@ from cablesus import config
 from cablesus.config import ScenarioError
 from cablesus.layout import K, X
 
-
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
 SWEEP_KEYS = {"scenario", "sweep"}
 SECTION_KEYS = {"method", "samples", "seed", "t_final", "batch", "vary", "mismatch", "tolerances", "plot"}
@@ -311,11 +310,12 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
     settle = float(res.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
-    stop = "" if res.status == "done" else (
-        f"singular: {simulate.singular_message(res.stop_t, res.stop_x, sc)}" if res.status == "singular"
-        else f"{'stalled' if res.status == 'stalled' else 'diverged'}: {simulate.stop_message(res, sc.settings)}")
+    kind = {"done": "", "singular": "singular", "stalled": "stalled"}.get(res.status, "diverged")
+    stop = (simulate.singular_message(res.stop_t, res.stop_x, sc) if res.status == "singular"
+            else simulate.stop_message(res, sc.settings))
     return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
-            "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "steps": res.n_accept, "t0": t0}
+            "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "kind": kind, "steps": res.n_accept,
+            "t0": t0}
 
 
 def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
@@ -349,14 +349,10 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -
 def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][K.slice("z_d")][0])))
     tol = spec.tolerances
-    converged = (not r["stop"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
+    converged = (not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
     slack = r["min_T"] < 0
-    if r["stop"].startswith("diverged"):
-        status = "diverged"
-    elif r["stop"].startswith("stalled"):
-        status = "stalled"
-    elif r["stop"].startswith("singular"):
-        status = "singular"
+    if r["kind"] in ("diverged", "stalled", "singular"):
+        status = r["kind"]
     elif not converged:
         status = "not_converged"
     else:

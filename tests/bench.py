@@ -52,11 +52,12 @@ CBENCH = Path(__file__).resolve().parent / "cbench" / "bench.c"
 
 
 def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of: dict, n_eval: int = 400000,
-              defines: tuple[str, ...] = (), flags: tuple[str, ...] = ("-O2", "-march=native")) -> dict[str, float]:
+              defines: tuple[str, ...] = (), flags: tuple[str, ...] | None = None) -> dict[str, float]:
     """ns per call of each generated function in a plain C loop (no Python), compiled with ``flags``."""
     cc = shutil.which("gcc")
     if cc is None:
         return {}
+    flags = flags or loader.LEVELS["optimized"]
     srcs = [str(loader.generated_dir() / info["source"]) for info in loader.units().values()]
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -79,7 +80,8 @@ def bench_levels() -> None:
     args_of = {"closed_loop_signals": lambda x, u, p, k: (x, p, k)}
     src = loader.generated_dir() / loader.units()["closed_loop"]["source"]
     print("\nclosed_loop_signals by optimization level (compile of its unit alone; C-loop cost):")
-    for flags in (("-O0",), ("-O1",), ("-O2",), ("-O2", "-march=native"), ("-O3", "-march=native")):
+    for flags in (("-O0",), ("-O1",), ("-O2",), ("-O2", "-march=native"), ("-O3", "-march=native"),
+                  loader.LEVELS["optimized"], ("-O3", *loader.LEVELS["optimized"][1:])):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             subprocess.run(["gcc", *flags, "-fPIC", "-shared", "-std=c99", str(src), "-o", f"{tmp}/u.so", "-lm"],
@@ -105,7 +107,7 @@ def bench_plant(n: int) -> None:
     c_ns = c_loop_ns(list(args_of), problems, args_of)
     del args_of["closed_loop_signals"]
     print("compiled = generated C (the loader's build) batched through Function.map; C loop = the same code "
-          "(gcc -O2 -march=native) called from a plain C loop")
+          "(the optimized level's flags) called from a plain C loop")
     print(f"{'function':26s} {'instr':>6s} {'compiled µs':>12s} {'C loop µs':>10s} {'VM µs':>9s} "
           f"{'NumPy µs':>9s} {'VM/compiled':>11s} {'NumPy/compiled':>14s}")
     cases = {

@@ -163,3 +163,21 @@ def test_spec_mirror_matches_the_c_struct(tmp_path):
                                           check=True).stdout.split()]
     want = [getattr(integrate._Spec, n).offset for n in names] + [ctypes.sizeof(integrate._Spec)]
     assert got == want
+
+
+def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
+    """A run must not depend on which build level happened to be ready (the tiered loader)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, sys; from cablesus import config, simulate, loader;"
+            "tr = simulate.run(config.load(None, t_final=1.0));"
+            "print(loader.unit_library('closed_loop')); np.save(sys.argv[1], tr.x)")
+    paths = {}
+    for level in ("quick", "optimized"):  # the optimized build may take ~35 s the first time
+        paths[level] = tmp_path / f"{level}.npy"
+        proc = subprocess.run([sys.executable, "-c", code, str(paths[level])], capture_output=True, text=True,
+                              env={**os.environ, "CABLESUS_BUILD": level}, timeout=280)
+        assert proc.returncode == 0, proc.stderr
+    assert np.array_equal(np.load(paths["quick"]), np.load(paths["optimized"]))

@@ -1,4 +1,5 @@
-"""The simulation runtime: accuracy against the adaptive reference, geometry, clean stops, outputs."""
+"""Regression, independent reference and contract: the simulation runtime against SciPy and against the
+hand-written NumPy model, geometry, the paper's claims, clean stops and outputs."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def paper_runs():
 
 
 def test_default_integrator_matches_the_adaptive_reference():
-    """At t_final the default (compiled adaptive RKMK4) is within 1e-6 of DOP853 at 1e-11."""
+    """At t_final the default (compiled lie-dop853) is within 1e-6 of DOP853 at 1e-11."""
     _, default, reference = paper_runs()
     assert default.complete and reference.complete
     assert default.t[-1] == reference.t[-1] == T_CHECK
@@ -41,6 +42,26 @@ def test_default_integrator_matches_the_adaptive_reference():
 def test_default_integrator_stays_on_the_manifold():
     _, default, _ = paper_runs()
     assert simulate.constraint_drift(default.x) <= 1e-12
+
+
+def test_transient_matches_the_independent_model():
+    """The violent first 0.5 s against tests/reference.py's plant (written without derive/) driven by the
+    generated controller's u, under SciPy DOP853 at 1e-10.  A model error the controller shares still
+    converges, so the paper-claims test below cannot see it; this one does (a 1 % error in the ball's
+    kinetic energy gives a difference of about 0.7, against 1.2e-8 for the derived model)."""
+    from scipy.integrate import solve_ivp
+
+    import reference as ref
+
+    from cablesus import loader
+
+    sc = config.load(None, t_final=0.5)
+    traj = simulate.run(sc)
+    ctrl = loader.load("controller")
+    sol = solve_ivp(lambda t, x: ref.full_dynamics(x, np.asarray(ctrl(x, sc.p, sc.k)[0]).ravel(), sc.p),
+                    (0, 0.5), sc.x0, method="DOP853", rtol=1e-10, atol=1e-10)
+    err = np.abs(traj.x[-1] - sol.y[:, -1]) / np.maximum(1.0, np.abs(sol.y[:, -1]))
+    assert traj.complete and err.max() <= 1e-6, (err.max(), X.entry_names()[int(err.argmax())])
 
 
 def test_paper_claims_hold_on_the_default_horizon():
@@ -89,6 +110,16 @@ def test_without_bounds_the_same_run_goes_non_finite(tmp_path, capsys):
                             "max_rate = inf\nmax_speed = inf\n")
     code = cli.main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--quiet"])
     assert code == 1 and "non-finite state at t =" in capsys.readouterr().out
+
+
+def test_gif_frames_do_not_depend_on_the_worker_count(tmp_path):
+    from cablesus.animate import animate
+
+    traj = simulate.run(config.load(None, t_final=0.2))
+    sc = config.load(None)
+    one = animate(tmp_path / "one.gif", traj.t, traj.x, sc.p, frames=6, workers=1).read_bytes()
+    two = animate(tmp_path / "two.gif", traj.t, traj.x, sc.p, frames=6, workers=2).read_bytes()
+    assert one == two and one[:6] == b"GIF89a"
 
 
 def test_singular_command_stops_cleanly(tmp_path, capsys):
