@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus.layout import DIRECTION, P, X
+from cablesus.layout import DIRECTION, for_state
 from cablesus.outputs import atomic_write_bytes
 
 PLATE_HALF = (0.18, 0.155)  # a 0.36 m x 0.31 m plate, the size J_p implies for m_p (docs/scenario.md)
@@ -35,8 +35,9 @@ class Scene:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        self.t, self.xs, self.ps = t, X.unpack(x), P.unpack(p)
-        self.cables = X.of_kind(DIRECTION)
+        lay = for_state(x.shape[1])
+        self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
+        self.cables = lay.x.of_kind(DIRECTION)
         self.fig = plt.figure(figsize=(6, 6), dpi=DPI)
         ax = self.ax = self.fig.add_subplot(projection="3d")
         ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")

@@ -87,15 +87,14 @@ def _check_paths(args: argparse.Namespace) -> None:
 
 
 def _summary(traj, sig, sc, wall: float) -> list[str]:
-    from cablesus.layout import X
     from cablesus.simulate import constraint_drift
 
     lines = []
     if len(traj.t) == 0:
         return ["no state recorded"]
-    xs = X.unpack(traj.x[-1])
+    xs = sc.layouts.x.unpack(traj.x[-1])
     ang = np.degrees(np.arccos(np.clip((np.trace(xs["R_p"]) - 1) / 2, -1, 1)))
-    z_d = sc.k[-1]
+    z_d = float(sc.k[sc.layouts.k.slice("z_d")][0])
     lines.append(f"{'complete' if traj.complete else 'PARTIAL'}: {traj.stop_reason}; "
                  f"t = {traj.t[-1]:.4g} s of {sc.settings.t_final:g} s")
     lines.append(f"final: plate attitude error {ang:.3g} deg, |r_b| {np.linalg.norm(xs['r_b']):.3g} m, "
@@ -105,6 +104,10 @@ def _summary(traj, sig, sc, wall: float) -> list[str]:
     j, i = np.unravel_index(np.argmin(T), T.shape)
     lines.append(f"worst constraint drift {constraint_drift(traj.x):.2e}; min cable tension "
                  f"{T[j, i]:.4g} N (cable {i}, t = {traj.t[j]:.3f} s)")
+    d = sig["min_quad_distance"]
+    jd = int(np.argmin(d))
+    lines.append(f"{sc.n} quadrotors; closest two {d[jd]:.3f} m apart (t = {traj.t[jd]:.3f} s; "
+                 f"simulation.clearance = {sc.settings.clearance:g} m)")
     simulated = traj.t[-1]
     lines.append(f"integration ({sc.settings.integrator}): {traj.wall_s:.3f} s wall, real-time factor "
                  f"{simulated / traj.wall_s if traj.wall_s > 0 else float('inf'):.3g}; whole run {wall:.2f} s")
@@ -180,7 +183,8 @@ def _linearize(args: argparse.Namespace) -> int:
     lin = linearize(sc)
     scale = np.abs(lin.eig).max()
     marginal = np.abs(lin.eig) <= 1e-9 * scale
-    print(f"hover equilibrium of {args.scenario or 'the default scenario'}: plate level at z_d = {sc.k[-1]:g} m, "
+    z_d = float(sc.k[sc.layouts.k.slice('z_d')][0])
+    print(f"hover equilibrium of {args.scenario or 'the default scenario'}: plate level at z_d = {z_d:g} m, "
           f"ball centred, cables along the equilibrium tensions (|closed_loop(x)| = {lin.residual:.1e})")
     print(f"open loop: A {lin.A.shape[0]}x{lin.A.shape[1]}, B {lin.B.shape[0]}x{lin.B.shape[1]} "
           f"(embedding coordinates); closed loop on the {lin.T.shape[1]}-dimensional tangent space:")
@@ -229,11 +233,38 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _generate(args: argparse.Namespace) -> int:
+    from cablesus.layout import MIN_QUADROTORS
+
+    if args.quadrotors < MIN_QUADROTORS:
+        raise UsageError(f"--quadrotors: the model needs at least {MIN_QUADROTORS} quadrotors, got {args.quadrotors}")
+    try:
+        from derive import generate
+    except ImportError:
+        raise UsageError("generate needs SymPy: pip install 'cablesus[derive]'") from None
+    out = Path(args.out or f"generated_n{args.quadrotors}")
+    if out.resolve() == loader.generated_dir().resolve() and args.quadrotors != 3:
+        raise UsageError(f"--out: {out} holds the paper's N = 3 family; choose another folder")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a folder")
+    t0 = time.perf_counter()
+    manifest = generate.regenerate(out, args.quadrotors)
+    count = {name: info["n_instructions"] for name, info in manifest["functions"].items()}
+    print(f"wrote the family for N = {args.quadrotors} to {out} in {time.perf_counter() - t0:.1f} s "
+          f"(closed_loop_signals {count['closed_loop_signals']} instructions, full_dynamics "
+          f"{count['full_dynamics']})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(prog="cablesus", description="ball on a plate slung from three quadrotors: simulation toolchain")
+    ap = _Parser(prog="cablesus", description="ball on a plate slung from N quadrotors: simulation toolchain")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("info", help="generated functions and the compiled library").set_defaults(func=_info)
     sub.add_parser("config", help="print the default scenario (the paper's simulation)").set_defaults(func=_config)
+    gen = sub.add_parser("generate", help="derive and write the generated family for N quadrotors")
+    gen.add_argument("--quadrotors", type=int, default=3, help="N >= 3 (default 3, the paper's)")
+    gen.add_argument("--out", help="target folder (default generated_n<N>); same names and C API as generated/")
+    gen.set_defaults(func=_generate)
     lin = sub.add_parser("linearize", help="A, B and closed-loop eigenvalues at the hover equilibrium")
     lin.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
     lin.add_argument("--out", help="write x, u, A, B, A_cl, T, eig to this .npz")
@@ -273,12 +304,21 @@ def main(argv: list[str] | None = None) -> int:
     except loader.LoaderError as exc:
         print(f"cablesus: error: {exc}", file=sys.stderr)
         return 2
+    except _family_error() as exc:
+        print(f"cablesus: error: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:  # e.g. the disk filled up while writing an output
         print(f"cablesus: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("cablesus: interrupted", file=sys.stderr)
         return 130
+
+
+def _family_error() -> type[Exception]:
+    from cablesus.family import FamilyError
+
+    return FamilyError
 
 
 if __name__ == "__main__":

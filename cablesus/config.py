@@ -31,7 +31,7 @@ else:  # pragma: no cover
 import tomlkit
 
 from cablesus import scenario as paper
-from cablesus.layout import N_QUAD, K, P, X
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, Layouts, layouts
 
 UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
@@ -47,16 +47,19 @@ class ScenarioError(ValueError):
         self.key, self.reason = key, reason
 
 
-def default_document() -> dict[str, Any]:
-    """The paper's scenario as a TOML-ready document."""
+def default_document(n: int = N_QUAD) -> dict[str, Any]:
+    """The paper's scenario as a TOML-ready document; for n != 3 quadrotors, the paper's quadrotor n times,
+    attachments evenly spaced on the same circle and cables starting vertical (docs/any_n.md)."""
     quads = [{"mass": paper.QUAD_MASS, "inertia": paper.QUAD_INERTIA.tolist(),
-              "cable_length": paper.CABLE_LENGTH, "attachment": paper.attachment(i).round(12).tolist()}
-             for i in range(N_QUAD)]
+              "cable_length": paper.CABLE_LENGTH, "attachment": paper.attachment(i, n).round(12).tolist()}
+             for i in range(n)]
     initial: dict[str, Any] = {"o_p": [0.0, 0.0, 0.0], "v_p": [0.0, 0.0, 0.0],
                                "R_p": paper.INITIAL["R_p"], "W_p": paper.INITIAL["W_p"],
                                "r_b": paper.INITIAL["r_b"], "v_b": paper.INITIAL["v_b"]}
-    for i in range(N_QUAD):
-        initial.update({f"q_{i}": paper.INITIAL[f"q_{i}"], f"w_{i}": paper.INITIAL[f"w_{i}"],
+    for i in range(n):
+        printed = n == N_QUAD
+        initial.update({f"q_{i}": paper.INITIAL[f"q_{i}"] if printed else [0.0, 0.0, 1.0],
+                        f"w_{i}": paper.INITIAL[f"w_{i}"] if printed else [0.0, 0.0, 0.0],
                         f"R_{i}": "commanded", f"W_{i}": [0.0, 0.0, 0.0]})
     return {
         "gravity": paper.GRAVITY,
@@ -67,7 +70,7 @@ def default_document() -> dict[str, Any]:
         "initial": initial,
         "simulation": {"t_final": 20.0, "integrator": "lie-dop853", "rtol": 1e-8, "atol": 1e-8,
                        "dt": 1e-4, "dt_max": math.inf, "record_dt": 0.01, "min_tension_command": 1e-6,
-                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4},
+                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4, "clearance": 0.5},
     }
 
 
@@ -147,6 +150,7 @@ class Settings:
     max_speed: float
     max_rate: float
     max_steps_per_second: float
+    clearance: float
 
 
 @dataclass
@@ -156,6 +160,19 @@ class Loaded:
     k: np.ndarray
     settings: Settings
     document: dict[str, Any]
+    layouts: Layouts
+
+    @property
+    def n(self) -> int:
+        """Number of quadrotors."""
+        return self.layouts.n
+
+    @property
+    def family(self):
+        """The generated family for this N, as the loader takes it (None: generated/, N = 3)."""
+        from cablesus.family import family_of
+
+        return family_of(self.n)
 
     def toml(self) -> str:
         return tomlkit.dumps(self.document)
@@ -168,8 +185,9 @@ def _merge(base: dict, override: dict, where: str = "") -> dict:
         if key == "quadrotor":
             if not isinstance(val, list):
                 raise ScenarioError("quadrotor", "must be an array of tables ([[quadrotor]])")
-            if len(val) != N_QUAD:
-                raise ScenarioError("quadrotor", f"need exactly {N_QUAD} [[quadrotor]] tables, got {len(val)}")
+            if len(val) != len(base["quadrotor"]):
+                raise ScenarioError("quadrotor", f"need {len(base['quadrotor'])} [[quadrotor]] tables, "
+                                                 f"got {len(val)}")
             merged = []
             for i, q in enumerate(val):
                 if not isinstance(q, dict):
@@ -185,8 +203,35 @@ def _merge(base: dict, override: dict, where: str = "") -> dict:
     return out
 
 
+def quadrotor_count(doc: dict[str, Any]) -> int:
+    """N: the number of [[quadrotor]] tables (the paper's 3 when there are none)."""
+    quads = doc.get("quadrotor", None)
+    if quads is None:
+        return N_QUAD
+    if not isinstance(quads, list):
+        raise ScenarioError("quadrotor", "must be an array of tables ([[quadrotor]])")
+    if len(quads) < MIN_QUADROTORS:
+        raise ScenarioError("quadrotor", f"need at least {MIN_QUADROTORS} [[quadrotor]] tables (fewer cables "
+                                         f"cannot hold the plate's attitude), got {len(quads)}")
+    return len(quads)
+
+
+def _check_allocation(pv: dict[str, Any], n: int) -> None:
+    """A (6 x 3N, [I ...; hat(x_i) ...]) must have rank 6: else no torque allocation exists."""
+    xs = [pv[f"x_{i}"] for i in range(n)]
+    hat = lambda v: np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])  # noqa: E731
+    A = np.vstack([np.hstack([np.eye(3)] * n), np.hstack([hat(v) for v in xs])])
+    sv = np.linalg.svd(A, compute_uv=False)
+    if sv[-1] <= 1e-9 * sv[0]:
+        raise ScenarioError("quadrotor[*].attachment", "the attachment points are coincident or collinear "
+                                                       f"(rank of A is {int((sv > 1e-9 * sv[0]).sum())} < 6: "
+                                                       "A A^T is singular, no torque allocation)")
+
+
 def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
-    doc = _merge(default_document(), doc)
+    n = quadrotor_count(doc)
+    lay = layouts(n)
+    doc = _merge(default_document(n), doc)
     if t_final is not None:
         doc["simulation"]["t_final"] = t_final
     pv: dict[str, Any] = {
@@ -201,18 +246,14 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
         pv[f"J_{i}"] = _inertia(q["inertia"], w + "inertia")
         pv[f"l_{i}"] = _number(q["cable_length"], w + "cable_length", positive=True)
         pv[f"x_{i}"] = _array(q["attachment"], (3,), w + "attachment")
-        if abs(pv[f"x_{i}"][2]) > 1e-12:
-            raise ScenarioError(w + "attachment", f"must lie in the plate's plane (z = 0), got z = {pv[f'x_{i}'][2]}")
-    a, b, c = (pv[f"x_{i}"] for i in range(N_QUAD))
-    span = max(np.linalg.norm(b - a), np.linalg.norm(c - a), 1e-300)
-    if np.linalg.norm(np.cross(b - a, c - a)) <= 1e-9 * span ** 2:
-        raise ScenarioError("quadrotor[*].attachment", "the three attachment points are collinear "
-                                                       "(A A^T is singular: no torque allocation)")
+    _check_allocation(pv, n)
 
     gains = doc["gains"]
     kv = {}
-    for name in K.names:
-        kv[name] = _number(gains[name], f"gains.{name}", positive=(name != "z_d"))
+    for name in lay.k.names:
+        kv[name] = _number(gains[name], f"gains.{name}", positive=name not in ("z_d", "k_int"))
+    if kv["k_int"] < 0:
+        raise ScenarioError("gains.k_int", f"must be >= 0 (a pull, not a push), got {kv['k_int']!r}")
 
     sim = doc["simulation"]
     settings = Settings(
@@ -227,17 +268,30 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
         max_rate=_number(sim["max_rate"], "simulation.max_rate", positive=True, allow_inf=True),
         max_steps_per_second=_number(sim["max_steps_per_second"], "simulation.max_steps_per_second",
                                      positive=True, allow_inf=True),
+        clearance=_number(sim["clearance"], "simulation.clearance", positive=True),
     )
     if settings.integrator not in INTEGRATORS:
         raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "
                                                      f"{settings.integrator!r}" + _suggest(str(settings.integrator),
                                                                                            INTEGRATORS))
 
-    p, k = P.pack(pv), K.pack(kv)
-    x0, commanded = _initial_state(doc["initial"])
+    p, k = lay.p.pack(pv), lay.k.pack(kv)
+    x0, commanded, cables = _initial_state(doc["initial"], lay)
+    loaded = Loaded(x0, p, k, settings, doc, lay)
+    if cables:
+        loaded.x0 = paper.commanded_cables(loaded.x0, p, k, only=cables, family=_family(loaded))
     if commanded:
-        x0 = paper.commanded_attitudes(x0, p, k, only=commanded)
-    return Loaded(x0, p, k, settings, doc)
+        loaded.x0 = paper.commanded_attitudes(loaded.x0, p, k, only=commanded, family=_family(loaded))
+    return loaded
+
+
+def _family(loaded: Loaded):
+    from cablesus.family import FamilyError
+
+    try:
+        return loaded.family
+    except FamilyError as exc:
+        raise ScenarioError("quadrotor", str(exc)) from None
 
 
 def _rotation(value: Any, key: str) -> np.ndarray:
@@ -250,13 +304,18 @@ def _rotation(value: Any, key: str) -> np.ndarray:
     return U @ Vt
 
 
-def _initial_state(init: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
+def _initial_state(init: dict[str, Any], lay: Layouts) -> tuple[np.ndarray, list[int], list[int]]:
+    """x0, the quadrotors whose R_i is "commanded", and the cables whose q_i is "commanded"."""
+    X = lay.x
     vals: dict[str, Any] = {}
-    commanded = []
+    commanded, cables = [], []
     for f in X:
         key = f"initial.{f.name}"
         v = init[f.name]
-        if f.name.startswith("R_"):
+        if f.name.startswith("q_") and v == "commanded":
+            cables.append(int(f.name[2:]))
+            vals[f.name] = np.array([0.0, 0.0, 1.0])  # replaced once mu is known
+        elif f.name.startswith("R_"):
             if f.name != "R_p" and v == "commanded":
                 commanded.append(int(f.name[2:]))
                 vals[f.name] = np.eye(3)
@@ -264,7 +323,7 @@ def _initial_state(init: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
                 vals[f.name] = _rotation(v, key)
         else:
             vals[f.name] = _array(v, f.shape, key)
-    for i in range(N_QUAD):
+    for i in lay.quadrotors():
         q, w = vals[f"q_{i}"], vals[f"w_{i}"]
         n = np.linalg.norm(q)
         if abs(n - 1) > UNIT_TOL:
@@ -273,7 +332,7 @@ def _initial_state(init: dict[str, Any]) -> tuple[np.ndarray, list[int]]:
         if abs(w @ q) > ORTHO_TOL * (1 + np.linalg.norm(w)):
             raise ScenarioError(f"initial.w_{i}", f"must be perpendicular to q_{i} (w.q = {w @ q:.3g})")
         vals[f"q_{i}"], vals[f"w_{i}"] = q, w - (w @ q) * q
-    return X.pack(vals), commanded
+    return X.pack(vals), commanded, cables
 
 
 def read_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:

@@ -185,15 +185,17 @@ def record_grid(t_final: float, record_dt: float) -> np.ndarray:
 def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, layout: VectorLayout, *,
               method_name: str, t_final: float, record_dt: float, rtol: float, atol: float, dt: float,
               dt_max: float, min_tension_command: float, max_speed: float, max_rate: float,
-              max_steps_per_second: float, progress: Callable[[float], None] | None = None) -> Result:
+              max_steps_per_second: float, progress: Callable[[float], None] | None = None,
+              family=None) -> Result:
     """Integrate ``function``'s ``xdot`` from x0 at t = 0 to t_final (see the module doc).
 
     ``args`` are the generated function's inputs in order, with ``None`` in the
-    state's slot; its outputs must include ``xdot`` and ``min_mu``.
+    state's slot; its outputs must include ``xdot`` and ``min_mu``.  ``family`` is the generated family
+    (cablesus.family; None: generated/).
     """
     m = method(method_name)
-    sym = loader.c_function(function)
-    info = loader.manifest()["functions"][function]
+    sym = loader.c_function(function, family)
+    info = loader.manifest(family)["functions"][function]
     in_names = [a["name"] for a in info["inputs"]]
     out_names = [a["name"] for a in info["outputs"]]
     x_arg = in_names.index("x")

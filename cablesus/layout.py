@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from functools import cache
 from math import prod
 
 import numpy as np
 
 N_QUAD = 3
-"""Number of quadrotors (and cables) in the model."""
+"""The paper's number of quadrotors: the committed generated/ family (any N >= 3 via ``layouts``)."""
 
 
 VECTOR, ROTATION, DIRECTION = "vector", "rotation", "direction"
@@ -159,60 +160,65 @@ def _quad_state(i: int) -> list[Field]:
     ]
 
 
-X = VectorLayout(
-    "x",
-    [
-        Field("o_p", (3,), "m", "plate centre of mass, inertial"),
-        Field("v_p", (3,), "m/s", "plate velocity, inertial"),
-        Field("R_p", (3, 3), "1", "plate attitude, body to inertial", ROTATION, "W_p"),
-        Field("W_p", (3,), "rad/s", "plate angular velocity, body frame"),
-        Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)"),
-        Field("v_b", (2,), "m/s", "ball velocity relative to the plate, plate frame"),
-    ]
-    + [f for i in range(N_QUAD) for f in _quad_state(i)],
-    "full state",
-)
+def _state(n: int) -> VectorLayout:
+    return VectorLayout(
+        "x",
+        [
+            Field("o_p", (3,), "m", "plate centre of mass, inertial"),
+            Field("v_p", (3,), "m/s", "plate velocity, inertial"),
+            Field("R_p", (3, 3), "1", "plate attitude, body to inertial", ROTATION, "W_p"),
+            Field("W_p", (3,), "rad/s", "plate angular velocity, body frame"),
+            Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)"),
+            Field("v_b", (2,), "m/s", "ball velocity relative to the plate, plate frame"),
+        ]
+        + [f for i in range(n) for f in _quad_state(i)],
+        "full state",
+    )
 
-X_BP_SIZE = 22
-"""The ball-plate state ``x_bp`` is the first 22 entries of ``x``."""
-X_BP = VectorLayout("x_bp", list(X.fields[:6]), "ball-plate state")
-assert X_BP.size == X_BP_SIZE
 
-U = VectorLayout(
-    "u",
-    [
-        f
-        for i in range(N_QUAD)
-        for f in (
-            Field(f"f_{i}", (1,), "N", f"quadrotor {i} thrust along its body z axis"),
-            Field(f"M_{i}", (3,), "N m", f"quadrotor {i} moment, body frame"),
-        )
-    ],
-    "inputs",
-)
+BALL_PLATE_FIELDS = ("o_p", "v_p", "R_p", "W_p", "r_b", "v_b")
+"""The ball-plate state ``x_bp``: the first fields of ``x``, the same for every N."""
 
-P = VectorLayout(
-    "p",
-    [
-        Field("m_p", (1,), "kg", "plate mass"),
-        Field("m_b", (1,), "kg", "ball mass"),
-        Field("J_p", (3, 3), "kg m^2", "plate inertia about its centre of mass, body frame"),
-        Field("g", (1,), "m/s^2", "gravitational acceleration (gravity is -g e3)"),
-    ]
-    + [
-        f
-        for i in range(N_QUAD)
-        for f in (
-            Field(f"m_{i}", (1,), "kg", f"quadrotor {i} mass"),
-            Field(f"J_{i}", (3, 3), "kg m^2", f"quadrotor {i} inertia, body frame"),
-            Field(f"l_{i}", (1,), "m", f"cable {i} length"),
-            Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame"),
-        )
-    ],
-    "physical parameters",
-)
 
-K = VectorLayout(
+def _inputs(n: int) -> VectorLayout:
+    return VectorLayout(
+        "u",
+        [
+            f
+            for i in range(n)
+            for f in (
+                Field(f"f_{i}", (1,), "N", f"quadrotor {i} thrust along its body z axis"),
+                Field(f"M_{i}", (3,), "N m", f"quadrotor {i} moment, body frame"),
+            )
+        ],
+        "inputs",
+    )
+
+
+def _params(n: int) -> VectorLayout:
+    return VectorLayout(
+        "p",
+        [
+            Field("m_p", (1,), "kg", "plate mass"),
+            Field("m_b", (1,), "kg", "ball mass"),
+            Field("J_p", (3, 3), "kg m^2", "plate inertia about its centre of mass, body frame"),
+            Field("g", (1,), "m/s^2", "gravitational acceleration (gravity is -g e3)"),
+        ]
+        + [
+            f
+            for i in range(n)
+            for f in (
+                Field(f"m_{i}", (1,), "kg", f"quadrotor {i} mass"),
+                Field(f"J_{i}", (3, 3), "kg m^2", f"quadrotor {i} inertia, body frame"),
+                Field(f"l_{i}", (1,), "m", f"cable {i} length"),
+                Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame"),
+            )
+        ],
+        "physical parameters",
+    )
+
+
+_GAINS = VectorLayout(
     "k",
     [Field(f"k{j}", (1,), "", f"paper's gain k{j}") for j in range(1, 9)]
     + [
@@ -220,11 +226,65 @@ K = VectorLayout(
         Field("kW", (1,), "", "quadrotor angular-velocity gain k_Omega"),
         Field("eps", (1,), "", "time-scale parameter epsilon of the attitude loop"),
         Field("z_d", (1,), "m", "target plate height"),
+        Field("k_int", (1,), "N", "internal tension: null-space pull spreading the cables (0: the paper)"),
     ],
     "controller gains",
 )
 
-LAYOUTS: dict[str, VectorLayout] = {"x": X, "x_bp": X_BP, "u": U, "p": P, "k": K}
 
-assert (X.size, U.size, P.size, K.size) == (76, 12, 54, 12)
+@dataclass(frozen=True)
+class Layouts:
+    """Every layout of the model with ``n`` quadrotors: x, x_bp, u, p, k (k is the same for every n)."""
 
+    n: int
+    x: VectorLayout
+    x_bp: VectorLayout
+    u: VectorLayout
+    p: VectorLayout
+    k: VectorLayout
+
+    def as_dict(self) -> dict[str, VectorLayout]:
+        return {"x": self.x, "x_bp": self.x_bp, "u": self.u, "p": self.p, "k": self.k}
+
+    def quadrotors(self) -> range:
+        """The quadrotor (and cable) indices 0 .. n-1."""
+        return range(self.n)
+
+
+MIN_QUADROTORS = 3
+"""Fewer than three cables cannot hold the plate's attitude (A A^T is singular)."""
+
+
+@cache
+def layouts(n: int) -> Layouts:
+    """The layouts for ``n`` quadrotors (n >= 3): x = 22 + 18 n, u = 4 n, p = 12 + 14 n."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < MIN_QUADROTORS:
+        raise ValueError(f"the model needs an integer number of quadrotors >= {MIN_QUADROTORS}, not {n!r}")
+    x = _state(n)
+    x_bp = VectorLayout("x_bp", [x.field(name) for name in BALL_PLATE_FIELDS], "ball-plate state")
+    return Layouts(n, x, x_bp, _inputs(n), _params(n), _GAINS)
+
+
+def _count(size: int, base: int, per: int, what: str) -> int:
+    n, rest = divmod(size - base, per)
+    if rest or n < MIN_QUADROTORS:
+        raise ValueError(f"{what} of {size} entries fits no model ({base} + {per} N with N >= {MIN_QUADROTORS})")
+    return n
+
+
+def for_state(size: int) -> Layouts:
+    """The layouts whose state has ``size`` entries."""
+    x0, per = _state(0).size, _state(1).size - _state(0).size
+    return layouts(_count(size, x0, per, "a state"))
+
+
+def for_params(size: int) -> Layouts:
+    """The layouts whose parameter vector has ``size`` entries."""
+    p0, per = _params(0).size, _params(1).size - _params(0).size
+    return layouts(_count(size, p0, per, "a parameter vector"))
+
+
+PAPER = layouts(N_QUAD)
+X, X_BP, U, P, K = PAPER.x, PAPER.x_bp, PAPER.u, PAPER.p, PAPER.k
+X_BP_SIZE = X_BP.size
+LAYOUTS: dict[str, VectorLayout] = PAPER.as_dict()

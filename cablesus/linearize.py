@@ -26,7 +26,7 @@ import numpy as np
 
 from cablesus import loader
 from cablesus.config import Loaded
-from cablesus.layout import N_QUAD, X
+from cablesus.layout import DIRECTION, ROTATION, for_state
 from cablesus.scenario import commanded_attitudes
 
 
@@ -43,17 +43,16 @@ class Linearization:
 
 
 def hover_state(sc: Loaded) -> np.ndarray:
-    vals = {f.name: np.zeros(f.shape) for f in X}
-    vals["R_p"] = np.eye(3)
-    vals["o_p"] = np.array([0.0, 0.0, sc.k[-1]])
-    for i in range(N_QUAD):
-        vals[f"q_{i}"] = np.array([0.0, 0.0, 1.0])
-        vals[f"R_{i}"] = np.eye(3)
+    X = sc.layouts.x
+    vals = {f.name: np.eye(3) if f.kind == ROTATION else np.zeros(f.shape) for f in X}
+    vals["o_p"] = np.array([0.0, 0.0, float(sc.k[sc.layouts.k.slice("z_d")][0])])
+    for f in X.of_kind(DIRECTION):
+        vals[f.name] = np.array([0.0, 0.0, 1.0])
     x = X.pack(vals)
-    mu = np.asarray(loader.load("controller")(x, sc.p, sc.k)[2]).reshape(N_QUAD, 3)
-    for i in range(N_QUAD):
+    mu = np.asarray(loader.load("controller", family=sc.family)(x, sc.p, sc.k)[2]).reshape(sc.n, 3)
+    for i in sc.layouts.quadrotors():
         vals[f"q_{i}"] = mu[i] / np.linalg.norm(mu[i])
-    return commanded_attitudes(X.pack(vals), sc.p, sc.k)
+    return commanded_attitudes(X.pack(vals), sc.p, sc.k, family=sc.family)
 
 
 def _normal_basis(q: np.ndarray) -> np.ndarray:
@@ -65,7 +64,10 @@ def _normal_basis(q: np.ndarray) -> np.ndarray:
 
 
 def tangent_basis(x: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the tangent space at x, from the layout's kinds (rates of directions: normal to q)."""
+    X = for_state(len(x)).x
     xs = X.unpack(x)
+    rate_of = {f.rate: f.name for f in X.of_kind(DIRECTION)}
     cols: list[np.ndarray] = []
 
     def put(name: str, vectors: np.ndarray) -> None:
@@ -75,15 +77,17 @@ def tangent_basis(x: np.ndarray) -> np.ndarray:
             col[s] = v
             cols.append(col)
 
+    hats = [np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]]), np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0]]),
+            np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
     for f in X:
         n = f.name
-        if n.startswith("R_"):
+        if f.kind == ROTATION:
             R = xs[n]
-            hats = [np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]]), np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0]]),
-                    np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
             put(n, np.column_stack([(R @ H).reshape(-1) / np.sqrt(2) for H in hats]))
-        elif n.startswith("q_") or n.startswith("w_"):
-            put(n, _normal_basis(xs[f"q_{n[2:]}"]))
+        elif f.kind == DIRECTION:
+            put(n, _normal_basis(xs[n]))
+        elif n in rate_of:  # w . q = 0: the rate of a direction lives in q's normal plane too
+            put(n, _normal_basis(xs[rate_of[n]]))
         else:
             put(n, np.eye(f.size))
     return np.column_stack(cols)
@@ -91,10 +95,11 @@ def tangent_basis(x: np.ndarray) -> np.ndarray:
 
 def linearize(sc: Loaded) -> Linearization:
     x = hover_state(sc)
-    u = np.asarray(loader.load("controller")(x, sc.p, sc.k)[0]).ravel()
-    residual = float(np.abs(np.asarray(loader.load("closed_loop")(x, sc.p, sc.k))).max())
-    A, B = (np.asarray(m) for m in loader.load("full_dynamics_jac")(x, u, sc.p))
-    A_cl = np.asarray(loader.load("closed_loop_jac")(x, sc.p, sc.k))
+    fam = sc.family
+    u = np.asarray(loader.load("controller", family=fam)(x, sc.p, sc.k)[0]).ravel()
+    residual = float(np.abs(np.asarray(loader.load("closed_loop", family=fam)(x, sc.p, sc.k))).max())
+    A, B = (np.asarray(m) for m in loader.load("full_dynamics_jac", family=fam)(x, u, sc.p))
+    A_cl = np.asarray(loader.load("closed_loop_jac", family=fam)(x, sc.p, sc.k))
     T = tangent_basis(x)
     eig = np.linalg.eigvals(T.T @ A_cl @ T)
     return Linearization(x, u, residual, A, B, A_cl, T, eig[np.lexsort((eig.imag, eig.real))])

@@ -64,23 +64,32 @@ def generated_dir() -> Path:
     return Path(str(resources.files("cablesus.generated")))
 
 
+def _root(family: Path | None) -> Path:
+    """A family is a folder laid out like generated/ (manifest, .casadi, c/); None is generated/ (N = 3)."""
+    return generated_dir() if family is None else Path(family)
+
+
+def manifest(family: Path | None = None) -> dict:
+    return _manifest(_root(family))
+
+
 @cache
-def manifest() -> dict:
-    return json.loads((generated_dir() / "manifest.json").read_text())
+def _manifest(root: Path) -> dict:
+    return json.loads((root / "manifest.json").read_text())
 
 
-def function_names() -> list[str]:
-    return list(manifest()["functions"])
+def function_names(family: Path | None = None) -> list[str]:
+    return list(manifest(family)["functions"])
 
 
-def units() -> dict[str, dict]:
-    """The C units of generated/: {unit: {source, header, sha256, functions}}."""
-    return manifest()["c_units"]
+def units(family: Path | None = None) -> dict[str, dict]:
+    """The C units of a family: {unit: {source, header, sha256, functions}}."""
+    return manifest(family)["c_units"]
 
 
-def unit_of(name: str) -> str | None:
+def unit_of(name: str, family: Path | None = None) -> str | None:
     """The C unit holding function ``name`` (None: serialized only)."""
-    return manifest()["functions"][name].get("c_unit")
+    return manifest(family)["functions"][name].get("c_unit")
 
 
 def _sha256(path: Path) -> str:
@@ -106,7 +115,7 @@ def cache_root() -> Path:
     return Path(base) / "cablesus"
 
 
-def _private_dir(path: Path) -> Path:
+def private_dir(path: Path) -> Path:
     """Create ``path`` (mode 0700) or check that an existing one is ours alone."""
     path.mkdir(mode=0o700, parents=True, exist_ok=True)
     st = path.stat()
@@ -168,7 +177,7 @@ def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
     """The verified library of ``src``, compiling it under the folder's lock if needed."""
     c_hash = _sha256(src)
     lib = library_path(src, flags, cc)
-    folder = _private_dir(lib.parent)
+    folder = private_dir(lib.parent)
     if _record_matches(lib, c_hash):
         return lib
     with open(folder / ".lock", "w") as lock:
@@ -190,27 +199,28 @@ def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
     return lib
 
 
-def _unit_source(unit: str) -> Path:
-    info = units()[unit]
-    src = generated_dir() / info["source"]
+def _unit_source(unit: str, family: Path | None = None) -> Path:
+    info = units(family)[unit]
+    src = _root(family) / info["source"]
     if _sha256(src) != info["sha256"]:
         raise LoaderError(f"{src} does not match its manifest (hash differs): regenerate")
     return src
 
 
-def _start_background(unit: str, level: str) -> None:
+def _start_background(unit: str, level: str, family: Path | None = None) -> None:
     """Build ``unit`` at ``level`` in a detached process (it outlives this one; its lock serializes twins)."""
     env = {**os.environ, "CABLESUS_BUILD": level}
+    where = [] if family is None else ["--family", str(family)]
     try:
-        subprocess.Popen([sys.executable, "-m", "cablesus.loader", unit], env=env, start_new_session=True,
+        subprocess.Popen([sys.executable, "-m", "cablesus.loader", *where, unit], env=env, start_new_session=True,
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     except OSError:
         pass  # the quick build serves; the next run tries again
 
 
-def unit_library(unit: str, build: bool = True) -> Path | None:
+def unit_library(unit: str, build: bool = True, family: Path | None = None) -> Path | None:
     """The best verified library of ``unit``, building what the build mode asks (None without a compiler)."""
-    src = _unit_source(unit)
+    src = _unit_source(unit, family)
     cc = _compiler()
     if cc is None:
         return None
@@ -225,7 +235,7 @@ def unit_library(unit: str, build: bool = True) -> Path | None:
         return _build(src, (*LEVELS["optimized"], *COMMON_FLAGS), cc)
     lib = _build(src, (*LEVELS["quick"], *COMMON_FLAGS), cc)
     if mode == "tiered":
-        _start_background(unit, "optimized")
+        _start_background(unit, "optimized", family)
     return lib
 
 
@@ -239,12 +249,12 @@ def _cdll(path: str) -> ctypes.CDLL:
     return ctypes.CDLL(path)
 
 
-def c_function(name: str) -> dict[str, int]:
+def c_function(name: str, family: Path | None = None) -> dict[str, int]:
     """Addresses of the compiled ``name``'s C API (eval, work, checkout, release), for the C driver."""
-    unit = unit_of(name)
+    unit = unit_of(name, family)
     if unit is None:
         raise LoaderError(f"{name} is shipped serialized only (not in the generated C)")
-    lib = unit_library(unit)
+    lib = unit_library(unit, family=family)
     if lib is None:
         raise LoaderError("no C compiler found (set CC); the compiled integrator needs one")
     dll = _cdll(str(lib))
@@ -289,23 +299,29 @@ def _backend() -> str:
     return "compiled"
 
 
+def load(name: str, which: str | None = None, family: Path | None = None) -> ca.Function:
+    """The generated function ``name`` of a family (default generated/), compiled or from its ``.casadi``."""
+    return _load(name, which, _root(family))
+
+
 @cache
-def load(name: str, which: str | None = None) -> ca.Function:
-    """The generated function ``name``, from the compiled library or its ``.casadi`` file."""
-    if name not in manifest()["functions"]:
-        raise KeyError(f"no generated function {name!r}; have {function_names()}")
+def _load(name: str, which: str | None, root: Path) -> ca.Function:
+    man = manifest(root)
+    if name not in man["functions"]:
+        raise KeyError(f"no generated function {name!r}; have {function_names(root)}")
     which = which or backend()
-    if which == "compiled" and unit_of(name) is None:
+    unit = unit_of(name, root)
+    if which == "compiled" and unit is None:
         which = "casadi"  # shipped serialized only (see the manifest's in_c)
     if which == "compiled":
-        lib = unit_library(unit_of(name))
+        lib = unit_library(unit, family=root)
         if lib is None:
             raise LoaderError("compiled library unavailable")
         return ca.external(name, str(lib))
     if which == "casadi":  # a file this CasADi cannot read: one line, and the compiled C where it serves
-        unit = unit_of(name)
-        return toolchain.load_serialized(name, generated_dir() / manifest()["functions"][name]["file"], manifest(),
-                                         None if unit is None else (lambda: unit_library(unit)), LoaderError)
+        return toolchain.load_serialized(name, root / man["functions"][name]["file"], man,
+                                         None if unit is None else (lambda: unit_library(unit, family=root)),
+                                         LoaderError)
     raise ValueError(f"unknown backend {which!r}")
 
 
@@ -327,9 +343,13 @@ def status() -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cablesus.loader UNIT...``: build units at CABLESUS_BUILD's level (the background build)."""
-    for unit in (argv if argv is not None else sys.argv[1:]) or list(units()):
-        unit_library(unit)
+    """``python -m cablesus.loader [--family DIR] UNIT...``: build units at CABLESUS_BUILD's level."""
+    args = list(argv if argv is not None else sys.argv[1:])
+    family = None
+    if args[:1] == ["--family"]:
+        family, args = Path(args[1]), args[2:]
+    for unit in args or list(units(family)):
+        unit_library(unit, family=family)
     return 0
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus.layout import N_QUAD, U, X
+from cablesus.layout import for_state
 
 
 def _umask() -> int:
@@ -37,15 +37,17 @@ def npz_bytes(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> bytes:
     np.savez_compressed(
         buf, t=traj.t, x=traj.x, u=sig["u"], tension=sig["tension"], thrust=sig["thrust"],
         cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(scenario_toml),
+        min_quad_distance=sig["min_quad_distance"],
         complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
         events=np.array([e.message for e in traj.events], dtype=str))
     return buf.getvalue()
 
 
 def csv_bytes(traj, sig: dict[str, np.ndarray]) -> bytes:
-    header = (["t"] + X.entry_names() + U.entry_names()
-              + [f"mu_{i}[{j}]" for i in range(N_QUAD) for j in range(3)]
-              + [f"tension_{i}" for i in range(N_QUAD)])
+    lay = for_state(traj.x.shape[1])
+    header = (["t"] + lay.x.entry_names() + lay.u.entry_names()
+              + [f"mu_{i}[{j}]" for i in lay.quadrotors() for j in range(3)]
+              + [f"tension_{i}" for i in lay.quadrotors()])
     table = np.column_stack([traj.t, traj.x, sig["u"], sig["tension"], sig["cable_tension"]])
     buf = io.StringIO()
     buf.write(",".join(header) + "\n")

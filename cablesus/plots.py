@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus.layout import N_QUAD, X
+from cablesus.layout import for_state
 
 
 def quaternion(R: np.ndarray) -> np.ndarray:
@@ -51,7 +51,8 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    xs = X.unpack(x)
+    lay = for_state(x.shape[1])
+    xs = lay.x.unpack(x)
     figures = [
         ("plate_attitude_quaternion", "plate attitude quaternion", "", quaternion(xs["R_p"]), ["w", "x", "y", "z"]),
         ("plate_angular_velocity", "plate angular velocity Ω_p (body)", "rad/s", xs["W_p"], ["x", "y", "z"]),
@@ -71,7 +72,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         _save(fig, folder, name, written)
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for i in range(N_QUAD):
+    for i in lay.quadrotors():
         line, = ax.plot(t, sig["cable_tension"][:, i], label=f"cable {i} actual")
         ax.plot(t, np.linalg.norm(sig["tension"][:, 3 * i:3 * i + 3], axis=1), "--", color=line.get_color(),
                 label=f"|μ_{i}| desired")
@@ -82,7 +83,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
     _save(fig, folder, "cable_tensions", written)
 
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i in range(N_QUAD):
+    for i in lay.quadrotors():
         axes[0].semilogy(t, np.linalg.norm(sig["e_R"][:, 3 * i:3 * i + 3], axis=1) + 1e-16, label=f"quad {i}")
         axes[1].semilogy(t, np.linalg.norm(sig["e_W"][:, 3 * i:3 * i + 3], axis=1) + 1e-16, label=f"quad {i}")
     axes[0].set(title="quadrotor attitude errors", ylabel="|e_R|")

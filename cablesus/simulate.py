@@ -28,7 +28,7 @@ import numpy as np
 
 from cablesus import integrate, loader
 from cablesus.config import Loaded, Settings
-from cablesus.layout import DIRECTION, ROTATION, VectorLayout, X
+from cablesus.layout import DIRECTION, ROTATION, VectorLayout, for_state
 
 
 @dataclass
@@ -53,13 +53,13 @@ class Trajectory:
 
 def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
     """The one line for a singular command at state x."""
-    norms = np.asarray(loader.load("controller_health")(x, sc.p, sc.k)[3]).ravel()
+    norms = np.asarray(loader.load("controller_health", family=sc.family)(x, sc.p, sc.k)[3]).ravel()
     cable = int(np.argmin(norms))
     return (f"singular tension command at t = {t:.6g} s: |mu_{cable}| = {norms[cable]:.3g} N "
             f"< {sc.settings.min_tension_command:g} N, so q_{cable}d is undefined")
 
 
-def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout = X) -> str:
+def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout) -> str:
     """One line for each way the driver stops (the singular case needs the model: see singular_message)."""
     if res.status == "nonfinite":
         return f"diverged: non-finite state at t = {res.stop_t:.6g} s"
@@ -88,25 +88,44 @@ def driver_settings(s: Settings) -> dict:
             "max_rate": s.max_rate, "max_steps_per_second": s.max_steps_per_second}
 
 
+def quad_positions(x: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Inertial position of every quadrotor, o_p + R_p x_i + l_i q_i: shape (len(x), N, 3)."""
+    lay = for_state(x.shape[-1])
+    xs, ps = lay.x.unpack(x), lay.p.unpack(p)
+    return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + ps[f"l_{i}"][0] * xs[f"q_{i}"]
+                     for i in lay.quadrotors()], axis=1)
+
+
+def min_quad_distance(x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """At each recorded state: the smallest distance between two quadrotors, and that pair (i, j)."""
+    pos = quad_positions(x, p)
+    n = pos.shape[1]
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
+    best = np.argmin(d, axis=1)
+    return d[np.arange(len(d)), best], np.array(pairs)[best]
+
+
 def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
-    res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, X, method_name=method,
-                              progress=progress, **driver_settings(sc.settings))
+    res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, sc.layouts.x, method_name=method,
+                              progress=progress, family=sc.family, **driver_settings(sc.settings))
     if res.status == "singular":
         stop = singular_message(res.stop_t, res.stop_x, sc)
     else:
-        stop = stop_message(res, sc.settings)
+        stop = stop_message(res, sc.settings, sc.layouts.x)
     return Trajectory(res.t, res.x, res.status == "done", stop or "reached t_final", wall_s=res.wall_s,
                       n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
 
 
 def _min_mu(xs: np.ndarray, sc: Loaded) -> np.ndarray:
-    return np.asarray(loader.load("controller_health").map(xs.shape[1])(xs, sc.p, sc.k)[0]).ravel()
+    health = loader.load("controller_health", family=sc.family)
+    return np.asarray(health.map(xs.shape[1])(xs, sc.p, sc.k)[0]).ravel()
 
 
 def _dop853(sc: Loaded, progress=None) -> Trajectory:
     from scipy.integrate import solve_ivp
 
-    f = loader.load("closed_loop")
+    f = loader.load("closed_loop", family=sc.family)
     s = sc.settings
     grid = integrate.record_grid(s.t_final, s.record_dt)
 
@@ -148,19 +167,45 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
         traj = _dop853(sc, progress=progress)
     else:
         raise ValueError(f"unknown integrator {integrator!r}")
-    traj.events = tension_events(traj, sc)
+    traj.events = sorted(tension_events(traj, sc) + clearance_events(traj, sc), key=lambda e: e.t)
     return traj
+
+
+def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
+    """One event per interval in which two quadrotors are closer than simulation.clearance."""
+    if len(traj.t) == 0:
+        return []
+    d, pair = min_quad_distance(traj.x, sc.p)
+    close = d < sc.settings.clearance
+    events, j = [], 0
+    while j < len(close):
+        if close[j]:
+            k = j
+            while k + 1 < len(close) and close[k + 1]:
+                k += 1
+            worst = j + int(np.argmin(d[j:k + 1]))
+            a, b = pair[worst]
+            events.append(Event(traj.t[j], "clearance", (
+                f"quadrotors closer than simulation.clearance = {sc.settings.clearance:g} m for t in "
+                f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {d[worst]:.3f} m (quadrotors {a} and {b}, "
+                f"t = {traj.t[worst]:.3f} s)")))
+            j = k + 1
+        else:
+            j += 1
+    return events
 
 
 def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     """Inputs, tensions and attitude errors along the recorded trajectory: one batched closed_loop_signals."""
-    f = loader.load("closed_loop_signals")
+    f = loader.load("closed_loop_signals", family=sc.family)
     n = len(traj.t)
     names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
     if n == 0:
-        return {name: np.zeros((0, f.size1_out(name))) for name in names}
+        return {**{name: np.zeros((0, f.size1_out(name))) for name in names}, "min_quad_distance": np.zeros(0)}
     out = f.map(n).call({"x": traj.x.T, "p": sc.p, "k": sc.k})
-    return {name: np.asarray(out[name]).T for name in names}
+    sig = {name: np.asarray(out[name]).T for name in names}
+    sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p)[0]
+    return sig
 
 
 def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
@@ -187,10 +232,11 @@ def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     return sorted(events, key=lambda e: e.t)
 
 
-def constraint_drift(x: np.ndarray, layout: VectorLayout = X) -> float:
+def constraint_drift(x: np.ndarray) -> float:
     """Worst |R^T R - I| over the rotations, ||q| - 1| and |w . q| over the directions (from the kinds)."""
     if len(x) == 0:
         return 0.0
+    layout = for_state(x.shape[-1]).x
     xs = layout.unpack(x)
     worst = 0.0
     for f in layout.of_kind(ROTATION):

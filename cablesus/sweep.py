@@ -59,7 +59,7 @@ import numpy as np
 
 from cablesus import config
 from cablesus.config import ScenarioError
-from cablesus.layout import K, X
+from cablesus.layout import for_state
 
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
 SWEEP_KEYS = {"scenario", "sweep"}
@@ -285,7 +285,7 @@ def _prepare(spec: SweepSpec, values: np.ndarray):
 
 def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Attitude error [deg], |r_b|, height error of states (one row each)."""
-    xs = X.unpack(x)
+    xs = for_state(x.shape[-1]).x.unpack(x)
     R = xs["R_p"]
     ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
     return ang, np.linalg.norm(xs["r_b"], axis=-1), np.abs(xs["o_p"][..., 2] - z_d)
@@ -299,20 +299,20 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
     args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
-    res = integrate.integrate(name, args, sc.x0, X, method_name="lie-dop853",
+    res = integrate.integrate(name, args, sc.x0, sc.layouts.x, method_name="lie-dop853", family=sc.family,
                               **simulate.driver_settings(sc.settings))
-    f = loader.load(name).map(len(res.t))
+    f = loader.load(name, family=sc.family).map(len(res.t))
     out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
                           [res.x.T, *args[1:]])))
     T, min_mu = np.asarray(out["cable_tension"]), np.asarray(out["min_mu"]).ravel()
-    x_end, z_d = res.x[-1], float(sc.k[K.slice("z_d")][0])
+    x_end, z_d = res.x[-1], float(sc.k[sc.layouts.k.slice("z_d")][0])
     ang, rb, hz = _errors(res.x, z_d)
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
     settle = float(res.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
     kind = {"done": "", "singular": "singular", "stalled": "stalled"}.get(res.status, "diverged")
     stop = (simulate.singular_message(res.stop_t, res.stop_x, sc) if res.status == "singular"
-            else simulate.stop_message(res, sc.settings))
+            else simulate.stop_message(res, sc.settings, sc.layouts.x))
     return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
             "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "kind": kind, "steps": res.n_accept,
             "t0": t0}
@@ -347,7 +347,8 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -
 
 
 def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
-    ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][K.slice("z_d")][0])))
+    lay = for_state(len(r["x"]))
+    ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][lay.k.slice("z_d")][0])))
     tol = spec.tolerances
     converged = (not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
     slack = r["min_T"] < 0
@@ -359,7 +360,7 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
         status = "slack" if slack else "converged"
     return {"status": status, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
             "final_attitude_deg": ang, "final_r_b": rb, "final_height_error": hz,
-            "final_vx": float(r["x"][X.slice("v_p")][0]), "final_vy": float(r["x"][X.slice("v_p")][1]),
+            "final_vx": float(r["x"][lay.x.slice("v_p")][0]), "final_vy": float(r["x"][lay.x.slice("v_p")][1]),
             "settle_time": r["settle"] if converged else float("nan"),
             "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
             "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"]}

@@ -7,7 +7,11 @@ plant.  Layers (docs/controller.md):
 
 1. PFL: U2 = -k2 eta - k1 W_p, U1 as in (21) with the height error
    o_p - z_d e3; [F; tau] from the linearizing feedback.
-2. Allocation: mu = diag(R_p) A^T (A A^T)^{-1} [R_p^T F; tau].
+2. Allocation: mu = diag(R_p) lam, lam = A^T (A A^T)^{-1} [R_p^T F; tau] + k_int N_A d:
+   the paper's minimum-norm tensions, plus (k_int > 0) a pull along d, the
+   attachments' outward in-plane directions from their centroid, projected
+   on the null space of A (N_A = I - A^T (A A^T)^{-1} A), so the net force
+   and torque on the plate do not change (docs/any_n.md).
 3. u_par_i: (15) in projection form, u_par_i = q_i q_i^T (mu_i + m_i a_i)
    - m_i l_i |w_i|^2 q_i with a_i = U1 + R_p W^2 x_i - R_p x_i^ U2 + g e3.
 4. u_perp_i: (32), cable direction tracking of q_id = mu_i / |mu_i|.
@@ -34,7 +38,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from cablesus.layout import N_QUAD, X_BP, K, P, X
+from cablesus.layout import N_QUAD, layouts
 
 E3 = ca.DM([0, 0, 1])
 E1 = ca.DM([1, 0, 0])
@@ -75,16 +79,17 @@ class PFL:
 class ControllerBuilder:
     """Symbolic controller for symbolic (x, p, k)."""
 
-    def __init__(self, plant: dict[str, ca.Function], feedforward: bool = True) -> None:
+    def __init__(self, plant: dict[str, ca.Function], feedforward: bool = True, n: int = N_QUAD) -> None:
         from derive.to_casadi import ldl_solve
 
         self.plant, self.feedforward, self.solve = plant, feedforward, ldl_solve
-        self.x, self.p, self.k = ca.SX.sym("x", X.size), ca.SX.sym("p", P.size), ca.SX.sym("k", K.size)
-        self.xs, self.ps, self.ks = fields(X, self.x), fields(P, self.p), fields(K, self.k)
+        self.lay = lay = layouts(n)
+        self.x, self.p, self.k = ca.SX.sym("x", lay.x.size), ca.SX.sym("p", lay.p.size), ca.SX.sym("k", lay.k.size)
+        self.xs, self.ps, self.ks = fields(lay.x, self.x), fields(lay.p, self.p), fields(lay.k, self.k)
 
     # -- layers 1-2: a function of the ball-plate state only -------------------------
     def pfl(self, x_bp: ca.SX) -> PFL:
-        s, ps, ks = fields(X_BP, x_bp), self.ps, self.ks
+        s, ps, ks = fields(self.lay.x_bp, x_bp), self.ps, self.ks
         R, W = mat(s["R_p"]), s["W_p"]
         M11, M12, M22, N1, N2 = self.plant["ball_plate_blocks"](x_bp, self.p)
         eta = vee(R - R.T) / 2
@@ -99,31 +104,44 @@ class ControllerBuilder:
         wrench = N2 - ca.mtimes(M12.T, M11_inv_N1) + ca.mtimes(M22 - ca.mtimes(M12.T, M11_inv_M12), U)
         F, tau = wrench[:3], wrench[3:]
         A = self.allocation_matrix()
-        lam = ca.mtimes(A.T, self.solve(ca.mtimes(A, A.T), ca.vertcat(ca.mtimes(R.T, F), tau)))
-        mu = [ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in range(N_QUAD)]
+        AAt = ca.mtimes(A, A.T)
+        lam = ca.mtimes(A.T, self.solve(AAt, ca.vertcat(ca.mtimes(R.T, F), tau)))
+        d = self.spread_direction()
+        lam = lam + ks["k_int"] * (d - ca.mtimes(A.T, self.solve(AAt, ca.mtimes(A, d))))
+        mu = [ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in self.lay.quadrotors()]
         rddot = -(M11_inv_N1 + ca.mtimes(M11_inv_M12, U))
         return PFL(U1, U2, F, tau, mu, rddot)
 
     def allocation_matrix(self) -> ca.SX:
-        top = ca.horzcat(*[ca.SX.eye(3)] * N_QUAD)
-        bottom = ca.horzcat(*[hat(self.ps[f"x_{i}"]) for i in range(N_QUAD)])
+        top = ca.horzcat(*[ca.SX.eye(3)] * self.lay.n)
+        bottom = ca.horzcat(*[hat(self.ps[f"x_{i}"]) for i in self.lay.quadrotors()])
         return ca.vertcat(top, bottom)
 
+    def spread_direction(self) -> ca.SX:
+        """d: for each cable, the unit in-plane vector from the attachments' centroid to x_i (plate frame)."""
+        xs = [self.ps[f"x_{i}"] for i in self.lay.quadrotors()]
+        centre = sum(xs[1:], xs[0]) / self.lay.n
+        out = []
+        for xi in xs:
+            v = ca.mtimes(ca.diag(ca.DM([1, 1, 0])), xi - centre)
+            out.append(v / ca.sqrt(ca.dot(v, v) + 1e-12))  # an attachment at the centroid pulls nowhere
+        return ca.vertcat(*out)
+
     def nominal_field(self, x_bp: ca.SX, law: PFL) -> ca.SX:
-        s = fields(X_BP, x_bp)
+        s = fields(self.lay.x_bp, x_bp)
         parts = {"o_p": s["v_p"], "v_p": law.U1, "R_p": flat(ca.mtimes(mat(s["R_p"]), hat(s["W_p"]))),
                  "W_p": law.U2, "r_b": s["v_b"], "v_b": law.rddot}
-        return ca.vertcat(*[parts[n] for n in X_BP.names])
+        return ca.vertcat(*[parts[n] for n in self.lay.x_bp.names])
 
     # -- layers 3-4: thrust vectors, a function of (x_bp, q_i, w_i) ----------------------
     def thrusts(self) -> tuple[list[ca.SX], PFL, dict]:
         xs, ps, ks = self.xs, self.ps, self.ks
-        x_bp = self.x[:X_BP.size]
+        x_bp = self.x[:self.lay.x_bp.size]
         law = self.pfl(x_bp)
         R, W = mat(xs["R_p"]), hat(xs["W_p"])
         nominal = self.nominal_field(x_bp, law)
         out, info = [], {"q_d": [], "w_d": [], "dw_d": [], "u_par": [], "u_perp": []}
-        for i in range(N_QUAD):
+        for i in self.lay.quadrotors():
             q, w = xs[f"q_{i}"], xs[f"w_{i}"]
             m, l, xi = ps[f"m_{i}"], ps[f"l_{i}"], ps[f"x_{i}"]
             mu = law.mu[i]
@@ -176,15 +194,15 @@ class ControllerBuilder:
         if self.feedforward:
             # the plant's own rates with the commanded thrust magnitudes: exact
             # along the closed loop for everything u depends on (see module doc)
-            inputs = ca.vertcat(*[ca.vertcat(f[i], ca.SX.zeros(3)) for i in range(N_QUAD)])
+            inputs = ca.vertcat(*[ca.vertcat(f[i], ca.SX.zeros(3)) for i in self.lay.quadrotors()])
             field = self.plant["full_dynamics"](self.x, inputs, self.p)
             du = ca.jtimes(u_stack, self.x, field)
             ddu = ca.jtimes(du, self.x, field)
         else:
-            du = ddu = ca.SX.zeros(3 * N_QUAD)
+            du = ddu = ca.SX.zeros(u_stack.numel())
         controls, e_R_all, e_W_all = [], [], []
         command = self.attitude_command()
-        for i in range(N_QUAD):
+        for i in self.lay.quadrotors():
             u_i, du_i, ddu_i = thrust[i], du[3 * i:3 * i + 3], ddu[3 * i:3 * i + 3]
             R_d, W_d, dW_d = command(u_i, du_i, ddu_i)
             if not self.feedforward:
@@ -226,7 +244,7 @@ def _wrapper(name: str, body: ca.Function, outputs: list[str]) -> ca.Function:
     return ca.Function(name, args, [res[o] for o in outputs], body.name_in(), outputs)
 
 
-def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function]:
+def controller_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict[str, ca.Function]:
     """The Section III closed loop: one heavy SX body and the contract's functions as views of it.
 
     ``closed_loop_signals(x, p, k)`` computes, with one CSE pass, the closed-loop
@@ -237,12 +255,12 @@ def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function
     and ``attitude_errors`` are views of it, so the generated C holds the
     fourth-order command derivatives once instead of four times.
     """
-    full = ControllerBuilder(plant, feedforward=True)
+    full = ControllerBuilder(plant, feedforward=True, n=n)
     g = full.build()
     x, p, k = full.x, full.p, full.k
     xdot = plant["full_dynamics"](x, g["u"], p)
     tension = plant["cable_tension"](x, g["u"], p)
-    bare = ControllerBuilder(plant, feedforward=False)
+    bare = ControllerBuilder(plant, feedforward=False, n=n)
     g0 = bare.build()
     xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
     A = g["A"]
@@ -253,7 +271,7 @@ def controller_functions(plant: dict[str, ca.Function]) -> dict[str, ca.Function
     signals = ca.Function("closed_loop_signals", [x, p, k], ca.cse([values[n] for n in SIGNALS]),
                           ["x", "p", "k"], list(SIGNALS))
     # model mismatch: the controller keeps its nominal parameters, the plant has its own
-    p_plant = ca.SX.sym("p_plant", P.size)
+    p_plant = ca.SX.sym("p_plant", full.lay.p.size)
     mismatch = ca.Function("closed_loop_mismatch_signals", [x, p_plant, p, k],
                            ca.cse([plant["full_dynamics"](x, g["u"], p_plant), values["min_mu"],
                                    plant["cable_tension"](x, g["u"], p_plant)]),

@@ -24,10 +24,10 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import LAYOUTS
+from cablesus.layout import N_QUAD, layouts
 from derive import toolchain
+from derive.sources import ROOT, SOURCES, sources_hash  # noqa: F401 (re-exported)
 
-ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "generated"
 C_NAME = "cablesus_generated"
 # One C file per unit, compiled separately (in parallel, and only the units a
@@ -38,11 +38,6 @@ C_UNITS = {
                     "controller_health", "attitude_errors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
 }
-# What the artifacts are built from (paper.py is only checked against and toolchain.py
-# holds the pins, which the manifest's "tools" records, so neither is listed).
-SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name not in ("paper.py", "toolchain.py")),
-                  ROOT / "cablesus" / "layout.py"])
-
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
     "ball_plate_blocks": "M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); "
@@ -61,45 +56,38 @@ DOCS = {
     "closed_loop_mismatch_signals": "xdot, min |mu_i| and actual tensions with the controller on p_nominal "
                                     "and the plant on p_plant",
     "closed_loop_mismatch": "full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch",
-    "full_dynamics_jac": "A = d xdot/d x (76x76) and B = d xdot/d u (76x12) of full_dynamics",
-    "closed_loop_jac": "A = d xdot/d x (76x76) of closed_loop (forward-mode AD, column by column)",
+    "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
+    "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
 # serialized only: their C would add minutes to the first-use compile (derive/jacobians.py)
 NOT_IN_C = {"full_dynamics_jac", "closed_loop_jac"}
 ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}  # inputs documented field by field
 
 
-def sources_hash() -> str:
-    h = hashlib.sha256()
-    for path in SOURCES:
-        h.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
-        h.update(path.read_bytes() + b"\0")
-    return h.hexdigest()
-
-
-def build_functions() -> dict[str, ca.Function]:
+def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
+    """Every function of the family for n quadrotors."""
     from derive.controller import controller_functions
     from derive.jacobians import jacobian_functions
     from derive.plant import plant_functions
 
-    plant = plant_functions()
-    control = controller_functions(plant)
-    fns = {**plant, **control, **jacobian_functions(plant["full_dynamics"], control["closed_loop"])}
+    plant = plant_functions(n)
+    control = controller_functions(plant, n)
+    fns = {**plant, **control, **jacobian_functions(plant["full_dynamics"], control["closed_loop"], n)}
     in_units = [n for names in C_UNITS.values() for n in names]
     assert sorted(in_units + sorted(NOT_IN_C)) == sorted(fns), "every function is in one C unit or NOT_IN_C"
     return fns
 
 
-def _io(f: ca.Function, kind: str) -> list[dict]:
-    n = f.n_in() if kind == "in" else f.n_out()
+def _io(f: ca.Function, kind: str, lay) -> list[dict]:
+    count = f.n_in() if kind == "in" else f.n_out()
     out = []
-    for j in range(n):
+    for j in range(count):
         name = f.name_in(j) if kind == "in" else f.name_out(j)
         sp_ = f.sparsity_in(j) if kind == "in" else f.sparsity_out(j)
         entry = {"name": name, "shape": [sp_.size1(), sp_.size2()]}
         if kind == "in" and name in ARG_LAYOUT:
-            entry["layout"] = [[fl.name, LAYOUTS[name].slice(fl.name).start, fl.size]
-                               for fl in LAYOUTS[name]]
+            layout = lay.as_dict()[name]
+            entry["layout"] = [[fl.name, layout.slice(fl.name).start, fl.size] for fl in layout]
         out.append(entry)
     return out
 
@@ -127,8 +115,9 @@ def _banner(fns: dict[str, ca.Function], unit: str) -> str:
     return "\n".join(lines)
 
 
-def write_all(out_dir: Path) -> dict:
-    fns = build_functions()
+def write_all(out_dir: Path, n: int = N_QUAD) -> dict:
+    fns = build_functions(n)
+    lay = layouts(n)
     src_hash = sources_hash()
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, f in fns.items():
@@ -168,11 +157,12 @@ def write_all(out_dir: Path) -> dict:
         "tools": {"casadi": ca.__version__, "sympy": sp.__version__,
                   "python": ".".join(map(str, sys.version_info[:2]))},
         "sources_sha256": src_hash,
+        "quadrotors": n,
         "c_header": f"c/{C_NAME}.h",
         "c_units": units,
         "functions": {
-            name: {"doc": DOCS[name], "file": f"{name}.casadi", "inputs": _io(f, "in"),
-                   "outputs": _io(f, "out"), "n_instructions": f.n_instructions(),
+            name: {"doc": DOCS[name], "file": f"{name}.casadi", "inputs": _io(f, "in", lay),
+                   "outputs": _io(f, "out", lay), "n_instructions": f.n_instructions(),
                    "n_nodes": f.n_nodes(), "in_c": name not in NOT_IN_C,
                    "c_unit": next((u for u, names in C_UNITS.items() if name in names), None)}
             for name, f in fns.items()
@@ -182,13 +172,13 @@ def write_all(out_dir: Path) -> dict:
     return manifest
 
 
-def regenerate(target: Path) -> dict:
-    """Build into a temporary sibling folder, then swap it in."""
+def regenerate(target: Path, n: int = N_QUAD) -> dict:
+    """Build the family for n quadrotors into a temporary sibling folder, then swap it in."""
     target = target.resolve()
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".generated-", dir=target.parent))
     try:
-        manifest = write_all(tmp / "out")
+        manifest = write_all(tmp / "out", n)
         old = None
         if target.exists():
             old = tmp / "old"
@@ -202,6 +192,8 @@ def regenerate(target: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="target folder (default: generated/)")
+    ap.add_argument("--quadrotors", type=int, default=N_QUAD,
+                    help=f"number of quadrotors N >= 3 (default {N_QUAD}, the paper's; generated/ holds N = 3)")
     ap.add_argument(toolchain.OVERRIDE_FLAG, action="store_true",
                     help="regenerate with a CasADi/SymPy/Python other than the pins (derive/toolchain.py); "
                          "the manifest records the versions used (docs/toolchain.md)")
@@ -210,8 +202,17 @@ def main(argv: list[str] | None = None) -> int:
     if refusal and not args.toolchain_change:
         print(refusal, file=sys.stderr)
         return 2
+    if args.quadrotors != N_QUAD and args.out.resolve() == DEFAULT_OUT.resolve():
+        print(f"--quadrotors: generated/ holds the paper's N = {N_QUAD}; write N = {args.quadrotors} "
+              "elsewhere with --out DIR", file=sys.stderr)
+        return 2
+    try:
+        layouts(args.quadrotors)
+    except ValueError as exc:
+        print(f"--quadrotors: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    manifest = regenerate(args.out)
+    manifest = regenerate(args.out, args.quadrotors)
     took = time.perf_counter() - t0
     for name, info in manifest["functions"].items():
         print(f"{name:20s} {info['n_instructions']:6d} instructions")

@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import casadi as ca
 
-from cablesus.layout import K, P, U, X
+from cablesus.layout import N_QUAD, layouts
 
 
-def jacobian_functions(full_dynamics: ca.Function, closed_loop: ca.Function) -> dict[str, ca.Function]:
+def jacobian_functions(full_dynamics: ca.Function, closed_loop: ca.Function, n: int = N_QUAD
+                       ) -> dict[str, ca.Function]:
+    lay = layouts(n)
+    X, U, P, K = lay.x, lay.u, lay.p, lay.k
     x, u, p = ca.SX.sym("x", X.size), ca.SX.sym("u", U.size), ca.SX.sym("p", P.size)
     xdot = full_dynamics(x, u, p)
     fd_jac = ca.Function("full_dynamics_jac", [x, u, p], ca.cse([ca.jacobian(xdot, x), ca.jacobian(xdot, u)]),

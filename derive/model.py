@@ -19,7 +19,7 @@ from functools import cache
 
 import sympy as sp
 
-from cablesus.layout import N_QUAD, X_BP, P, U, X
+from cablesus.layout import N_QUAD, layouts
 from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
 from derive.symbolic import E3, E_PLANE, Symbols, hat, vector_symbols
 
@@ -102,10 +102,10 @@ class Accelerations:
     dW: list[sp.Matrix]
 
     @classmethod
-    def make(cls) -> Accelerations:
+    def make(cls, n: int) -> Accelerations:
         return cls(vector_symbols("a_p", 3), vector_symbols("dW_p", 3), vector_symbols("a_b", 2),
-                   [vector_symbols(f"dw_{i}", 3) for i in range(N_QUAD)],
-                   [vector_symbols(f"dW_{i}", 3) for i in range(N_QUAD)])
+                   [vector_symbols(f"dw_{i}", 3) for i in range(n)],
+                   [vector_symbols(f"dW_{i}", 3) for i in range(n)])
 
     @property
     def ball_plate(self) -> sp.Matrix:
@@ -153,27 +153,28 @@ class DerivedSystem:
 
 
 @cache
-def full_system() -> DerivedSystem:
-    """Plate, ball, cables and quadrotors: equations (5)-(9) in residual form."""
-    x, p, u = Symbols(X), Symbols(P), Symbols(U)
-    acc = Accelerations.make()
-    qdot = [vector_symbols(f"qdot_{i}", 3) for i in range(N_QUAD)]
+def full_system(n: int = N_QUAD) -> DerivedSystem:
+    """Plate, ball, n cables and n quadrotors: equations (5)-(9) in residual form."""
+    lay = layouts(n)
+    x, p, u = Symbols(lay.x), Symbols(lay.p), Symbols(lay.u)
+    acc = Accelerations.make(n)
+    qdot = [vector_symbols(f"qdot_{i}", 3) for i in range(n)]
     kin = Kinematics(x, p, qdot)
 
     coords = [Euclidean("o_p", x["o_p"], x["v_p"]), Euclidean("r_b", x["r_b"], x["v_b"]),
               Rotation("R_p", x["R_p"], x["W_p"])]
-    for i in range(N_QUAD):
+    for i in range(n):
         coords.append(Direction(f"q_{i}", x[f"q_{i}"], qdot[i], angular=x[f"w_{i}"]))
         coords.append(Rotation(f"R_{i}", x[f"R_{i}"], x[f"W_{i}"]))
-    system = MechanicalSystem(coords, state_rates(x, acc, N_QUAD))
+    system = MechanicalSystem(coords, state_rates(x, acc, n))
 
-    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(N_QUAD)]
+    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(n)]
     T = sp.Add(*[t for t, _ in parts])
     V = sp.Add(*[v for _, v in parts])
 
     eta = {c.name: c.variation for c in coords}
     dW = sp.Integer(0)
-    for i in range(N_QUAD):
+    for i in range(n):
         thrust = u.scalar(f"f_{i}") * x[f"R_{i}"] * E3
         dW += thrust.dot(system.vary(kin.quad_position(i))) + u[f"M_{i}"].dot(eta[f"R_{i}"])
 
@@ -181,10 +182,11 @@ def full_system() -> DerivedSystem:
 
 
 @cache
-def ball_plate_system() -> DerivedSystem:
-    """Plate and ball driven by the cable forces mu_i: equations (16)-(18)."""
-    x, p = Symbols(X_BP), Symbols(P)
-    acc = Accelerations.make()
+def ball_plate_system(n: int = N_QUAD) -> DerivedSystem:
+    """Plate and ball driven by the n cable forces mu_i: equations (16)-(18)."""
+    lay = layouts(n)
+    x, p = Symbols(lay.x_bp), Symbols(lay.p)
+    acc = Accelerations.make(n)
     kin = Kinematics(x, p, [])
     coords = [Euclidean("r_b", x["r_b"], x["v_b"]), Euclidean("o_p", x["o_p"], x["v_p"]),
               Rotation("R_p", x["R_p"], x["W_p"])]
@@ -192,6 +194,6 @@ def ball_plate_system() -> DerivedSystem:
     parts = [kin.plate_energy(), kin.ball_energy()]
     T = sp.Add(*[t for t, _ in parts])
     V = sp.Add(*[v for _, v in parts])
-    mu = [vector_symbols(f"mu_{i}", 3) for i in range(N_QUAD)]
-    dW = sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(N_QUAD)])
+    mu = [vector_symbols(f"mu_{i}", 3) for i in range(n)]
+    dW = sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(n)])
     return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), mu=mu)

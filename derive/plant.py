@@ -17,7 +17,7 @@ from __future__ import annotations
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import N_QUAD, X_BP, P, U, X
+from cablesus.layout import N_QUAD, layouts
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure
 from derive.to_casadi import SympyToSX, ldl_solve
@@ -40,10 +40,11 @@ def _flat(m: ca.SX) -> ca.SX:
 class Plant:
     """Builds every plant function once, sharing the solved accelerations."""
 
-    def __init__(self) -> None:
-        st = full_structure()
+    def __init__(self, n: int = N_QUAD) -> None:
+        st = full_structure(n)
         s = st.system
-        self.x, self.u, self.p = _inputs(X, U, P)
+        self.lay = lay = layouts(n)
+        self.x, self.u, self.p = _inputs(lay.x, lay.u, lay.p)
         conv = SympyToSX({})
         _bind(conv, s.x.flat, self.x)
         _bind(conv, s.u.flat, self.u)
@@ -53,7 +54,7 @@ class Plant:
         H, r0 = conv.matrix(st.H.applyfunc(sp.expand)), conv.matrix(st.r0)
         lhs, rhs = H, -r0
         dw_affine = []
-        for i in range(N_QUAD):
+        for i in lay.quadrotors():
             G, A, c = conv.matrix(st.G[i]), conv.matrix(st.A[i]), conv.matrix(st.c[i])
             kinv = 1 / conv(st.kappa[i])
             lhs = lhs - kinv * ca.mtimes(G, A)
@@ -62,16 +63,16 @@ class Plant:
         z = ldl_solve(lhs, rhs)
         self.z = z
         self.dw = [-(kinv * (ca.mtimes(A, z) + c)) for A, c, kinv in dw_affine]
-        self.dW = [ldl_solve(conv.matrix(st.Jq[i]), -conv.matrix(st.d[i])) for i in range(N_QUAD)]
+        self.dW = [ldl_solve(conv.matrix(st.Jq[i]), -conv.matrix(st.d[i])) for i in lay.quadrotors()]
 
         acc = s.acc
         conv.bind({sym: z[j] for j, sym in enumerate(acc.ball_plate)})
-        for i in range(N_QUAD):
+        for i in lay.quadrotors():
             conv.bind({sym: self.dw[i][j] for j, sym in enumerate(acc.dw[i])})
             conv.bind({sym: self.dW[i][j] for j, sym in enumerate(acc.dW[i])})
 
     def xdot(self) -> ca.SX:
-        x = self.x
+        x, X = self.x, self.lay.x
         f = {name: x[X.slice(name)] for name in X.names}
 
         def mat(name: str) -> ca.SX:
@@ -87,7 +88,7 @@ class Plant:
             "R_p": _flat(ca.mtimes(mat("R_p"), hat_sx(f["W_p"]))), "W_p": z[5:8],
             "r_b": f["v_b"], "v_b": z[0:2],
         }
-        for i in range(N_QUAD):
+        for i in self.lay.quadrotors():
             parts[f"q_{i}"] = ca.cross(f[f"w_{i}"], f[f"q_{i}"])
             parts[f"w_{i}"] = self.dw[i]
             parts[f"R_{i}"] = _flat(ca.mtimes(mat(f"R_{i}"), hat_sx(f[f"W_{i}"])))
@@ -99,7 +100,7 @@ class Plant:
         m_i ddot o_i = u_i - m_i g e3 - T_i q_i, so T_i = q_i . (u_i - m_i g e3 - m_i ddot o_i)."""
         s, conv = self.sym, self.conv
         out = []
-        for i in range(N_QUAD):
+        for i in self.lay.quadrotors():
             o_i = s.kin.quad_position(i)
             accel = s.system.ddt(s.system.on_velocities(s.system.ddt(o_i)))
             q = s.x[f"q_{i}"]
@@ -114,9 +115,9 @@ class Plant:
         return self.conv(s.system.on_velocities(sp.Matrix([s.T]))[0]), self.conv(s.U)
 
 
-def ball_plate_function() -> tuple[list[ca.SX], list[ca.SX]]:
-    b = bp_blocks()
-    x_bp, p = _inputs(X_BP, P)
+def ball_plate_function(n: int = N_QUAD) -> tuple[list[ca.SX], list[ca.SX]]:
+    b = bp_blocks(n)
+    x_bp, p = _inputs(layouts(n).x_bp, layouts(n).p)
     conv = SympyToSX({})
     _bind(conv, b.system.x.flat, x_bp)
     _bind(conv, b.system.p.flat, p)
@@ -125,9 +126,9 @@ def ball_plate_function() -> tuple[list[ca.SX], list[ca.SX]]:
     return [x_bp, p], outs
 
 
-def plant_functions() -> dict[str, ca.Function]:
-    """Every plant function of the interface, as SX functions after CSE."""
-    pl = Plant()
+def plant_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
+    """Every plant function of the interface for n quadrotors, as SX functions after CSE."""
+    pl = Plant(n)
     x, u, p = pl.x, pl.u, pl.p
     T, V = pl.energy()
     fns = {
@@ -137,7 +138,7 @@ def plant_functions() -> dict[str, ca.Function]:
                                      ["x", "u", "p"], ["tension"]),
         "energy": ca.Function("energy", [x, p], ca.cse([T, V]), ["x", "p"], ["T", "U"]),
     }
-    ins, outs = ball_plate_function()
+    ins, outs = ball_plate_function(n)
     fns["ball_plate_blocks"] = ca.Function("ball_plate_blocks", ins, ca.cse(outs), ["x_bp", "p"],
                                            ["M11", "M12", "M22", "N1", "N2"])
     return fns

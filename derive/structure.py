@@ -58,23 +58,23 @@ class FullStructure:
 
 
 @cache
-def full_structure() -> FullStructure:
-    s = full_system()
+def full_structure(n: int = N_QUAD) -> FullStructure:
+    s = full_system(n)
     eq, acc, p, x = s.equations, s.acc, s.p, s.x
     unknowns = acc.all()
     z = acc.ball_plate
     plate_ball = sp.Matrix.vstack(eq["r_b"], eq["o_p"], eq["R_p"])
     coeffs, r0 = affine_split(plate_ball, unknowns, [z, *acc.dw, *acc.dW])
-    H, G, GW = coeffs[0], coeffs[1:1 + N_QUAD], coeffs[1 + N_QUAD:]
+    H, G, GW = coeffs[0], coeffs[1:1 + n], coeffs[1 + n:]
     if not all(_is_zero(C) for C in GW):
         raise StructureError("plate/ball equations depend on a quadrotor's angular acceleration")
 
     A, c, kappa, Jq, d = [], [], [], [], []
-    for i in range(N_QUAD):
+    for i in range(n):
         q = x[f"q_{i}"]
         blocks = [z, *acc.dw, *acc.dW]
         coeffs, ci = affine_split(eq[f"q_{i}"], unknowns, blocks)
-        Ai, Cw, CW = coeffs[0], coeffs[1:1 + N_QUAD], coeffs[1 + N_QUAD:]
+        Ai, Cw, CW = coeffs[0], coeffs[1:1 + n], coeffs[1 + n:]
         k_i = p.scalar(f"m_{i}") * p.scalar(f"l_{i}") ** 2
         projector = q.dot(q) * sp.eye(3) - q * q.T
         if not _is_zero(Cw[i] - k_i * projector):
@@ -86,9 +86,9 @@ def full_structure() -> FullStructure:
         kappa.append(k_i)
 
         coeffs, di = affine_split(eq[f"R_{i}"], unknowns, [z, *acc.dw, *acc.dW])
-        if not all(_is_zero(C) for j, C in enumerate(coeffs) if j != 1 + N_QUAD + i):
+        if not all(_is_zero(C) for j, C in enumerate(coeffs) if j != 1 + n + i):
             raise StructureError(f"quadrotor {i}'s attitude couples to the rest of the system")
-        Jq.append(coeffs[1 + N_QUAD + i])
+        Jq.append(coeffs[1 + n + i])
         d.append(di)
     return FullStructure(s, H, G, r0, A, c, kappa, Jq, d)
 
@@ -108,8 +108,8 @@ class BallPlateBlocks:
 
 
 @cache
-def ball_plate_blocks() -> BallPlateBlocks:
-    s = ball_plate_system()
+def ball_plate_blocks(n: int = N_QUAD) -> BallPlateBlocks:
+    s = ball_plate_system(n)
     eq, acc = s.equations, s.acc
     a = sp.Matrix.vstack(acc.a_p, acc.dW_p)
     unknowns = acc.ball_plate

@@ -11,7 +11,7 @@ import numpy as np
 
 gen = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent.parent / "generated"
 full_dynamics = ca.Function.load(str(gen / "full_dynamics.casadi"))  # xdot = f(x[76], u[12], p[54])
-closed_loop = ca.Function.load(str(gen / "closed_loop.casadi"))      # xdot = f(x[76], p[54], k[12])
+closed_loop = ca.Function.load(str(gen / "closed_loop.casadi"))      # xdot = f(x[76], p[54], k[13])
 print(full_dynamics)
 
 # Hover: level plate at rest, vertical cables, thrust along body z (layouts in docs/interface.md).

@@ -37,7 +37,7 @@ def _gains(rng: np.random.Generator) -> np.ndarray:
     from cablesus.layout import K
 
     vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
-    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5), z_d=1.0)
+    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5), z_d=1.0, k_int=0.0)
     return K.pack(vals)
 
 
@@ -230,7 +230,9 @@ def bench_simulation(t_sim: float = 10.0) -> None:
                               capture_output=True, text=True)
         print(f"  whole `cablesus simulate` (20 s simulated), {label}: {time.perf_counter() - t0:.2f} s "
               f"(exit {proc.returncode})")
-        if cache:
+        if cache:  # let its background optimized build finish, so it does not slow what follows
+            subprocess.run([sys.executable, "-m", "cablesus.loader"], env={**env, "CABLESUS_BUILD": "optimized"},
+                           capture_output=True)
             shutil.rmtree(cache, ignore_errors=True)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

@@ -14,8 +14,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from cablesus import loader
+from cablesus.config import load
 from cablesus.layout import X
-from cablesus.scenario import paper_scenario
 
 
 def attitude_deg(R: np.ndarray) -> np.ndarray:
@@ -23,7 +23,7 @@ def attitude_deg(R: np.ndarray) -> np.ndarray:
 
 
 def run(name: str, t_final: float) -> None:
-    sc = paper_scenario(t_final)
+    sc = load(None, t_final)
     f, health, errors = (loader.load(n) for n in (name, "controller_health", "attitude_errors"))
     sol = solve_ivp(lambda t, x: np.asarray(f(x, sc.p, sc.k)).ravel(), (0, t_final), sc.x0, method="DOP853",
                     rtol=1e-10, atol=1e-10, t_eval=np.linspace(0, t_final, 2001))
@@ -33,7 +33,8 @@ def run(name: str, t_final: float) -> None:
                    for x in sol.y.T])
     print(f"{name}: {'reached' if sol.status == 0 else 'stopped at'} t = {t[-1]:.3f} s ({sol.message})")
     print(f"  final: attitude {attitude_deg(xs['R_p'][-1]):.2e} deg, |r_b| {np.linalg.norm(xs['r_b'][-1]):.2e} m, "
-          f"height error {xs['o_p'][-1, 2] - sc.k[-1]:.2e} m, v_xy {np.round(xs['v_p'][-1, :2], 3)} m/s")
+          f"height error {xs['o_p'][-1, 2] - sc.k[sc.layouts.k.slice('z_d')][0]:.2e} m, "
+          f"v_xy {np.round(xs['v_p'][-1, :2], 3)} m/s")
     j = H[:, 2].argmin()
     print(f"  min |mu_i| {H[:, 0].min():.3f} N at t = {t[H[:, 0].argmin()]:.3f} s; min actual tension "
           f"{H[j, 2]:.3f} N at t = {t[j]:.3f} s (cable {H[j, 6:9].argmin()})")

@@ -1,4 +1,4 @@
-"""Independent, hand-written NumPy reference of the ball-on-plate / three-quadrotor model.
+"""Independent, hand-written NumPy reference of the ball-on-plate / N-quadrotor model.
 
 This file implements Section II of the paper (equations (10)-(14) for the full
 model, (15) for the cable tensions, and (16)-(20) with M_bp, N1, N2 for the
@@ -19,7 +19,16 @@ attitude (34)-(35)) without the feedforward terms.
 
 It shares no code with the symbolic derivation of the package; only NumPy is
 used. The paper's quadrotors 1, 2, 3 are i = 0, 1, 2 here. The layout of
-x (76), u (12) and p (54) is hard-coded below from the public interface table.
+x, u and p is hard-coded below from the public interface table, for any number
+N >= 3 of quadrotors (the paper has N = 3): len(x) = 22 + 18N, len(u) = 4N,
+len(p) = 12 + 14N, quadrotor blocks repeating. Every function infers N from
+the sizes of its arguments (:func:`n_quads_from_x`, :func:`n_quads_from_p`,
+:func:`n_quads_from_u`) and checks that they agree.
+
+The gains vector k has the interface's 12 entries, optionally followed by a
+13th, ``k_int`` (internal tension, 0 or absent = the paper): the desired
+tensions become lambda = A^+ [R_p^T F; tau] + k_int N_A d, see
+:func:`internal_tension_direction` and :func:`internal_tensions`.
 
 Typos of the printed equations that are corrected here (see the report in the
 docstrings of the functions that use them):
@@ -35,8 +44,48 @@ import numpy as np
 
 E3 = np.array([0.0, 0.0, 1.0])
 E_MAT = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # the paper's E (3x2)
-N_QUAD = 3
-NX, NU, NP = 76, 12, 54
+N_QUAD = 3                # the paper's number of quadrotors (default sizes below)
+NX, NU, NP = 76, 12, 54   # sizes for N = 3; see state_size / input_size / param_size
+
+
+# ---------------------------------------------------------------------------
+# sizes for N quadrotors (interface.md)
+# ---------------------------------------------------------------------------
+def state_size(n: int) -> int:
+    """len(x) = 22 + 18 N."""
+    return 22 + 18 * n
+
+
+def input_size(n: int) -> int:
+    """len(u) = 4 N."""
+    return 4 * n
+
+
+def param_size(n: int) -> int:
+    """len(p) = 12 + 14 N."""
+    return 12 + 14 * n
+
+
+def _n_from(size: int, base: int, per: int, what: str) -> int:
+    n, r = divmod(size - base, per)
+    if r != 0 or n < 3:
+        raise ValueError(f"{what} has {size} entries: not {base} + {per} N with N >= 3")
+    return n
+
+
+def n_quads_from_x(x) -> int:
+    """N from len(x) = 22 + 18 N."""
+    return _n_from(np.size(x), 22, 18, "x")
+
+
+def n_quads_from_p(p) -> int:
+    """N from len(p) = 12 + 14 N."""
+    return _n_from(np.size(p), 12, 14, "p")
+
+
+def n_quads_from_u(u) -> int:
+    """N from len(u) = 4 N."""
+    return _n_from(np.size(u), 0, 4, "u")
 
 
 # ---------------------------------------------------------------------------
@@ -68,26 +117,26 @@ class Quad(NamedTuple):
 
 
 class State(NamedTuple):
-    """Unpacked state vector x (76)."""
+    """Unpacked state vector x (22 + 18 N)."""
     o_p: np.ndarray
     v_p: np.ndarray
     R_p: np.ndarray
     W_p: np.ndarray
     r_b: np.ndarray
     v_b: np.ndarray
-    quads: tuple  # tuple of three Quad
+    quads: tuple  # tuple of N Quad
 
 
 class Params(NamedTuple):
-    """Unpacked parameter vector p (54)."""
+    """Unpacked parameter vector p (12 + 14 N)."""
     m_p: float
     m_b: float
     J_p: np.ndarray
     g: float
-    m: np.ndarray   # (3,)
-    J: np.ndarray   # (3, 3, 3)
-    l: np.ndarray   # (3,)
-    xa: np.ndarray  # (3, 3) attachment points x_i (rows), plate frame
+    m: np.ndarray   # (N,)
+    J: np.ndarray   # (N, 3, 3)
+    l: np.ndarray   # (N,)
+    xa: np.ndarray  # (N, 3) attachment points x_i (rows), plate frame
 
 
 class BPState(NamedTuple):
@@ -108,12 +157,13 @@ def unpack_x_bp(x_bp: np.ndarray) -> BPState:
 
 
 def unpack_x(x: np.ndarray) -> State:
-    """Split the 76-vector x into its named parts (R's are row by row)."""
+    """Split x (22 + 18 N) into its named parts (R's are row by row)."""
     x = np.asarray(x, dtype=float)
-    assert x.shape == (NX,)
+    assert x.ndim == 1
+    n = n_quads_from_x(x)
     bp = unpack_x_bp(x[:22])
     quads = []
-    for i in range(N_QUAD):
+    for i in range(n):
         s = 22 + 18 * i
         quads.append(Quad(q=x[s:s + 3], w=x[s + 3:s + 6],
                           R=x[s + 6:s + 15].reshape(3, 3), W=x[s + 15:s + 18]))
@@ -126,33 +176,35 @@ def pack_x(st: State) -> np.ndarray:
     for qd in st.quads:
         parts += [qd.q, qd.w, np.reshape(qd.R, -1), qd.W]
     out = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
-    assert out.shape == (NX,)
+    assert out.shape == (state_size(len(st.quads)),)
     return out
 
 
 def unpack_u(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return (f (3,), M (3, 3)) with f_i = u[4i], M_i = u[4i+1:4i+4]."""
+    """Return (f (N,), M (N, 3)) with f_i = u[4i], M_i = u[4i+1:4i+4]."""
     u = np.asarray(u, dtype=float)
-    assert u.shape == (NU,)
-    f = np.array([u[4 * i] for i in range(N_QUAD)])
-    M = np.array([u[4 * i + 1:4 * i + 4] for i in range(N_QUAD)])
+    assert u.ndim == 1
+    n = n_quads_from_u(u)
+    f = np.array([u[4 * i] for i in range(n)])
+    M = np.array([u[4 * i + 1:4 * i + 4] for i in range(n)])
     return f, M
 
 
 def pack_u(f: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Inverse of :func:`unpack_u`."""
-    return np.concatenate([np.r_[f[i], M[i]] for i in range(N_QUAD)])
+    return np.concatenate([np.r_[f[i], M[i]] for i in range(len(f))])
 
 
 def unpack_p(p: np.ndarray) -> Params:
-    """Split the 54-vector p: m_p, m_b, J_p(9), g, then per quad m, J(9), l, x(3)."""
+    """Split p (12 + 14 N): m_p, m_b, J_p(9), g, then per quad m, J(9), l, x(3)."""
     p = np.asarray(p, dtype=float)
-    assert p.shape == (NP,)
-    m = np.zeros(N_QUAD)
-    J = np.zeros((N_QUAD, 3, 3))
-    l = np.zeros(N_QUAD)
-    xa = np.zeros((N_QUAD, 3))
-    for i in range(N_QUAD):
+    assert p.ndim == 1
+    n = n_quads_from_p(p)
+    m = np.zeros(n)
+    J = np.zeros((n, 3, 3))
+    l = np.zeros(n)
+    xa = np.zeros((n, 3))
+    for i in range(n):
         s = 12 + 14 * i
         m[i] = p[s]
         J[i] = p[s + 1:s + 10].reshape(3, 3)
@@ -164,19 +216,22 @@ def unpack_p(p: np.ndarray) -> Params:
 
 def pack_p(pr: Params) -> np.ndarray:
     """Inverse of :func:`unpack_p`."""
+    n = len(pr.m)
+    assert len(pr.J) == len(pr.l) == len(pr.xa) == n
     parts = [[pr.m_p, pr.m_b], np.reshape(pr.J_p, -1), [pr.g]]
-    for i in range(N_QUAD):
+    for i in range(n):
         parts += [[pr.m[i]], np.reshape(pr.J[i], -1), [pr.l[i]], pr.xa[i]]
     out = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
-    assert out.shape == (NP,)
+    assert out.shape == (param_size(n),)
     return out
 
 
 def thrust_vectors(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Inertial thrust vectors u_i = f_i R_i e3 (rows, shape (3, 3))."""
+    """Inertial thrust vectors u_i = f_i R_i e3 (rows, shape (N, 3))."""
     st = unpack_x(x)
     f, _ = unpack_u(u)
-    return np.array([f[i] * st.quads[i].R @ E3 for i in range(N_QUAD)])
+    assert len(f) == len(st.quads), "x and u are for different N"
+    return np.array([f[i] * st.quads[i].R @ E3 for i in range(len(f))])
 
 
 # ---------------------------------------------------------------------------
@@ -185,7 +240,7 @@ def thrust_vectors(x: np.ndarray, u: np.ndarray) -> np.ndarray:
 def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     """Solve (10)-(12) for [ddot o_p, dot W_p, ddot r_b], then (13) and (14).
 
-    Returns (ddot_o_p, dot_W_p, ddot_r_b, dot_w (3,3), dot_W_i (3,3)).
+    Returns (ddot_o_p, dot_W_p, ddot_r_b, dot_w (N,3), dot_W_i (N,3)).
 
     Printed (10) has ``- m_i l_i |omega_i|^2 q_i`` outside the sum; it is the
     i-th term of a sum (projection along q_i of the centripetal acceleration
@@ -195,6 +250,8 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     st = unpack_x(x)
     pr = unpack_p(p)
     f, Mq = unpack_u(u)
+    n = len(st.quads)
+    assert len(pr.m) == n == len(f), "x, u and p are for different N"
     R, W = st.R_p, st.W_p
     Wh = hat(W)
     Wh2 = Wh @ Wh
@@ -232,7 +289,7 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     A[iW, ir] += m_b * Erh @ E_MAT
     b[iW] += -Wh @ pr.J_p @ W - m_b * Erh @ (Wh2 @ Er + 2.0 * Wh @ Erd + g * R.T @ E3)
 
-    for i in range(N_QUAD):
+    for i in range(n):
         qd = st.quads[i]
         q, w = qd.q, qd.w
         mi, li, xi = pr.m[i], pr.l[i], pr.xa[i]
@@ -252,9 +309,9 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     z = np.linalg.solve(A, b)
     ddo, dW, ddr = z[io], z[iW], z[ir]
 
-    dw = np.zeros((N_QUAD, 3))
-    dWq = np.zeros((N_QUAD, 3))
-    for i in range(N_QUAD):
+    dw = np.zeros((n, 3))
+    dWq = np.zeros((n, 3))
+    for i in range(n):
         qd = st.quads[i]
         q = qd.q
         mi, li, xi = pr.m[i], pr.l[i], pr.xa[i]
@@ -270,7 +327,7 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
 
 
 def full_dynamics(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """xdot (76) of the full model, eqs. (10)-(14) plus the kinematics (1)-(3).
+    """xdot (22 + 18 N) of the full model, eqs. (10)-(14) plus the kinematics (1)-(3).
 
     dot o_p = v_p, dot R = R hat(W) (row by row), dot q_i = w_i x q_i,
     dot r_b = v_b.
@@ -278,7 +335,7 @@ def full_dynamics(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     st = unpack_x(x)
     ddo, dW, ddr, dw, dWq = _full_accelerations(x, u, p)
     quads = []
-    for i in range(N_QUAD):
+    for i in range(len(st.quads)):
         qd = st.quads[i]
         quads.append(Quad(q=np.cross(qd.w, qd.q), w=dw[i], R=qd.R @ hat(qd.W), W=dWq[i]))
     xdot = State(o_p=st.v_p, v_p=ddo, R_p=st.R_p @ hat(st.W_p), W_p=dW,
@@ -293,12 +350,13 @@ def energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """Kinetic and potential energy (T, U) as printed in Section II-A."""
     st = unpack_x(x)
     pr = unpack_p(p)
+    assert len(pr.m) == len(st.quads), "x and p are for different N"
     R, W = st.R_p, st.W_p
     Wh = hat(W)
     Er = E_MAT @ st.r_b
     T = 0.5 * pr.m_p * st.v_p @ st.v_p + 0.5 * W @ pr.J_p @ W
     U = pr.m_p * pr.g * st.o_p[2]
-    for i in range(N_QUAD):
+    for i in range(len(st.quads)):
         qd = st.quads[i]
         vi = st.v_p + R @ Wh @ pr.xa[i] + pr.l[i] * hat(qd.w) @ qd.q
         T += 0.5 * pr.m[i] * vi @ vi + 0.5 * qd.W @ pr.J[i] @ qd.W
@@ -311,7 +369,7 @@ def energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
 
 
 def cable_tension(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Scalar tensions T_i (3,) with mu_i = T_i q_i, from (15).
+    """Scalar tensions T_i (N,) with mu_i = T_i q_i, from (15).
 
     mu_i = q q^T u_i - m_i q q^T (ddo + R W^2 x_i - R hat(x_i) dW + g e3 - l_i |w_i|^2 q_i),
     accelerations from :func:`full_dynamics`. Positive when the cable pulls
@@ -322,8 +380,9 @@ def cable_tension(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     ddo, dW, _, _, _ = _full_accelerations(x, u, p)
     uvec = thrust_vectors(x, u)
     R, Wh = st.R_p, hat(st.W_p)
-    T = np.zeros(N_QUAD)
-    for i in range(N_QUAD):
+    n = len(st.quads)
+    T = np.zeros(n)
+    for i in range(n):
         q, w = st.quads[i].q, st.quads[i].w
         xi = pr.xa[i]
         acc_q = q @ (ddo + R @ Wh @ Wh @ xi - R @ hat(xi) @ dW + pr.g * E3) - pr.l[i] * (w @ w)
@@ -362,16 +421,17 @@ def ball_plate_blocks(x_bp: np.ndarray, p: np.ndarray):
 
 
 def ball_plate_accel(x_bp: np.ndarray, mu: np.ndarray, p: np.ndarray):
-    """Solve (19)-(20) (i.e. (16)-(18)) for given cable forces mu (3x3, rows mu_i).
+    """Solve (19)-(20) (i.e. (16)-(18)) for given cable forces mu (Nx3, rows mu_i).
 
     F = sum mu_i, tau = sum hat(x_i) R_p^T mu_i. Returns
     (ddot r_b (2,), ddot o_p (3,), dot W_p (3,)).
     """
     s = unpack_x_bp(x_bp)
     pr = unpack_p(p)
-    mu = np.asarray(mu, dtype=float).reshape(N_QUAD, 3)
+    n = len(pr.m)
+    mu = np.asarray(mu, dtype=float).reshape(n, 3)
     F = mu.sum(axis=0)
-    tau = sum(hat(pr.xa[i]) @ s.R_p.T @ mu[i] for i in range(N_QUAD))
+    tau = sum(hat(pr.xa[i]) @ s.R_p.T @ mu[i] for i in range(n))
     M11, M12, M22, N1, N2 = ball_plate_blocks(x_bp, p)
     M = np.block([[M11, M12], [M12.T, M22]])
     rhs = np.concatenate([-N1, np.concatenate([F, tau]) - N2])
@@ -385,16 +445,23 @@ def ball_plate_accel(x_bp: np.ndarray, mu: np.ndarray, p: np.ndarray):
 # The pieces are module-level functions and :func:`controller` looks each one
 # up at call time, so the tests can replace one of them by a deliberately
 # broken variant and check that the closed-loop tests notice.
-NK = 12  # gains k1 k2 k3 k4 k5 k6 k7 k8 kR kW eps z_d
+NK = 12  # gains k1 k2 k3 k4 k5 k6 k7 k8 kR kW eps z_d (interface.md)
+NK_INT = 13  # ... optionally followed by k_int (internal tension; 0 = the paper)
+K_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
 E1 = np.array([1.0, 0.0, 0.0])
 
 
 def unpack_k(k: np.ndarray) -> dict:
-    """Gains vector (12) -> dict of named gains (interface.md order)."""
+    """Gains vector (12 or 13) -> dict of named gains (interface.md order).
+
+    The 13th entry, k_int, is the internal-tension gain; it is 0.0 when k has
+    only the interface's 12 entries (the paper's minimum-norm allocation).
+    """
     k = np.asarray(k, dtype=float)
-    assert k.shape == (NK,)
-    names = ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d")
-    return {n: float(v) for n, v in zip(names, k)}
+    assert k.shape in ((NK,), (NK_INT,)), k.shape
+    out = {n: float(v) for n, v in zip(K_NAMES, k)}
+    out.setdefault("k_int", 0.0)
+    return out
 
 
 def pfl_inputs(x_bp: np.ndarray, p: np.ndarray, k: np.ndarray):
@@ -429,19 +496,64 @@ def pfl_wrench(x_bp: np.ndarray, p: np.ndarray, U1: np.ndarray, U2: np.ndarray):
 
 
 def allocation_matrix(xa: np.ndarray) -> np.ndarray:
-    """A = [[I, I, I], [hat(x_0), hat(x_1), hat(x_2)]] (6x9)."""
-    I3 = np.eye(3)
-    return np.block([[I3, I3, I3], [hat(xa[0]), hat(xa[1]), hat(xa[2])]])
+    """A = [[I, ..., I], [hat(x_0), ..., hat(x_{N-1})]] (6 x 3N): A lambda =
+    [sum lambda_i; sum hat(x_i) lambda_i] for plate-frame forces lambda_i."""
+    xa = np.asarray(xa, dtype=float).reshape(-1, 3)
+    return np.vstack([np.hstack([np.eye(3)] * len(xa)),
+                      np.hstack([hat(xi) for xi in xa])])
+
+
+def min_norm_lambda(xa: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """lambda = A^+ b (3N,), the minimum-norm solution of A lambda = b (b = [R_p^T F; tau]),
+    with the SVD-based pseudo-inverse (any N; equals A^T (A A^T)^-1 b for full row rank A)."""
+    return np.linalg.pinv(allocation_matrix(xa)) @ np.asarray(b, dtype=float)
 
 
 def allocate_tensions(R_p: np.ndarray, xa: np.ndarray, F: np.ndarray,
                       tau: np.ndarray) -> np.ndarray:
-    """Minimum-norm mu (3x3, rows mu_i, inertial) with sum mu_i = F and
-    sum hat(x_i) R_p^T mu_i = tau: lambda = A^T (A A^T)^-1 [R_p^T F; tau],
-    mu_i = R_p lambda_i."""
+    """Minimum-norm mu (Nx3, rows mu_i, inertial) with sum mu_i = F and
+    sum hat(x_i) R_p^T mu_i = tau: lambda = A^+ [R_p^T F; tau] (the paper's
+    A^T (A A^T)^-1 [R_p^T F; tau]), mu_i = R_p lambda_i."""
+    lam = min_norm_lambda(xa, np.concatenate([R_p.T @ F, tau]))
+    return np.array([R_p @ lam[3 * i:3 * i + 3] for i in range(len(lam) // 3)])
+
+
+def null_space_projector(xa: np.ndarray) -> np.ndarray:
+    """N_A = I - A^+ A (3N x 3N), the orthogonal projector onto the null space of A,
+    computed as V_0 V_0^T from the right singular vectors V_0 of A with zero singular value."""
     A = allocation_matrix(xa)
-    lam = A.T @ np.linalg.solve(A @ A.T, np.concatenate([R_p.T @ F, tau]))
-    return np.array([R_p @ lam[3 * i:3 * i + 3] for i in range(N_QUAD)])
+    _, sv, Vt = np.linalg.svd(A, full_matrices=True)
+    tol = max(A.shape) * np.finfo(float).eps * (sv[0] if sv.size else 0.0)
+    rank = int(np.sum(sv > tol))
+    V0 = Vt[rank:].T
+    return V0 @ V0.T
+
+
+def internal_tension_direction(p_or_xa) -> np.ndarray:
+    """d (3N,), plate frame: d_i = unit vector of (x_i - c) with its z component set to 0,
+    c = mean of the x_i (attachment points' centroid). A d_i whose in-plane part vanishes
+    (|.| <= 1e-12) is 0. Accepts the parameter vector p (12 + 14N) or xa (N x 3)."""
+    arr = np.asarray(p_or_xa, dtype=float)
+    xa = unpack_p(arr).xa if arr.ndim == 1 else arr.reshape(-1, 3)
+    c = xa.mean(axis=0)
+    d = xa - c
+    d[:, 2] = 0.0
+    nrm = np.linalg.norm(d, axis=1)
+    d = np.where(nrm[:, None] > 1e-12, d / np.where(nrm > 1e-12, nrm, 1.0)[:, None], 0.0)
+    return d.reshape(-1)
+
+
+def internal_lambda(xa: np.ndarray, k_int: float) -> np.ndarray:
+    """The internal-tension part of lambda (3N, plate frame): k_int N_A d."""
+    return float(k_int) * null_space_projector(xa) @ internal_tension_direction(xa)
+
+
+def internal_tensions(R_p: np.ndarray, xa: np.ndarray, k_int: float) -> np.ndarray:
+    """Inertial internal-tension increments (Nx3, rows R_p (k_int N_A d)_i), added to the
+    minimum-norm mu of :func:`allocate_tensions`; they change neither sum mu_i nor
+    sum hat(x_i) R_p^T mu_i."""
+    lam = internal_lambda(xa, k_int)
+    return np.array([R_p @ lam[3 * i:3 * i + 3] for i in range(len(lam) // 3)])
 
 
 def parallel_thrust(q, w, mu_i, a_i, m_i, l_i) -> np.ndarray:
@@ -487,10 +599,16 @@ def quad_attitude_control(u_i, R_i, W_i, J_i, kR, kW, eps):
 def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = False) -> dict:
     """Section III controller: PFL -> allocation -> u_par, u_perp -> f_i, M_i.
 
-    Keys: U1, U2 (3), F, tau (3), mu (3x3, rows mu_i, inertial), u_par, u_perp,
-    thrust (3x3, rows u_i = u_par_i + u_perp_i), f (3), M (3x3), u (12, plant
-    input f_0 M_0 f_1 M_1 f_2 M_2), e_R, e_W (3x3); extras: eta (3), a (3x3,
-    rows a_i), R_d (3x3x3, desired quadrotor attitudes).
+    N (>= 3) is inferred from x (22 + 18N) and p (12 + 14N); k has 12 entries
+    or 13 (k_int appended: mu = R_p (A^+ [R_p^T F; tau] + k_int N_A d)_i, see
+    :func:`internal_tensions`; k_int = 0 or absent gives the paper's minimum-norm mu).
+
+    Keys: U1, U2 (3), F, tau (3), mu (Nx3, rows mu_i, inertial), u_par, u_perp,
+    thrust (Nx3, rows u_i = u_par_i + u_perp_i), f (N), M (Nx3), u (4N, plant
+    input f_0 M_0 f_1 M_1 ...), e_R, e_W (Nx3); extras: eta (3), a (Nx3,
+    rows a_i), R_d (Nx3x3, desired quadrotor attitudes), mu_min_norm (Nx3, the
+    minimum-norm part of mu), mu_int (Nx3, its internal-tension part; zeros
+    when k_int = 0).
 
     Only feedforward=False (omega_id, dot omega_id, Omega_id, dot Omega_id
     all zero) is implemented.
@@ -501,14 +619,22 @@ def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = 
     st = unpack_x(x)
     pr = unpack_p(p)
     g = unpack_k(k)
+    n = len(st.quads)
+    assert len(pr.m) == n, "x and p are for different N"
     R, Wh = st.R_p, hat(st.W_p)
     U1, U2, eta = pfl_inputs(x[:22], p, k)
     F, tau = pfl_wrench(x[:22], p, U1, U2)
-    mu = allocate_tensions(R, pr.xa, F, tau)
-    out = {n: np.zeros((N_QUAD, 3)) for n in ("a", "u_par", "u_perp", "thrust", "M", "e_R", "e_W")}
-    f = np.zeros(N_QUAD)
-    R_d = np.zeros((N_QUAD, 3, 3))
-    for i in range(N_QUAD):
+    mu_mn = allocate_tensions(R, pr.xa, F, tau)
+    if g["k_int"] != 0.0:
+        mu_int = internal_tensions(R, pr.xa, g["k_int"])
+        mu = mu_mn + mu_int
+    else:  # the paper: exactly the minimum-norm tensions
+        mu_int = np.zeros((n, 3))
+        mu = mu_mn
+    out = {nm: np.zeros((n, 3)) for nm in ("a", "u_par", "u_perp", "thrust", "M", "e_R", "e_W")}
+    f = np.zeros(n)
+    R_d = np.zeros((n, 3, 3))
+    for i in range(n):
         qd = st.quads[i]
         xi, mi, li = pr.xa[i], pr.m[i], pr.l[i]
         a_i = U1 + R @ Wh @ Wh @ xi - R @ hat(xi) @ U2 + pr.g * E3
@@ -521,5 +647,5 @@ def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = 
         out["M"][i], out["e_R"][i], out["e_W"][i] = Mi, eRi, eWi
         f[i], R_d[i] = fi, Rdi
     out.update(U1=U1, U2=U2, F=F, tau=tau, mu=mu, f=f, u=pack_u(f, out["M"]),
-               eta=eta, R_d=R_d)
+               eta=eta, R_d=R_d, mu_min_norm=mu_mn, mu_int=mu_int)
     return out

@@ -16,8 +16,8 @@ N = 3  # the contract's sizes below are written out for N = 3
 
 # -- the offsets of shared/interface.md, by hand (not from cablesus.layout) -------------------
 
-P_SIZE, K_SIZE, X_SIZE = 12 + 14 * N, 12, 22 + 18 * N
-GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d"]
+P_SIZE, K_SIZE, X_SIZE = 12 + 14 * N, 13, 22 + 18 * N
+GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int"]
 X_BLOCKS = {"o_p": (0, 3), "v_p": (3, 3), "R_p": (6, 9), "W_p": (15, 3), "r_b": (18, 2), "v_b": (20, 2)}
 for _i in range(N):
     X_BLOCKS.update({f"q_{_i}": (22 + 18 * _i, 3), f"w_{_i}": (25 + 18 * _i, 3),
@@ -97,7 +97,7 @@ def distinct_document() -> dict:
              "attachment": [0.151 * math.cos(2.1 * i + 0.05), 0.149 * math.sin(2.1 * i + 0.05), 0.0]}
             for i in range(N)],
         "gains": {"k1": 4.1, "k2": 3.9, "k3": 2.2, "k4": 1.3, "k5": 3.3, "k6": 2.45, "k7": 880.0, "k8": 61.0,
-                  "kR": 8.7, "kW": 2.6, "eps": 0.11, "z_d": 0.37},
+                  "kR": 8.7, "kW": 2.6, "eps": 0.11, "z_d": 0.37, "k_int": 0.013},
         "simulation": {"t_final": 1.25, "rtol": 3e-9, "atol": 4e-9, "dt": 2e-4, "dt_max": 4e-3,
                        "record_dt": 0.02, "min_tension_command": 2e-6},
     }

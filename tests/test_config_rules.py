@@ -15,7 +15,7 @@ from cablesus.config import ScenarioError
 
 # The table is generated from the default scenario document (what ``cablesus config`` prints), so a
 # key added later gets its cases without an edit here.  Every scalar is positive except these:
-SIGNED = {"gains.z_d"}
+SIGNED = {"gains.z_d", "gains.k_int"}  # k_int >= 0 has its own case below
 # where inf is a valid value (no upper bound) the finite rule is checked with nan only
 INF_ALLOWED_SECTIONS = {"simulation"}
 
@@ -104,8 +104,6 @@ def _cases_for(key: str, val) -> list[tuple[str, object, str]]:
                 ("triangle inequality", np.diag([0.05 * s, 0.05 * s, s]).tolist(), "triangle inequality"),
                 ("triangle inequality, rotated", _rotated(np.diag([0.05 * s, 0.05 * s, s])).tolist(),
                  "triangle inequality")]
-    elif name == "attachment":
-        out.append(("off the plane", [arr[0], arr[1], 0.01], "plane"))
     elif name.startswith("R_"):
         out += [("not orthogonal", [[1, 0, 0], [0, 1, 0], [0, 0, 1.1]], "rotation"),
                 ("reflection", [[1, 0, 0], [0, 1, 0], [0, 0, -1]], "rotation")]
@@ -144,8 +142,11 @@ def scenario_cases() -> dict[str, tuple[dict, str, str]]:
         if isinstance(v, dict):
             cases[f"{k}: not a table"] = ({k: 3.0}, k, "must be a table")
     n = len(base["quadrotor"])
-    cases["quadrotor: one too few"] = ({"quadrotor": [{}] * (n - 1)}, "quadrotor", f"exactly {n}")
-    cases["quadrotor: one too many"] = ({"quadrotor": [{}] * (n + 1)}, "quadrotor", f"exactly {n}")
+    cases["quadrotor: too few"] = ({"quadrotor": [{}] * 2}, "quadrotor", "at least 3")
+    cases["gains.k_int: -1"] = ({"gains": {"k_int": -1.0}}, "gains.k_int", ">= 0")
+    # coincident attachments make A A^T singular (collinear ones are in test_any_n.py)
+    cases["quadrotor[*].attachment: coincident"] = (
+        {"quadrotor": [{"attachment": [0.1, 0.1, 0.0]}] * n}, "quadrotor[*].attachment", "coincident")
     cases["quadrotor: not an array"] = ({"quadrotor": {"mass": 1.0}}, "quadrotor", "array of tables")
     cases["quadrotor[1]: not a table"] = ({"quadrotor": [{}, 3.0, {}]}, "quadrotor[1]", "must be a table")
     a = [q["attachment"] for q in base["quadrotor"]]
@@ -179,7 +180,7 @@ def test_bad_scenario_value(label):
 # a few of the table's cases through the command line: exit 2, one line on stderr, no output file
 CLI_CASES = ["quadrotor[1].mass: -1", "quadrotor[2].inertia: asymmetric", "plate.inertia: triangle inequality",
              "gains.k7: nan", "initial.R_p: reflection", "initial.q_2: too long", "simulation.t_final: 0",
-             "quadrotor[0].cable_length: string", "quadrotor[1].attachment: off the plane"]
+             "quadrotor[0].cable_length: string", "quadrotor[*].attachment: coincident", "gains.k_int: -1"]
 
 
 @pytest.mark.parametrize("label", CLI_CASES)

@@ -31,7 +31,7 @@ def vee(S):
 def gains(rng: np.random.Generator) -> np.ndarray:
     vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
     vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5),
-                z_d=rng.uniform(-1, 2))
+                z_d=rng.uniform(-1, 2), k_int=0.0)
     return K.pack(vals)
 
 

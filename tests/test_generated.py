@@ -91,7 +91,7 @@ def test_c_files_carry_the_banner():
 
 def test_layout_matches_contract():
     """Offsets of shared/interface.md, written out independently of the layout module."""
-    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 54, 12, 22)
+    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 54, 13, 22)
     expect_x = {"o_p": 0, "v_p": 3, "R_p": 6, "W_p": 15, "r_b": 18, "v_b": 20}
     for i in range(3):
         expect_x.update({f"q_{i}": 22 + 18 * i, f"w_{i}": 25 + 18 * i, f"R_{i}": 28 + 18 * i,
@@ -103,7 +103,7 @@ def test_layout_matches_contract():
         expect_p.update({f"m_{i}": 12 + 14 * i, f"J_{i}": 13 + 14 * i, f"l_{i}": 22 + 14 * i,
                          f"x_{i}": 23 + 14 * i})
     assert {n: P.slice(n).start for n in P.names} == expect_p
-    assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d")
+    assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
 
 
 def test_layout_pack_unpack_roundtrip():

@@ -49,9 +49,8 @@ def test_transient_matches_the_independent_model():
     generated controller's u, under SciPy DOP853 at 1e-10.  A model error the controller shares still
     converges, so the paper-claims test below cannot see it; this one does (a 1 % error in the ball's
     kinetic energy gives a difference of about 0.7, against 1.2e-8 for the derived model)."""
-    from scipy.integrate import solve_ivp
-
     import reference as ref
+    from scipy.integrate import solve_ivp
 
     from cablesus import loader
 
@@ -72,7 +71,7 @@ def test_paper_claims_hold_on_the_default_horizon():
     R = xs["R_p"][-1]
     assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1e-3  # attitude to identity
     assert np.linalg.norm(xs["r_b"][-1]) < 1e-5  # ball to the centre
-    assert abs(xs["o_p"][-1, 2] - sc.k[-1]) < 1e-5  # height to z_d
+    assert abs(xs["o_p"][-1, 2] - sc.k[sc.layouts.k.slice("z_d")][0]) < 1e-5  # height to z_d
     # horizontal velocity to a constant: over the last 5 s it moves by < 1e-6 of itself, and the
     # horizontal acceleration has decayed by more than 1e5 from its peak
     late = traj.t > 15

@@ -198,7 +198,7 @@ def newer_generated(tmp_path, monkeypatch):
     monkeypatch.setattr(loader, "generated_dir", lambda: gen)
 
     def clear():
-        for fn in (loader.manifest, loader.load, loader._backend):
+        for fn in (loader._manifest, loader._load, loader._backend):
             fn.cache_clear()
 
     clear()

@@ -2,7 +2,7 @@
  *
  *   closed_loop_demo STATE_FILE
  *
- * STATE_FILE holds 76 + 54 + 12 numbers (x, p, k as in docs/interface.md),
+ * STATE_FILE holds 76 + 54 + 13 numbers (x, p, k as in docs/interface.md),
  * separated by white space; xdot (76 numbers) is printed one per line. */
 #include <stdio.h>
 #include <stdlib.h>
@@ -18,9 +18,9 @@ int main(int argc, char **argv) {
         fprintf(stderr, "%s: cannot open %s\n", argv[0], argv[1]);
         return 2;
     }
-    static casadi_real x[76], p[54], k[12], xdot[76];
+    static casadi_real x[76], p[54], k[13], xdot[76];
     casadi_real *blocks[3] = {x, p, k};
-    const int sizes[3] = {76, 54, 12};
+    const int sizes[3] = {76, 54, 13};
     for (int b = 0; b < 3; ++b)
         for (int j = 0; j < sizes[b]; ++j)
             if (fscanf(fh, "%lf", &blocks[b][j]) != 1) {

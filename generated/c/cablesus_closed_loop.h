@@ -6,17 +6,17 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_signals(x[76], p[54], k[12]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
- *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 38250 instructions
- *   controller(x[76], p[54], k[12]) -> u[12x1], thrust[9x1], tension[9x1]
+ *   closed_loop_signals(x[76], p[54], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 38403 instructions
+ *   controller(x[76], p[54], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
- *   closed_loop(x[76], p[54], k[12]) -> xdot[76x1]
+ *   closed_loop(x[76], p[54], k[13]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
- *   closed_loop_no_feedforward(x[76], p[54], k[12]) -> xdot[76x1]
- *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4684 instructions
- *   controller_health(x[76], p[54], k[12]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *   closed_loop_no_feedforward(x[76], p[54], k[13]) -> xdot[76x1]
+ *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4837 instructions
+ *   controller_health(x[76], p[54], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
- *   attitude_errors(x[76], p[54], k[12]) -> e_R[9x1], e_W[9x1]
+ *   attitude_errors(x[76], p[54], k[13]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 6 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
