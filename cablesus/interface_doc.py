@@ -13,7 +13,7 @@ UNITS_NOTE = "SI units; the inertial z axis points up, gravity is -g e3; matrice
 C_EXAMPLE = """```c
 #include "cablesus_generated.h"   /* generated/c/; compile and link cablesus_closed_loop.c */
 
-casadi_real x[76], p[54], k[12], xdot[76];            /* layouts above */
+casadi_real x[76], p[54], k[13], xdot[76];            /* layouts above (N = 3) */
 casadi_int n_arg, n_res, n_iw, n_w;
 closed_loop_work(&n_arg, &n_res, &n_iw, &n_w);         /* argument arrays must hold n_arg, n_res */
 const casadi_real **arg = malloc(n_arg * sizeof *arg);
@@ -82,9 +82,12 @@ def render() -> str:
         outs = ", ".join(f"`{o['name']}`[{o['shape'][0]}x{o['shape'][1]}]" for o in fn["outputs"])
         out.append(f"| `{name}` | {ins} | {outs} | {fn['n_instructions']} | "
                    f"{fn.get('c_unit') or 'no'} | {fn['doc']} |")
-    out += ["", "Trajectory files (`cablesus simulate --out`) hold `t` (N), `x` (N x 76), `u` (N x 12), "
-            "`tension` (N x 9, the desired mu_i), `thrust` (N x 9), `cable_tension` (N x 3, actual), "
-            "`e_R`, `e_W` (N x 9), `scenario` (the TOML it ran), `complete`, `stop_reason` and `events`.", ""]
+    out += ["", "Sizes are for the paper's N = 3 quadrotors; `cablesus generate --quadrotors N` writes the "
+            "family for any N >= 3 with the same names (docs/any_n.md), and its manifest gives the layouts.",
+            "", "Trajectory files (`cablesus simulate --out`) hold, for n records: `t` (n), `x` (n x 76), "
+            "`u` (n x 12), `tension` (n x 9, the desired mu_i), `thrust` (n x 9), `cable_tension` (n x 3, actual), "
+            "`e_R`, `e_W` (n x 9), `min_quad_distance` (n), `scenario` (the TOML it ran), `complete`, "
+            "`stop_reason` and `events`.", ""]
     out += ["## Using them from C", "", C_EXAMPLE, "", "## From plain CasADi (Python)", "", PY_EXAMPLE, "",
             "## From MATLAB with CasADi", "", MATLAB_EXAMPLE, ""]
     return "\n".join(out)

@@ -284,6 +284,18 @@ def for_params(size: int) -> Layouts:
     return layouts(_count(size, p0, per, "a parameter vector"))
 
 
+@cache
+def slack_state(n: int) -> VectorLayout:
+    """The state of the slack-cable model (docs/slack.md): x, then each cable's length rho_i <= l_i from its
+    attachment point to quadrotor i and its rate.  q_i and w_i keep their meaning: the unit vector from the
+    attachment point to quadrotor i and its angular velocity, taut or slack."""
+    x = layouts(n).x
+    return VectorLayout("x_slack", list(x.fields) + [
+        Field("rho", (n,), "m", "distance from each attachment point to its quadrotor (l_i while taut)"),
+        Field("rho_dot", (n,), "m/s", "its rate (0 while taut)"),
+    ], "slack-cable state")
+
+
 PAPER = layouts(N_QUAD)
 X, X_BP, U, P, K = PAPER.x, PAPER.x_bp, PAPER.u, PAPER.p, PAPER.k
 X_BP_SIZE = X_BP.size
