@@ -233,6 +233,15 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _is_family(folder: Path) -> bool:
+    import json
+
+    try:
+        return json.loads((folder / "manifest.json").read_text()).get("generated_by") is not None
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _generate(args: argparse.Namespace) -> int:
     from cablesus.layout import MIN_QUADROTORS
 
@@ -243,10 +252,14 @@ def _generate(args: argparse.Namespace) -> int:
     except ImportError:
         raise UsageError("generate needs SymPy: pip install 'cablesus[derive]'") from None
     out = Path(args.out or f"generated_n{args.quadrotors}")
-    if out.resolve() == loader.generated_dir().resolve() and args.quadrotors != 3:
-        raise UsageError(f"--out: {out} holds the paper's N = 3 family; choose another folder")
+    if out.resolve() == loader.generated_dir().resolve():
+        raise UsageError(f"--out: {out} is the package's generated/; rebuild it with make regenerate")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a folder")
+    # the target is replaced whole: only an empty folder or an earlier family may be
+    if out.is_dir() and any(out.iterdir()) and not _is_family(out):
+        raise UsageError(f"--out: {out} is a non-empty folder that holds no generated family; "
+                         "it would be replaced, so choose a new or empty folder")
     t0 = time.perf_counter()
     manifest = generate.regenerate(out, args.quadrotors)
     count = {name: info["n_instructions"] for name, info in manifest["functions"].items()}

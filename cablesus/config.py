@@ -222,7 +222,7 @@ def _check_allocation(pv: dict[str, Any], n: int) -> None:
     hat = lambda v: np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])  # noqa: E731
     A = np.vstack([np.hstack([np.eye(3)] * n), np.hstack([hat(v) for v in xs])])
     sv = np.linalg.svd(A, compute_uv=False)
-    if sv[-1] <= 1e-9 * sv[0]:
+    if sv[-1] <= 1e-6 * sv[0]:  # nearer to singular, the tensions run to megannewtons (measured)
         raise ScenarioError("quadrotor[*].attachment", "the attachment points are coincident or collinear "
                                                        f"(rank of A is {int((sv > 1e-9 * sv[0]).sum())} < 6: "
                                                        "A A^T is singular, no torque allocation)")
@@ -270,6 +270,16 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
                                      positive=True, allow_inf=True),
         clearance=_number(sim["clearance"], "simulation.clearance", positive=True),
     )
+    rtol_min = 100 * np.finfo(float).eps  # SciPy's floor: a smaller rtol cannot be met in double precision
+    if settings.rtol < rtol_min:
+        raise ScenarioError("simulation.rtol", f"must be >= {rtol_min:.3g} (100 machine epsilons), "
+                                               f"got {settings.rtol:g}")
+    if settings.dt_max < 1e-9:
+        raise ScenarioError("simulation.dt_max", f"must be >= 1e-09 s (the step-collapse limit), "
+                                                 f"got {settings.dt_max:g}")
+    if settings.t_final / settings.record_dt > 1e7:
+        raise ScenarioError("simulation.record_dt", f"{settings.record_dt:g} s would record "
+                                                    f"{settings.t_final / settings.record_dt:.3g} states; at most 1e7")
     if settings.integrator not in INTEGRATORS:
         raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "
                                                      f"{settings.integrator!r}" + _suggest(str(settings.integrator),
@@ -313,6 +323,10 @@ def _initial_state(init: dict[str, Any], lay: Layouts) -> tuple[np.ndarray, list
         key = f"initial.{f.name}"
         v = init[f.name]
         if f.name.startswith("q_") and v == "commanded":
+            w = _array(init[f.rate], (3,), f"initial.{f.rate}") if f.rate else np.zeros(3)
+            if np.any(w != 0):
+                raise ScenarioError(f"initial.{f.rate}", f'must be [0, 0, 0] when {f.name} is "commanded" '
+                                                         "(the cable starts at rest along its command)")
             cables.append(int(f.name[2:]))
             vals[f.name] = np.array([0.0, 0.0, 1.0])  # replaced once mu is known
         elif f.name.startswith("R_"):

@@ -194,11 +194,21 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     (cablesus.family; None: generated/).
     """
     m = method(method_name)
-    sym = loader.c_function(function, family)
     info = loader.manifest(family)["functions"][function]
     in_names = [a["name"] for a in info["inputs"]]
     out_names = [a["name"] for a in info["outputs"]]
     x_arg = in_names.index("x")
+    # the C reads these buffers blindly: their sizes are checked here, against the manifest
+    if len(args) != len(in_names) or args[x_arg] is not None:
+        raise ValueError(f"{function} takes {in_names}, with None for x; got {len(args)} arguments")
+    for name, spec, a in zip(in_names, info["inputs"], args):
+        want = spec["shape"][0] * spec["shape"][1]
+        if name == "x":
+            if np.size(x0) != want or layout.size != want:
+                raise ValueError(f"{function}: x has {want} entries; x0 has {np.size(x0)}, the layout {layout.size}")
+        elif np.size(a) != want:
+            raise ValueError(f"{function}: {name} needs {want} entries, got {np.size(a)}")
+    sym = loader.c_function(function, family)
     keep: list = []  # everything the C reads must outlive the run
 
     def arr(a, dtype=np.float64):
@@ -232,19 +242,17 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
         spec.err_exponent = 1.0 / (m.error_order + 1)
         spec.h_init = 0.0
     else:
-        spec.h_init = dt
-    spec.rtol, spec.atol, spec.h_max, spec.h_min, spec.t_final = rtol, atol, dt_max, DT_MIN, t_final
+        spec.h_init = dt  # the fixed step is dt itself: dt_max does not apply
+    spec.rtol, spec.atol, spec.h_min, spec.t_final = rtol, atol, DT_MIN, t_final
+    spec.h_max = dt_max if m.adaptive else math.inf
     spec.safety, spec.fac_min, spec.fac_max, spec.beta = SAFETY, FAC_MIN, FAC_MAX, BETA
     spec.min_mu = min_tension_command
     spec.bound = _ptr(arr(bounds(layout, max_speed, max_rate)))
     spec.stall_window = STALL_WINDOW if m.adaptive else 0  # a fixed step cannot stall
     spec.stall_min_dt = STALL_WINDOW / max_steps_per_second
 
-    grid = record_grid(t_final, record_dt)
-    if m.adaptive:
-        rec_t = grid[1:]
-    else:  # every step end at or after a grid time is recorded, with its own time
-        rec_t = grid[1:]
+    # adaptive: the grid times themselves (dense output); fixed: the first step end at or after each
+    rec_t = record_grid(t_final, record_dt)[1:]
     rec_x = np.full((len(rec_t), layout.size), np.nan)
     rec_tout = np.full(len(rec_t), np.nan)
     nxt = ctypes.c_long(0)

@@ -9,7 +9,7 @@ drift from ``shared/interface.md`` without this module changing.
 
 Matrices are flattened row by row (NumPy's default ``reshape``), which is the
 contract's convention for every rotation matrix and inertia.  Quadrotor ``i``
-(``i = 0, 1, 2``) owns the fields suffixed ``_i``.
+(``i = 0 .. N-1``) owns the fields suffixed ``_i``; ``layouts(n)`` builds them for any N >= 3.
 """
 
 from __future__ import annotations

@@ -207,8 +207,22 @@ def _unit_source(unit: str, family: Path | None = None) -> Path:
     return src
 
 
+_STARTED: set[tuple[str, str]] = set()
+
+
+def _failed_marker(lib: Path) -> Path:
+    return lib.with_suffix(".failed")
+
+
 def _start_background(unit: str, level: str, family: Path | None = None) -> None:
-    """Build ``unit`` at ``level`` in a detached process (it outlives this one; its lock serializes twins)."""
+    """Build ``unit`` at ``level`` in a detached process (it outlives this one; its lock serializes twins).
+
+    Once per unit and process, and never again after a recorded failure (delete the .failed file to retry).
+    """
+    src = _unit_source(unit, family)
+    if (str(src), level) in _STARTED or _failed_marker(library_path(src, (*LEVELS[level], *COMMON_FLAGS))).exists():
+        return
+    _STARTED.add((str(src), level))
     env = {**os.environ, "CABLESUS_BUILD": level}
     where = [] if family is None else ["--family", str(family)]
     try:
@@ -349,7 +363,15 @@ def main(argv: list[str] | None = None) -> int:
     if args[:1] == ["--family"]:
         family, args = Path(args[1]), args[2:]
     for unit in args or list(units(family)):
-        unit_library(unit, family=family)
+        try:
+            unit_library(unit, family=family)
+        except LoaderError as exc:  # remembered, so that no later run starts the same failing build again
+            src = _unit_source(unit, family)
+            flags = (*LEVELS[build_mode()], *COMMON_FLAGS) if build_mode() in LEVELS else COMMON_FLAGS
+            marker = _failed_marker(library_path(src, flags))
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(f"{exc}\n")
+            return 1
     return 0
 
 

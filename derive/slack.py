@@ -257,3 +257,20 @@ def guards(x: ca.MX, tension: ca.MX, p: ca.MX, taut: ca.MX, n: int) -> ca.MX:
 
 
 _ = gradient  # kept for symmetry with derive.model (gradients of dW are taken by the engine)
+
+
+def closed_loop_slack(slack: dict[str, ca.Function], signals: ca.Function, n: int = N_QUAD) -> ca.Function:
+    """The paper's controller, unchanged (it reads q_i, w_i of x), on the slack-cable plant.
+
+    closed_loop_slack(x_slack, p, k, taut) -> xdot (of x_slack), tension (0 while slack), guard, min_mu.
+    guard_i is the tension while taut and l_i - rho_i while slack: an event is a guard turning negative.
+    """
+    nx = layouts(n).x.size
+    x, p = ca.MX.sym("x", slack_state(n).size), ca.MX.sym("p", layouts(n).p.size)
+    k, taut = ca.MX.sym("k", signals.sparsity_in(2)), ca.MX.sym("taut", n)
+    out = signals.call({"x": x[:nx], "p": p, "k": k})
+    xdot, tension = slack["slack_dynamics"](x, out["u"], p, taut)
+    tension = taut * tension  # exactly 0 while slack
+    return ca.Function("closed_loop_slack", [x, p, k, taut], [xdot, tension, guards(x, tension, p, taut, n),
+                                                                 out["min_mu"]],
+                       ["x", "p", "k", "taut"], ["xdot", "tension", "guard", "min_mu"])

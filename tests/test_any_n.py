@@ -215,3 +215,13 @@ def test_outputs_plots_animation_and_sweep_take_any_n(tmp_path):
                          '[[sweep.vary]]\nkey = "quadrotor[3].mass"\nvalues = [0.85, 0.95]\n')
     info = sweep.run_sweep(sweep.load_spec(spec_file), tmp_path / "sweep", progress=False, threads=2)
     assert info["runs"] == 2
+
+
+def test_generate_refuses_to_replace_a_folder_that_is_not_a_family(tmp_path, capsys):
+    victim = tmp_path / "victim"
+    (victim / "important").mkdir(parents=True)
+    (victim / "important" / "thesis.txt").write_text("keep me")
+    assert cli.main(["generate", "--quadrotors", "4", "--out", str(victim)]) == 2
+    assert "non-empty folder" in capsys.readouterr().err
+    assert (victim / "important" / "thesis.txt").read_text() == "keep me"
+    assert cli.main(["generate", "--out", str(loader.generated_dir())]) == 2

@@ -181,3 +181,18 @@ def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
                               env={**os.environ, "CABLESUS_BUILD": level}, timeout=280)
         assert proc.returncode == 0, proc.stderr
     assert np.array_equal(np.load(paths["quick"]), np.load(paths["optimized"]))
+
+
+def test_bad_arguments_are_refused_before_the_c_reads_them():
+    sc = config.load(None, t_final=0.1)
+    kw = simulate.driver_settings(sc.settings)
+    with pytest.raises(ValueError, match="takes"):
+        integrate.integrate("closed_loop_mismatch_signals", [None, sc.p, sc.k], sc.x0, X, method_name="lie-dop853",
+                            **kw)
+    with pytest.raises(ValueError, match="p needs"):
+        integrate.integrate("closed_loop_signals", [None, sc.p[:10], sc.k], sc.x0, X, method_name="lie-dop853",
+                            **kw)
+    bad = sc.x0.copy()
+    bad[0] = np.nan
+    res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], bad, X, method_name="lie-dop853", **kw)
+    assert res.status == "nonfinite" and res.n_accept == 0  # at once, not after a stall window

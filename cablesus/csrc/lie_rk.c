@@ -267,7 +267,7 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
   S->window_t = t0;
   S->stop_index = -1;
   double mm;
-  if (rate(S, S->x, NULL, S->K, &mm) || !all_finite(S->K, sp->nt)) {
+  if (!all_finite(x0, sp->nx) || rate(S, S->x, NULL, S->K, &mm) || !all_finite(S->K, sp->nt)) {
     S->status = LRK_NONFINITE;
     S->stop_t = t0;
     return S;
@@ -298,6 +298,10 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
     }
   }
   if (S->h > sp->h_max) S->h = sp->h_max;
+  if (!(S->h > 0) || !isfinite(S->h)) { /* a NaN step would only be rejected until the stall window ends */
+    S->status = LRK_NONFINITE;
+    S->stop_t = t0;
+  }
   return S;
 }
 
