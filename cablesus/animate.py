@@ -29,7 +29,7 @@ DPI = 100
 class Scene:
     """One figure with every artist of the animation; ``show(n)`` moves them to frame n."""
 
-    def __init__(self, t: np.ndarray, x: np.ndarray, p: np.ndarray) -> None:
+    def __init__(self, t: np.ndarray, x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> None:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -38,6 +38,7 @@ class Scene:
         lay = for_state(x.shape[1])
         self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
         self.cables = lay.x.of_kind(DIRECTION)
+        self.slack = slack  # the slack-cable model: a slack cable is drawn dashed, at its distance
         self.fig = plt.figure(figsize=(6, 6), dpi=DPI)
         ax = self.ax = self.fig.add_subplot(projection="3d")
         ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
@@ -69,8 +70,10 @@ class Scene:
         self._set(self.ball, o + R @ np.array([*rb, 0.0]))
         for i, (line, quad, axis) in enumerate(zip(self.lines, self.quads, self.axes)):
             att = o + R @ ps[f"x_{i}"]
-            q = att + ps[f"l_{i}"][0] * xs[f"q_{i}"][n]
+            dist = ps[f"l_{i}"][0] if self.slack is None else self.slack["distance"][n, i]
+            q = att + dist * xs[f"q_{i}"][n]
             self._set(line, np.stack([att, q]))
+            line.set_linestyle("-" if self.slack is None or self.slack["cable_taut"][n, i] else ":")
             self._set(quad, q)
             self._set(axis, np.stack([q, q + 0.3 * xs[f"R_{i}"][n][:, 2]]))
         self.ax.set(xlim=(o[0] - SPAN, o[0] + SPAN), ylim=(o[1] - SPAN, o[1] + SPAN),
@@ -84,11 +87,11 @@ class Scene:
         return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def _render_gif_frames(t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: list[int]) -> list:
+def _render_gif_frames(t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: list[int], slack=None) -> list:
     """Worker: the given frames as palette images (Pillow's fast octree, no dithering)."""
     from PIL import Image
 
-    scene = Scene(t, x, p)
+    scene = Scene(t, x, p, slack)
     return [Image.fromarray(scene.rgb(n)).quantize(256, method=Image.Quantize.FASTOCTREE,
                                                    dither=Image.Dither.NONE) for n in frames]
 
@@ -98,7 +101,7 @@ def frame_indices(n_states: int, frames: int) -> np.ndarray:
 
 
 def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int = 120, fps: int = 20,
-            workers: int | None = None) -> Path:
+            workers: int | None = None, slack: dict | None = None) -> Path:
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):
         raise ValueError(f"--animate: {path.name}: the file must end in .gif or .mp4")
@@ -111,10 +114,10 @@ def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int
             workers = max(1, min(workers or os.cpu_count() or 1, 4, len(idx)))
             shares = [idx[j::workers] for j in range(workers)]
             if workers == 1:
-                parts = [_render_gif_frames(t, x, p, idx)]
+                parts = [_render_gif_frames(t, x, p, idx, slack)]
             else:
                 with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-                    parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s) for s in shares])))
+                    parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s, slack) for s in shares])))
             images = [None] * len(idx)
             for j, part in enumerate(parts):
                 images[j::workers] = part
@@ -122,7 +125,7 @@ def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int
         else:
             from matplotlib import animation
 
-            scene = Scene(t, x, p)
+            scene = Scene(t, x, p, slack)
             writer = animation.FFMpegWriter(fps=fps)
             with writer.saving(scene.fig, str(out), DPI):
                 for n in idx:

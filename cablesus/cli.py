@@ -147,7 +147,7 @@ def _simulate(args: argparse.Namespace) -> int:
         from cablesus.animate import animate
 
         pool = ThreadPoolExecutor(1)
-        gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p)
+        gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
         pool.shutdown(wait=False)
     if args.out:
         atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc.toml()))
@@ -162,7 +162,7 @@ def _simulate(args: argparse.Namespace) -> int:
     elif args.animate:
         from cablesus.animate import animate
 
-        animate(Path(args.animate), traj.t, traj.x, sc.p)
+        animate(Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
     for e in traj.events:
         print(f"event: {e.message}")
     for line in _summary(traj, sig, sc, time.perf_counter() - t_start):

@@ -37,6 +37,7 @@ UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
 ROT_TOL = 1e-6
 INTEGRATORS = ("lie-dop853", "rkmk4-fixed", "dop853")
+CABLE_MODELS = ("rigid", "slack")
 
 
 class ScenarioError(ValueError):
@@ -61,6 +62,7 @@ def default_document(n: int = N_QUAD) -> dict[str, Any]:
         initial.update({f"q_{i}": paper.INITIAL[f"q_{i}"] if printed else [0.0, 0.0, 1.0],
                         f"w_{i}": paper.INITIAL[f"w_{i}"] if printed else [0.0, 0.0, 0.0],
                         f"R_{i}": "commanded", f"W_{i}": [0.0, 0.0, 0.0]})
+    initial["distance"] = "taut"  # the slack-cable model's rho_i(0): "taut" (= l_i) or one distance per cable
     return {
         "gravity": paper.GRAVITY,
         "plate": {"mass": paper.PLATE_MASS, "inertia": paper.PLATE_INERTIA.tolist()},
@@ -70,7 +72,8 @@ def default_document(n: int = N_QUAD) -> dict[str, Any]:
         "initial": initial,
         "simulation": {"t_final": 20.0, "integrator": "lie-dop853", "rtol": 1e-8, "atol": 1e-8,
                        "dt": 1e-4, "dt_max": math.inf, "record_dt": 0.01, "min_tension_command": 1e-6,
-                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4, "clearance": 0.5},
+                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4, "clearance": 0.5,
+                       "cable_model": "rigid"},
     }
 
 
@@ -151,6 +154,7 @@ class Settings:
     max_rate: float
     max_steps_per_second: float
     clearance: float
+    cable_model: str = "rigid"
 
 
 @dataclass
@@ -161,6 +165,7 @@ class Loaded:
     settings: Settings
     document: dict[str, Any]
     layouts: Layouts
+    distance0: np.ndarray | None = None  # rho_i(0) of the slack-cable model (default: the cable lengths)
 
     @property
     def n(self) -> int:
@@ -280,6 +285,13 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
     if settings.t_final / settings.record_dt > 1e7:
         raise ScenarioError("simulation.record_dt", f"{settings.record_dt:g} s would record "
                                                     f"{settings.t_final / settings.record_dt:.3g} states; at most 1e7")
+    settings.cable_model = sim["cable_model"]
+    if settings.cable_model not in CABLE_MODELS:
+        raise ScenarioError("simulation.cable_model", f"must be one of {', '.join(CABLE_MODELS)}, got "
+                                                      f"{settings.cable_model!r}")
+    if settings.cable_model == "slack" and settings.integrator != "lie-dop853":
+        raise ScenarioError("simulation.integrator", "the slack cable model needs lie-dop853 (its events are "
+                                                     f"located on the dense output), got {settings.integrator!r}")
     if settings.integrator not in INTEGRATORS:
         raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "
                                                      f"{settings.integrator!r}" + _suggest(str(settings.integrator),
@@ -287,7 +299,7 @@ def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
 
     p, k = lay.p.pack(pv), lay.k.pack(kv)
     x0, commanded, cables = _initial_state(doc["initial"], lay)
-    loaded = Loaded(x0, p, k, settings, doc, lay)
+    loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n))
     if cables:
         loaded.x0 = paper.commanded_cables(loaded.x0, p, k, only=cables, family=_family(loaded))
     if commanded:
@@ -302,6 +314,21 @@ def _family(loaded: Loaded):
         return loaded.family
     except FamilyError as exc:
         raise ScenarioError("quadrotor", str(exc)) from None
+
+
+def _distance(value: Any, pv: dict[str, Any], n: int) -> np.ndarray:
+    """initial.distance: "taut" or one distance per cable, each in (0, l_i]."""
+    lengths = np.array([pv[f"l_{i}"] for i in range(n)])
+    if isinstance(value, str):
+        if value != "taut":
+            raise ScenarioError("initial.distance", f'must be "taut" or an array of {n} distances, got {value!r}')
+        return lengths
+    d = _array(value, (n,), "initial.distance")
+    for i in range(n):
+        if not 0 < d[i] <= lengths[i]:
+            raise ScenarioError("initial.distance", f"cable {i}: {d[i]:g} m must be in (0, l_{i} = {lengths[i]:g} m] "
+                                                    "(a cable cannot be longer than its length)")
+    return d
 
 
 def _rotation(value: Any, key: str) -> np.ndarray:
@@ -321,7 +348,7 @@ def _initial_state(init: dict[str, Any], lay: Layouts) -> tuple[np.ndarray, list
     commanded, cables = [], []
     for f in X:
         key = f"initial.{f.name}"
-        v = init[f.name]
+        v = init[f.name]  # (initial.distance belongs to the slack-cable model: see _distance)
         if f.name.startswith("q_") and v == "commanded":
             w = _array(init[f.rate], (3,), f"initial.{f.rate}") if f.rate else np.zeros(3)
             if np.any(w != 0):

@@ -51,7 +51,10 @@ SAFETY, FAC_MIN, FAC_MAX, BETA = 0.9, 0.333, 6.0, 0.04
 """Hairer's step-size controller: safety factor, bounds on h_new/h, Lund's PI exponent beta."""
 
 _KIND_CODE = {VECTOR: 0, ROTATION: 1, DIRECTION: 2}
-STOPS = {1: "done", 2: "nonfinite", 3: "singular", 4: "collapse", 5: "stalled", 6: "bound", 7: "failed"}
+STOPS = {1: "done", 2: "nonfinite", 3: "singular", 4: "collapse", 5: "stalled", 6: "bound", 7: "failed",
+         8: "event"}
+EVENT_TOL = 1e-10
+"""An event (a guard of a hybrid model turning negative) is located to this, in s."""
 
 _P = ctypes.c_void_p
 _DP, _IP = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
@@ -76,6 +79,7 @@ class _Spec(ctypes.Structure):
         ("safety", ctypes.c_double), ("fac_min", ctypes.c_double), ("fac_max", ctypes.c_double),
         ("beta", ctypes.c_double), ("min_mu", ctypes.c_double), ("bound", _DP),
         ("stall_window", ctypes.c_long), ("stall_min_dt", ctypes.c_double),
+        ("guard_out", ctypes.c_int), ("n_guard", ctypes.c_int), ("event_tol", ctypes.c_double),
     ]
 
 
@@ -186,12 +190,14 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
               method_name: str, t_final: float, record_dt: float, rtol: float, atol: float, dt: float,
               dt_max: float, min_tension_command: float, max_speed: float, max_rate: float,
               max_steps_per_second: float, progress: Callable[[float], None] | None = None,
-              family=None) -> Result:
+              family=None, t0: float = 0.0) -> Result:
     """Integrate ``function``'s ``xdot`` from x0 at t = 0 to t_final (see the module doc).
 
     ``args`` are the generated function's inputs in order, with ``None`` in the
     state's slot; its outputs must include ``xdot`` and ``min_mu``.  ``family`` is the generated family
-    (cablesus.family; None: generated/).
+    (cablesus.family; None: generated/).  A function with a ``guard`` output (a hybrid model's mode)
+    ends with status "event" where a guard turns negative: ``stop_t``, ``stop_x`` and ``stop_index`` (the
+    guard) give the event, located to EVENT_TOL on the dense output, and the records run up to it.
     """
     m = method(method_name)
     info = loader.manifest(family)["functions"][function]
@@ -250,16 +256,20 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     spec.bound = _ptr(arr(bounds(layout, max_speed, max_rate)))
     spec.stall_window = STALL_WINDOW if m.adaptive else 0  # a fixed step cannot stall
     spec.stall_min_dt = STALL_WINDOW / max_steps_per_second
+    spec.guard_out = out_names.index("guard") if "guard" in out_names else -1
+    spec.n_guard = info["outputs"][spec.guard_out]["shape"][0] if spec.guard_out >= 0 else 0
+    spec.event_tol = EVENT_TOL
 
     # adaptive: the grid times themselves (dense output); fixed: the first step end at or after each
-    rec_t = record_grid(t_final, record_dt)[1:]
+    grid = record_grid(t_final, record_dt)
+    rec_t = np.ascontiguousarray(grid[grid > t0 * (1 + 1e-15) + 1e-300])
     rec_x = np.full((len(rec_t), layout.size), np.nan)
     rec_tout = np.full(len(rec_t), np.nan)
     nxt = ctypes.c_long(0)
     x0 = arr(x0)
     lib = _driver()
-    t0 = time.perf_counter()
-    S = lib.lrk_new(ctypes.byref(spec), 0.0, _ptr(x0))
+    started = time.perf_counter()
+    S = lib.lrk_new(ctypes.byref(spec), t0, _ptr(x0))
     if not S:
         raise MemoryError("the integrator could not allocate its work arrays")
     try:
@@ -269,18 +279,18 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
                                      _ptr(rec_x), _ptr(rec_tout))
             if progress is not None:
                 progress(lib.lrk_t_now(S))
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - started
         counts = (ctypes.c_long * 3)()
         lib.lrk_counts(S, counts)
         n = nxt.value
-        t_rec = np.concatenate([[0.0], rec_tout[:n]])
+        t_rec = np.concatenate([[t0], rec_tout[:n]])
         x_rec = np.vstack([x0[None, :], rec_x[:n]])
         t_now = lib.lrk_t_now(S)
         if STOPS[status] != "done" and t_now > t_rec[-1]:  # keep the last good state too
             t_rec = np.append(t_rec, t_now)
             x_rec = np.vstack([x_rec, np.ctypeslib.as_array(lib.lrk_x_now(S), (layout.size,)).copy()])
         stop_x = None
-        if STOPS[status] in ("singular", "bound"):
+        if STOPS[status] in ("singular", "bound", "event"):
             stop_x = np.ctypeslib.as_array(lib.lrk_x_stop(S), (layout.size,)).copy()
         keepers = np.concatenate([np.diff(t_rec) > 0, [True]]) if len(t_rec) > 1 else np.ones(1, bool)
         keepers[0] = True

@@ -49,6 +49,7 @@ class Trajectory:
     n_eval: int = 0       # closed-loop evaluations
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
+    slack: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
 
 
 def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
@@ -88,17 +89,19 @@ def driver_settings(s: Settings) -> dict:
             "max_rate": s.max_rate, "max_steps_per_second": s.max_steps_per_second}
 
 
-def quad_positions(x: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Inertial position of every quadrotor, o_p + R_p x_i + l_i q_i: shape (len(x), N, 3)."""
+def quad_positions(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> np.ndarray:
+    """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i (rho_i = l_i unless slack data says
+    otherwise): shape (len(x), N, 3)."""
     lay = for_state(x.shape[-1])
     xs, ps = lay.x.unpack(x), lay.p.unpack(p)
-    return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + ps[f"l_{i}"][0] * xs[f"q_{i}"]
+    dist = [slack["distance"][:, i, None] if slack is not None else ps[f"l_{i}"][0] for i in lay.quadrotors()]
+    return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + dist[i] * xs[f"q_{i}"]
                      for i in lay.quadrotors()], axis=1)
 
 
-def min_quad_distance(x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def min_quad_distance(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """At each recorded state: the smallest distance between two quadrotors, and that pair (i, j)."""
-    pos = quad_positions(x, p)
+    pos = quad_positions(x, p, slack)
     n = pos.shape[1]
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
@@ -115,6 +118,58 @@ def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
         stop = stop_message(res, sc.settings, sc.layouts.x)
     return Trajectory(res.t, res.x, res.status == "done", stop or "reached t_final", wall_s=res.wall_s,
                       n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
+
+
+def _slack(sc: Loaded, progress=None) -> Trajectory:
+    """The taut/slack hybrid plant under the paper's controller (cablesus.hybrid, docs/slack.md)."""
+    from cablesus import hybrid
+    from cablesus.layout import slack_state
+
+    lay, xl = sc.layouts, slack_state(sc.n)
+    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
+    res = hybrid.run(x0, sc.p, sc.k, lay, sc.family, driver_settings(sc.settings), progress=progress)
+    if res.status == "singular":
+        stop = singular_message(res.stop_t, res.stop_x[:lay.x.size], sc)
+    elif res.status == "chattering":
+        stop = (f"chattering at t = {res.stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "
+                f"{hybrid.CHATTER_WINDOW:g} s")
+    else:
+        stop = stop_message(res, sc.settings, xl)
+    cl = loader.load("closed_loop_slack", family=sc.family)
+    tension = np.zeros((len(res.t), sc.n))
+    for mode in np.unique(res.taut, axis=0):  # one batched evaluation per active set
+        rows = np.flatnonzero((res.taut == mode).all(axis=1))
+        out = cl.map(len(rows))(res.x[rows].T, sc.p, sc.k, mode)
+        tension[rows] = np.asarray(out[1]).T
+    traj = Trajectory(res.t, res.x[:, :lay.x.size], res.status == "done", stop or "reached t_final",
+                      wall_s=res.wall_s, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject,
+                      slack={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
+                             "cable_tension": tension})
+    traj.events = [Event(e.t, e.kind if e.kind == "impact" else "slack_start", e.message) for e in res.events
+                   if e.kind == "impact"]
+    return traj
+
+
+def slack_events(traj: Trajectory) -> list[Event]:
+    """One event per interval in which a cable is slack (slack-cable model)."""
+    if traj.slack is None:
+        return []
+    events = []
+    taut = traj.slack["cable_taut"]
+    for i in range(taut.shape[1]):
+        j = 0
+        while j < len(taut):
+            if not taut[j, i]:
+                k = j
+                while k + 1 < len(taut) and not taut[k + 1, i]:
+                    k += 1
+                events.append(Event(traj.t[j], "slack", (
+                    f"cable {i} slack for t in [{traj.t[j]:.4f}, {traj.t[k]:.4f}] s, its distance down to "
+                    f"{traj.slack['distance'][j:k + 1, i].min():.4f} m")))
+                j = k + 1
+            else:
+                j += 1
+    return events
 
 
 def _min_mu(xs: np.ndarray, sc: Loaded) -> np.ndarray:
@@ -161,6 +216,10 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     if integrator in ("lie-dop853", "rkmk4-fixed") and loader.backend() != "compiled":
         warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
         integrator = "dop853"
+    if sc.settings.cable_model == "slack":
+        traj = _slack(sc, progress=progress)
+        traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc), key=lambda e: e.t)
+        return traj
     if integrator in ("lie-dop853", "rkmk4-fixed"):
         traj = _compiled(sc, integrator, progress=progress)
     elif integrator == "dop853":
@@ -175,7 +234,7 @@ def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     """One event per interval in which two quadrotors are closer than simulation.clearance."""
     if len(traj.t) == 0:
         return []
-    d, pair = min_quad_distance(traj.x, sc.p)
+    d, pair = min_quad_distance(traj.x, sc.p, traj.slack)
     close = d < sc.settings.clearance
     events, j = [], 0
     while j < len(close):
@@ -204,7 +263,10 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
         return {**{name: np.zeros((0, f.size1_out(name))) for name in names}, "min_quad_distance": np.zeros(0)}
     out = f.map(n).call({"x": traj.x.T, "p": sc.p, "k": sc.k})
     sig = {name: np.asarray(out[name]).T for name in names}
-    sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p)[0]
+    sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.slack)[0]
+    if traj.slack is not None:  # the rigid plant's tensions do not apply: the hybrid run's own
+        sig["cable_tension"] = traj.slack["cable_tension"]
+        sig["cable_taut"] = traj.slack["cable_taut"]
     return sig
 
 

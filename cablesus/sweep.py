@@ -296,6 +296,8 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     from cablesus import integrate, loader, simulate
 
     t0 = time.perf_counter()
+    if sc.settings.cable_model == "slack":
+        return _run_one_slack(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
     args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
@@ -316,6 +318,28 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
             "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "kind": kind, "steps": res.n_accept,
             "t0": t0}
+
+
+def _run_one_slack(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, t0: float) -> dict[str, Any]:
+    """A run of the slack-cable model (simulate's own hybrid run): its time spent slack and its impacts too."""
+    from cablesus import simulate
+
+    if not np.array_equal(p_plant, sc.p):
+        raise ScenarioError("sweep.mismatch", "the slack cable model takes no model mismatch yet")
+    traj = simulate.run(sc)
+    T = traj.slack["cable_tension"]
+    z_d = float(sc.k[sc.layouts.k.slice("z_d")][0])
+    ang, rb, hz = _errors(traj.x, z_d)
+    tol = spec.tolerances
+    outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
+    reason = traj.stop_reason if not traj.complete else ""
+    kind = "" if traj.complete else next((k for k in ("singular", "stalled") if reason.startswith(k)), "diverged")
+    slack_rows = ~traj.slack["cable_taut"].all(axis=1)
+    dt = np.diff(traj.t, append=traj.t[-1])
+    return {"x": traj.x[-1], "t": float(traj.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
+            "min_mu": float("nan"), "settle": float(traj.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0,
+            "stop": reason, "kind": kind, "steps": traj.n_accept, "t0": t0,
+            "slack_time": float(dt[slack_rows].sum()), "impacts": sum(e.kind == "impact" for e in traj.events)}
 
 
 def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
@@ -363,7 +387,8 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
             "final_vx": float(r["x"][lay.x.slice("v_p")][0]), "final_vy": float(r["x"][lay.x.slice("v_p")][1]),
             "settle_time": r["settle"] if converged else float("nan"),
             "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
-            "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"]}
+            "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"],
+            "slack_time": r.get("slack_time", 0.0), "impacts": r.get("impacts", 0)}
 
 
 # -- the sweep: batches, Parquet parts, resume, Dask --------------------------------------
@@ -372,7 +397,8 @@ SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool")
                 ("t_end", "float64"), ("final_attitude_deg", "float64"), ("final_r_b", "float64"),
                 ("final_height_error", "float64"), ("final_vx", "float64"), ("final_vy", "float64"),
                 ("settle_time", "float64"), ("min_tension", "float64"), ("max_tension", "float64"),
-                ("min_mu", "float64"), ("steps", "int64"), ("wall_s", "float64"), ("message", "string")]
+                ("min_mu", "float64"), ("steps", "int64"), ("wall_s", "float64"), ("message", "string"),
+                ("slack_time", "float64"), ("impacts", "int64")]
 
 
 def _schema(spec: SweepSpec):

@@ -24,7 +24,7 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import N_QUAD, layouts
+from cablesus.layout import N_QUAD, layouts, slack_state
 from derive import toolchain
 from derive.sources import ROOT, SOURCES, sources_hash  # noqa: F401 (re-exported)
 
@@ -37,6 +37,7 @@ C_UNITS = {
     "closed_loop": ["closed_loop_signals", "controller", "closed_loop", "closed_loop_no_feedforward",
                     "controller_health", "attitude_errors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
+    "slack": ["closed_loop_slack", "slack_dynamics", "slack_impact", "slack_energy"],
 }
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
@@ -56,6 +57,12 @@ DOCS = {
     "closed_loop_mismatch_signals": "xdot, min |mu_i| and actual tensions with the controller on p_nominal "
                                     "and the plant on p_plant",
     "closed_loop_mismatch": "full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch",
+    "slack_dynamics": "slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set "
+                      "taut (1 taut, 0 slack)",
+    "closed_loop_slack": "the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while "
+                         "slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|",
+    "slack_impact": "inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses",
+    "slack_energy": "kinetic and potential energy of the slack-cable model",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
@@ -69,10 +76,14 @@ def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     from derive.controller import controller_functions
     from derive.jacobians import jacobian_functions
     from derive.plant import plant_functions
+    from derive.slack import closed_loop_slack, slack_functions
 
     plant = plant_functions(n)
     control = controller_functions(plant, n)
     fns = {**plant, **control, **jacobian_functions(plant["full_dynamics"], control["closed_loop"], n)}
+    slack = slack_functions(n)
+    fns.update({name: slack[name] for name in ("slack_dynamics", "slack_impact", "slack_energy")})
+    fns["closed_loop_slack"] = closed_loop_slack(slack, control["closed_loop_signals"], n)
     in_units = [n for names in C_UNITS.values() for n in names]
     assert sorted(in_units + sorted(NOT_IN_C)) == sorted(fns), "every function is in one C unit or NOT_IN_C"
     return fns
@@ -87,6 +98,8 @@ def _io(f: ca.Function, kind: str, lay) -> list[dict]:
         entry = {"name": name, "shape": [sp_.size1(), sp_.size2()]}
         if kind == "in" and name in ARG_LAYOUT:
             layout = lay.as_dict()[name]
+            if name == "x" and sp_.size1() == slack_state(lay.n).size:
+                layout = slack_state(lay.n)
             entry["layout"] = [[fl.name, layout.slice(fl.name).start, fl.size] for fl in layout]
         out.append(entry)
     return out

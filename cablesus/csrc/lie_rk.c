@@ -37,7 +37,7 @@ typedef void (*cs_release_t)(int);
 enum { SEG_VECTOR = 0, SEG_ROTATION = 1, SEG_DIRECTION = 2 };
 enum {
   LRK_RUNNING = 0, LRK_DONE = 1, LRK_NONFINITE = 2, LRK_SINGULAR = 3, LRK_COLLAPSE = 4,
-  LRK_STALLED = 5, LRK_BOUND = 6, LRK_EVAL_FAILED = 7
+  LRK_STALLED = 5, LRK_BOUND = 6, LRK_EVAL_FAILED = 7, LRK_EVENT = 8
 };
 
 /* What Python fills in (mirrored field by field by ctypes in integrate.py). */
@@ -68,6 +68,10 @@ typedef struct {
   const double *bound;  /* nx: stop when |x_i| > bound_i (inf: none) */
   long stall_window;    /* attempts per window */
   double stall_min_dt;  /* t must advance by this per window */
+  /* events (hybrid models): a guard output that turns negative ends the run at its root */
+  int guard_out;        /* < 0: none */
+  int n_guard;
+  double event_tol;     /* the root is located to this, in t */
 } lrk_spec;
 
 typedef struct {
@@ -77,7 +81,7 @@ typedef struct {
   double **res;
   cs_int *iw;
   double *w;
-  double *x, *xn, *y, *xdot, *th, *fv, *K, *F, *scale;
+  double *x, *xn, *y, *xdot, *th, *fv, *K, *F, *scale, *g_eval, *g_new;
   double t, h, err_old, min_mu_seen, stop_value, stop_t;
   int rejected_last, last_nonfinite, status, stop_index;
   long n_eval, n_accept, n_reject, attempts, window_attempts;
@@ -157,6 +161,7 @@ static int evaluate(lrk_t *S, const double *y, double *min_mu) {
   S->res[sp->xdot_out] = S->xdot;
   double mm = INFINITY;
   if (sp->minmu_out >= 0) S->res[sp->minmu_out] = &mm;
+  if (sp->guard_out >= 0) S->res[sp->guard_out] = S->g_eval;
   S->n_eval++;
   if (((cs_eval_t)sp->eval)(S->arg, S->res, S->iw, S->w, S->mem)) return 1;
   *min_mu = mm;
@@ -196,6 +201,12 @@ static void clean(const lrk_spec *sp, double *y) {
   }
 }
 
+static int any_negative(const double *v, int n) {
+  for (int i = 0; i < n; i++)
+    if (v[i] < 0) return 1;
+  return 0;
+}
+
 static int all_finite(const double *v, int n) {
   for (int i = 0; i < n; i++)
     if (!isfinite(v[i])) return 0;
@@ -227,7 +238,7 @@ void lrk_free(lrk_t *S) {
   if (S->sp && S->sp->release) ((cs_release_t)S->sp->release)(S->mem);
   free(S->arg); free(S->res); free(S->iw); free(S->w);
   free(S->x); free(S->xn); free(S->y); free(S->xdot); free(S->th); free(S->fv);
-  free(S->K); free(S->F); free(S->scale);
+  free(S->K); free(S->F); free(S->scale); free(S->g_eval); free(S->g_new);
   free(S);
 }
 
@@ -254,8 +265,10 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
   S->K = calloc((size_t)nk * sp->nt, sizeof(double));
   S->F = calloc((size_t)(3 + sp->n_dense) * sp->nt, sizeof(double));
   S->scale = calloc(sp->nt, sizeof(double));
+  S->g_eval = calloc(sp->n_guard + 1, sizeof(double));
+  S->g_new = calloc(sp->n_guard + 1, sizeof(double));
   if (!(S->arg && S->res && S->iw && S->w && S->x && S->xn && S->y && S->xdot && S->th && S->fv && S->K && S->F
-        && S->scale)) {
+        && S->scale && S->g_eval && S->g_new)) {
     S->sp = NULL; /* nothing checked out yet */
     lrk_free(S);
     return NULL;
@@ -326,6 +339,7 @@ static double attempt(lrk_t *S, double h, double *min_mu_new) {
   retract(sp, S->x, S->th, S->xn);
   clean(sp, S->xn);
   if (rate(S, S->xn, S->th, S->K + s * nt, min_mu_new)) return NAN;
+  if (sp->n_guard > 0) memcpy(S->g_new, S->g_eval, sizeof(double) * sp->n_guard);
   if (!all_finite(S->K, (s + 1) * nt) || !all_finite(S->xn, sp->nx)) return NAN;
   if (!sp->adaptive) return 0.0;
   make_scale(S, S->x, S->xn);
@@ -459,6 +473,38 @@ int lrk_advance(lrk_t *S, double t_end, long max_attempts, const double *rec_t, 
     S->rejected_last = 0;
     S->last_nonfinite = 0;
     double t_new = last ? t_end : S->t + h;
+    if (sp->n_guard > 0 && sp->adaptive && any_negative(S->g_new, sp->n_guard)) {
+      /* an event inside this step: bisect the dense output for the first guard root, record up to it */
+      if (dense_prepare(S, h)) {
+        S->status = LRK_EVAL_FAILED;
+        S->stop_t = S->t;
+        return S->status;
+      }
+      double lo = 0.0, hi = 1.0, mm;
+      while ((hi - lo) * h > sp->event_tol) {
+        double mid = 0.5 * (lo + hi);
+        dense_eval(S, mid, S->y);
+        if (evaluate(S, S->y, &mm)) { S->status = LRK_EVAL_FAILED; S->stop_t = S->t; return S->status; }
+        if (any_negative(S->g_eval, sp->n_guard)) hi = mid; else lo = mid;
+      }
+      double t_ev = S->t + hi * h;
+      while (*rec_next < n_rec && rec_t[*rec_next] < t_ev) {
+        dense_eval(S, (rec_t[*rec_next] - S->t) / h, rec_x + (size_t)(*rec_next) * nx);
+        rec_tout[*rec_next] = rec_t[*rec_next];
+        (*rec_next)++;
+      }
+      dense_eval(S, hi, S->y);
+      if (evaluate(S, S->y, &mm)) { S->status = LRK_EVAL_FAILED; S->stop_t = S->t; return S->status; }
+      int worst = 0;
+      for (int g = 1; g < sp->n_guard; g++)
+        if (S->g_eval[g] < S->g_eval[worst]) worst = g;
+      S->n_accept++;
+      S->status = LRK_EVENT;
+      S->stop_t = t_ev;
+      S->stop_index = worst;
+      S->stop_value = S->g_eval[worst];
+      return S->status;
+    }
     /* stops that judge the new state: it is not kept, the run ends at (t, x) */
     if (!(mm_new >= sp->min_mu)) {
       S->status = LRK_SINGULAR;
