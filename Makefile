@@ -11,7 +11,7 @@ export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 export PIP_BUILD_CONSTRAINT := $(CURDIR)/constraints.txt
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: venv regenerate test bench lint info simulate clean
+.PHONY: venv regenerate test bench lint info simulate clean browser
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,7 +27,13 @@ $(VENV): $(STAMP)
 regenerate: $(STAMP)
 	$(PY) -m derive.generate $(if $(TOOLCHAIN_CHANGE),--toolchain-change)
 
-test: $(STAMP)
+# The viewer's tests drive Debian's Chromium (docs/viewer.md); installed here where it is missing and we may.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+	  echo "make: chromium is not installed and this is not root: the viewer tests will be skipped (docs/viewer.md)"; }
+
+test: $(STAMP) browser
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

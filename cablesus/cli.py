@@ -75,7 +75,7 @@ def _check_paths(args: argparse.Namespace) -> None:
 
         if shutil.which("ffmpeg") is None:
             raise config.ScenarioError("--animate", "MP4 needs ffmpeg, which is not installed (use a .gif)")
-    for opt in ("out", "csv", "animate", "plots"):
+    for opt in ("out", "csv", "animate", "plots", "html"):
         val = getattr(args, opt)
         if val is None:
             continue
@@ -151,6 +151,11 @@ def _simulate(args: argparse.Namespace) -> int:
         pool.shutdown(wait=False)
     if args.out:
         atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc.toml()))
+    if args.html:
+        from cablesus.outputs import run_arrays
+        from cablesus.view import write_html
+
+        write_html(Path(args.html), run_arrays(traj, sig, sc.toml()))
     if args.csv:
         atomic_write_bytes(Path(args.csv), csv_bytes(traj, sig))
     if args.plots:
@@ -167,7 +172,7 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"event: {e.message}")
     for line in _summary(traj, sig, sc, time.perf_counter() - t_start):
         print(line)
-    written = [str(v) for v in (args.out, args.csv, args.plots, args.animate) if v]
+    written = [str(v) for v in (args.out, args.csv, args.plots, args.animate, args.html) if v]
     if written:
         print("wrote " + ", ".join(written) + (" (partial trajectory)" if not traj.complete else ""))
     return 0 if traj.complete else 1
@@ -233,6 +238,28 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from cablesus.view import write_html
+
+    run = Path(args.run)
+    if not run.is_file():
+        raise UsageError(f"{run}: no such trajectory file")
+    out = Path(args.out) if args.out else run.with_suffix(".html")
+    if out.is_dir():
+        raise UsageError(f"--out: {out} is a folder, not a file")
+    try:
+        with np.load(run) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{run}: not a trajectory file ({' '.join(str(exc).split())[:80]})") from None
+    missing = [k for k in ("t", "x", "tension", "thrust", "cable_tension", "scenario") if k not in arrays]
+    if missing:
+        raise UsageError(f"{run}: not a cablesus trajectory file (missing {', '.join(missing)})")
+    write_html(out, arrays)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 def _is_family(folder: Path) -> bool:
     import json
 
@@ -292,6 +319,10 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("--plots", help="folder for the convergence map and histograms")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=_sweep)
+    vw = sub.add_parser("view", help="write the interactive 3-D viewer of a trajectory file (.npz) as HTML")
+    vw.add_argument("run", help="trajectory file written by simulate --out")
+    vw.add_argument("--out", help="HTML file (default: the run's name with .html)")
+    vw.set_defaults(func=_view)
     sim = sub.add_parser("simulate", help="run a scenario")
     sim.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's simulation)")
     sim.add_argument("--t-final", type=float, help="override simulation.t_final [s]")
@@ -299,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--csv", help="trajectory as CSV")
     sim.add_argument("--plots", help="folder for the PNG figures")
     sim.add_argument("--animate", help="animation file (.gif, or .mp4 with ffmpeg)")
+    sim.add_argument("--html", help="interactive 3-D viewer, one self-contained HTML file (docs/viewer.md)")
     sim.add_argument("--integrator", choices=config.INTEGRATORS, help="override simulation.integrator")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=_simulate)

@@ -1,0 +1,114 @@
+"""One self-contained HTML file per run: the run replayed in 3-D, with plots (docs/viewer.md).
+
+three.js r159 (its UMD build, vendored from the npm package with its MIT
+licence in cablesus/viewer/) and the page's own script are inlined, with the
+run's data as JSON, so the file works offline and can be mailed.  The page
+exposes ``window.cablesusViewer`` (``t_final``, ``seek(t)``, ``pose()``) for
+tests and scripts.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from cablesus import config
+from cablesus.animate import PLATE_HALF
+from cablesus.layout import for_state
+from cablesus.outputs import atomic_write_bytes
+from cablesus.simulate import quad_positions
+
+
+def _asset(name: str) -> str:
+    return (resources.files("cablesus.viewer") / name).read_text()
+
+
+def _intervals(t: np.ndarray, mask: np.ndarray, kind: str) -> list[dict]:
+    out = []
+    for i in range(mask.shape[1]):
+        edges = np.flatnonzero(np.diff(np.r_[0, mask[:, i].astype(int), 0]))
+        out += [{"kind": kind, "cable": i, "t0": float(t[a]), "t1": float(t[min(b, len(t) - 1)])}
+                for a, b in zip(edges[::2], edges[1::2])]
+    return out
+
+
+def page_data(run: dict) -> dict:
+    """Everything the page draws, from a trajectory file's arrays."""
+    t, x = np.asarray(run["t"]), np.asarray(run["x"])
+    sc = config.from_document(config.tomllib.loads(str(run["scenario"])))
+    lay = for_state(x.shape[1])
+    xs, ps = lay.x.unpack(x), lay.p.unpack(sc.p)
+    slack = None
+    if "cable_taut" in run:
+        slack = {"cable_taut": np.asarray(run["cable_taut"]), "distance": np.asarray(run["distance"])}
+    quads = quad_positions(x, sc.p, slack)
+    mu = np.asarray(run["tension"]).reshape(len(t), lay.n, 3)
+    q_d = mu / np.maximum(np.linalg.norm(mu, axis=2, keepdims=True), 1e-300)
+    R = xs["R_p"]
+    att = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    z_d = float(sc.k[lay.k.slice("z_d")][0])
+    T = np.asarray(run["cable_tension"])
+    events = (_intervals(t, ~slack["cable_taut"], "slack") if slack is not None
+              else _intervals(t, T < 0, "slack"))
+    if not bool(run["complete"]):
+        events.append({"kind": "stop", "cable": -1, "t0": float(t[-1]), "t1": float(t[-1]),
+                       "message": str(run["stop_reason"])})
+
+    def r(a):
+        return np.round(np.asarray(a, dtype=float), 6).tolist()
+
+    return {"n": lay.n, "t": r(t), "plate": r(xs["o_p"]), "plate_R": r(R.reshape(len(t), 9)), "r_b": r(xs["r_b"]),
+            "quads": r(quads), "quad_R": r(np.stack([xs[f"R_{i}"].reshape(len(t), 9) for i in lay.quadrotors()], 1)),
+            "thrust": r(np.asarray(run["thrust"]).reshape(len(t), lay.n, 3)), "q_d": r(q_d),
+            "tension": r(T), "taut": None if slack is None else slack["cable_taut"].astype(int).tolist(),
+            "attach": r([ps[f"x_{i}"] for i in lay.quadrotors()]),
+            "cable_length": r([ps[f"l_{i}"][0] for i in lay.quadrotors()]), "plate_half": list(PLATE_HALF),
+            "att_err": r(att), "rb_norm": r(np.linalg.norm(xs["r_b"], axis=1)),
+            "height_err": r(xs["o_p"][:, 2] - z_d), "events": events,
+            "title": f"cablesus run: {lay.n} quadrotors, {t[-1]:.3g} s"
+                     + ("" if bool(run["complete"]) else f" (partial: {run['stop_reason']})")}
+
+
+TEMPLATE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>{title}</title>
+<style>
+body {{ margin: 0; font: 13px sans-serif; background: #fff; }}
+#bar {{ padding: 6px 8px; display: flex; gap: 10px; align-items: center; flex-wrap: wrap; }}
+#view {{ width: 100%; height: 62vh; display: block; }}
+#plots {{ display: grid; grid-template-columns: repeat(4, 1fr); gap: 4px; padding: 4px; }}
+#plots canvas {{ width: 100%; height: 120px; border: 1px solid #ddd; }}
+#slider {{ flex: 1; min-width: 200px; }}
+#offplate {{ color: #a00; }}
+</style></head>
+<body>
+<div id="bar"><b>{title}</b>
+<button id="play">play</button>
+<label>speed <select id="speed"><option>0.1</option><option>0.25</option><option selected>1</option><option>2</option>
+<option>5</option><option>20</option></select></label>
+<input id="slider" type="range" min="0" value="0" step="1"><span id="time"></span>
+<label><input id="follow" type="checkbox" checked> follow the plate</label>
+<label><input id="axes" type="checkbox"> plate axes</label>
+<label><input id="qid" type="checkbox"> q_id</label>
+<span id="offplate"></span></div>
+<canvas id="view"></canvas>
+<div id="plots"><canvas id="p_tension" width="400" height="120"></canvas>
+<canvas id="p_att" width="400" height="120"></canvas>
+<canvas id="p_rb" width="400" height="120"></canvas><canvas id="p_h" width="400" height="120"></canvas></div>
+<script>/* three.js r159, MIT licence: cablesus/viewer/THREE_LICENSE */
+{three}</script>
+<script>window.CABLESUS_DATA = {data};</script>
+<script>{viewer}</script>
+</body></html>
+"""
+
+
+def write_html(path: Path, run: dict) -> Path:
+    """Write the viewer page for a run (the arrays of a trajectory file) to ``path``, atomically."""
+    data = page_data(run)
+    html = TEMPLATE.format(title=data["title"], three=_asset("three.min.js"), viewer=_asset("viewer.js"),
+                           data=json.dumps(data, separators=(",", ":")).replace("</", "<\\/"))
+    atomic_write_bytes(Path(path), html.encode())
+    return Path(path)

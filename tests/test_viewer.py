@@ -1,0 +1,147 @@
+"""The interactive viewer in a real headless Chromium (cablesus/view.py, docs/viewer.md).
+
+Kinds of check: *contract* (one self-contained file, nothing fetched, the test hook
+``window.cablesusViewer``, the CLI) and *independent reference* (the poses the page
+shows are recomputed here from the trajectory file, with the contract's layout).
+Chromium is Debian's, which ``make test`` installs where it is missing; outside CI a
+machine without it skips these tests with that reason, and in CI they fail instead.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cablesus import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+if not Path(CHROMIUM).exists():
+    if os.environ.get("CI"):
+        raise RuntimeError("CI needs Debian's chromium for the viewer tests: make test installs it (make browser)")
+    pytest.skip("Debian's chromium is not installed (apt-get install chromium, or make browser)",
+                allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        yield b
+        b.close()
+
+
+def _run(tmp: Path, scenario: str | None, t_final: str, name: str) -> tuple[Path, dict]:
+    out, html = tmp / f"{name}.npz", tmp / f"{name}.html"
+    args = ["simulate", *([scenario] if scenario else []), "--t-final", t_final, "--out", str(out),
+            "--html", str(html), "--quiet"]
+    assert cli.main(args) in (0, 1)
+    with np.load(out) as data:
+        return html, {k: data[k] for k in data.files}
+
+
+def _open(browser, html: Path):
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    errors, requests = [], []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("request", lambda r: requests.append(r.url))
+    page.goto(html.as_uri())
+    page.wait_for_function("window.cablesusViewer !== undefined", timeout=20000)
+    return page, errors, requests
+
+
+def _expected_pose(run: dict, j: int) -> dict:
+    """From the file's x and scenario, by the contract's offsets (not through cablesus.view)."""
+    import tomllib
+
+    x, n = run["x"][j], run["cable_tension"].shape[1]
+    doc = tomllib.loads(str(run["scenario"]))
+    R = x[6:15].reshape(3, 3)
+    o = x[0:3]
+    quads = []
+    for i in range(n):
+        q = x[22 + 18 * i:25 + 18 * i]
+        att = o + R @ np.array(doc["quadrotor"][i]["attachment"])
+        dist = run["distance"][j, i] if "distance" in run else doc["quadrotor"][i]["cable_length"]
+        quads.append(att + dist * q)
+    return {"t": run["t"][j], "plate": o, "plate_R": R.reshape(-1), "ball": o + R @ np.r_[x[18:20], 0.0],
+            "quads": np.array(quads)}
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("paper"), None, "20", "paper")
+
+
+def test_the_paper_run_is_one_small_offline_file(paper, browser):
+    html, run = paper
+    assert html.stat().st_size <= 5e6  # the paper's 20 s at the default record_dt
+    text = html.read_text()
+    assert "http://" not in text.split("window.CABLESUS_DATA")[1][:200] and "<script src" not in text
+    page, errors, requests = _open(browser, html)
+    assert errors == [] and all(r.startswith("file:") for r in requests), (errors, requests)
+    assert page.evaluate("window.cablesusViewer.t_final") == pytest.approx(float(run["t"][-1]))
+    page.close()
+
+
+@pytest.mark.parametrize("t", [0.0, 0.137, 3.3, 12.5, 20.0])
+def test_seek_shows_the_recorded_pose(paper, browser, t):
+    html, run = paper
+    page, errors, _ = _open(browser, html)
+    shown = page.evaluate(f"window.cablesusViewer.seek({t})")
+    j = int(np.argmin(np.abs(run["t"] - t)))
+    assert shown == pytest.approx(run["t"][j], abs=1e-6)
+    got, want = page.evaluate("window.cablesusViewer.pose()"), _expected_pose(run, j)
+    for key in ("plate", "plate_R", "ball", "quads"):
+        assert np.allclose(np.asarray(got[key]), want[key], rtol=1e-5, atol=2e-6), key
+    assert errors == []
+    page.close()
+
+
+def test_any_n_and_slack_cables(tmp_path, browser):
+    scenario = tmp_path / "four_slack.toml"
+    scenario.write_text((ROOT / "examples" / "scenarios" / "four.toml").read_text()
+                        .replace("[simulation]", '[simulation]\ncable_model = "slack"'))
+    html, run = _run(tmp_path, str(scenario), "0.3", "four")
+    page, errors, _ = _open(browser, html)
+    j = int(np.argmax(~run["cable_taut"].all(axis=1)))  # a record with a slack cable
+    page.evaluate(f"window.cablesusViewer.seek({float(run['t'][j])})")
+    got, want = page.evaluate("window.cablesusViewer.pose()"), _expected_pose(run, j)
+    assert len(got["quads"]) == 4 and np.allclose(got["quads"], want["quads"], rtol=1e-5, atol=2e-6)
+    kinds = page.evaluate("window.cablesusViewer.events.map(e => e.kind)")
+    assert "slack" in kinds and errors == []
+    page.close()
+
+
+def test_screenshot_of_the_real_page(paper, browser, tmp_path):
+    """The README's picture is this page's (CABLESUS_UPDATE_SCREENSHOT=1 writes docs/viewer.png)."""
+    html, _ = paper
+    page, errors, _ = _open(browser, html)
+    page.evaluate("window.cablesusViewer.seek(2.0)")
+    target = ROOT / "docs" / "viewer.png" if os.environ.get("CABLESUS_UPDATE_SCREENSHOT") else tmp_path / "v.png"
+    page.screenshot(path=str(target))
+    assert target.stat().st_size > 20000 and errors == []  # a rendered scene, not a blank page
+    page.close()
+
+
+@pytest.mark.parametrize("args, reason", [
+    (["view", "missing.npz"], "no such trajectory file"),
+    (["view", "{bad}"], "not a trajectory file"),
+])
+def test_view_bad_input_is_one_line(tmp_path, capsys, args, reason):
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a zip")
+    args = [a.replace("{bad}", str(bad)) for a in args]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and reason in err, err
