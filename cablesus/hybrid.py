@@ -87,8 +87,7 @@ def settle(x: np.ndarray, taut: np.ndarray, p, k, family) -> tuple[np.ndarray, l
 def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The post-impact state, mode and impulses: the complementarity solution over the cables at length."""
     imp = _fns(family)[1]
-    rho, rho_dot = x[xl.slice("rho")], x[xl.slice("rho_dot")]
-    cand = np.flatnonzero(rho >= _lengths(p, lay) - AT_LENGTH)
+    cand = np.flatnonzero(x[xl.slice("rho")] >= _lengths(p, lay) - AT_LENGTH)
     for size in range(len(cand), 0, -1):
         for A in itertools.combinations(cand, size):
             taut = np.zeros(lay.n)
@@ -98,7 +97,6 @@ def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, n
             if (lam[list(A)] >= -1e-12).all() and (x_plus[xl.slice("rho_dot")][rest] <= 1e-12).all():
                 x_plus[xl.slice("rho")][list(A)] = _lengths(p, lay)[list(A)]  # exactly at length
                 return x_plus, taut, lam
-    del rho_dot
     return x, np.zeros(lay.n), np.zeros(lay.n)
 
 

@@ -6,14 +6,23 @@
 from __future__ import annotations
 
 from cablesus import loader
-from cablesus.layout import LAYOUTS
+from cablesus.layout import LAYOUTS, N_QUAD
+
+
+def _sizes() -> dict[str, int]:
+    """The example snippets' sizes, from the layouts (the paper's N)."""
+    X = LAYOUTS["x"]
+    r = X.slice("R_p")
+    return {"nx": X.size, "nu": LAYOUTS["u"].size, "np": LAYOUTS["p"].size, "nk": LAYOUTS["k"].size,
+            "n": N_QUAD, "r0": r.start + 1, "r1": r.stop}
+
 
 UNITS_NOTE = "SI units; the inertial z axis points up, gravity is -g e3; matrices are flattened row by row."
 
 C_EXAMPLE = """```c
 #include "cablesus_generated.h"   /* generated/c/; compile and link cablesus_closed_loop.c */
 
-casadi_real x[76], p[54], k[13], xdot[76];            /* layouts above (N = 3) */
+casadi_real x[{nx}], p[{np}], k[{nk}], xdot[{nx}];            /* layouts above (N = {n}) */
 casadi_int n_arg, n_res, n_iw, n_w;
 closed_loop_work(&n_arg, &n_res, &n_iw, &n_w);         /* argument arrays must hold n_arg, n_res */
 const casadi_real **arg = malloc(n_arg * sizeof *arg);
@@ -30,8 +39,8 @@ A complete program with its Makefile: `examples/c/` (`make`, then `./closed_loop
 PY_EXAMPLE = """```python
 import casadi as ca, numpy as np
 f = ca.Function.load("generated/full_dynamics.casadi")      # no cablesus import needed
-xdot = np.asarray(f(x, u, p)).ravel()                        # x[76], u[12], p[54]
-X = ca.MX.sym("x", 76)
+xdot = np.asarray(f(x, u, p)).ravel()                        # x[{nx}], u[{nu}], p[{np}]
+X = ca.MX.sym("x", {nx})
 A = ca.Function("A", [X], [ca.jacobian(f(X, u, p), X)])      # or load full_dynamics_jac.casadi
 ```
 Runnable: `python examples/plain_casadi.py`."""
@@ -39,10 +48,10 @@ Runnable: `python examples/plain_casadi.py`."""
 MATLAB_EXAMPLE = """```matlab
 import casadi.*
 f  = Function.load('generated/closed_loop.casadi');   % xdot = f(x, p, k)
-x  = zeros(76, 1); x(7:15) = reshape(eye(3)', 9, 1);  % R_p = I, row by row (1-based: 7..15)
+x  = zeros({nx}, 1); x({r0}:{r1}) = reshape(eye(3)', 9, 1);  % R_p = I, row by row (1-based: {r0}..{r1})
 xdot = full(f(x, p, k));
 J  = Function.load('generated/closed_loop_jac.casadi');
-A  = full(J(x, p, k));                                  % 76 x 76
+A  = full(J(x, p, k));                                  % {nx} x {nx}
 ```
 (MATLAB indices are 1-based: entry `a:b` of the tables is `a+1:b` there.)"""
 
@@ -82,14 +91,17 @@ def render() -> str:
         outs = ", ".join(f"`{o['name']}`[{o['shape'][0]}x{o['shape'][1]}]" for o in fn["outputs"])
         out.append(f"| `{name}` | {ins} | {outs} | {fn['n_instructions']} | "
                    f"{fn.get('c_unit') or 'no'} | {fn['doc']} |")
-    out += ["", "Sizes are for the paper's N = 3 quadrotors; `cablesus generate --quadrotors N` writes the "
-            "family for any N >= 3 with the same names (docs/any_n.md), and its manifest gives the layouts.",
-            "", "Trajectory files (`cablesus simulate --out`) hold, for n records: `t` (n), `x` (n x 76), "
-            "`u` (n x 12), `tension` (n x 9, the desired mu_i), `thrust` (n x 9), `cable_tension` (n x 3, actual), "
-            "`e_R`, `e_W` (n x 9), `min_quad_distance` (n), `scenario` (the TOML it ran), `complete`, "
-            "`stop_reason` and `events`.", ""]
-    out += ["## Using them from C", "", C_EXAMPLE, "", "## From plain CasADi (Python)", "", PY_EXAMPLE, "",
-            "## From MATLAB with CasADi", "", MATLAB_EXAMPLE, ""]
+    sizes = _sizes()
+    n3 = 3 * sizes["n"]
+    out += ["", f"Sizes are for the paper's N = {sizes['n']} quadrotors; `cablesus generate --quadrotors N` writes "
+            "the family for any N >= 3 with the same names (docs/any_n.md), and its manifest gives the layouts.",
+            "", f"Trajectory files (`cablesus simulate --out`) hold, for n records: `t` (n), `x` (n x {sizes['nx']}), "
+            f"`u` (n x {sizes['nu']}), `tension` (n x {n3}, the desired mu_i), `thrust` (n x {n3}), `cable_tension` "
+            f"(n x {sizes['n']}, actual), `e_R`, `e_W` (n x {n3}), `min_quad_distance` (n), `scenario` (the TOML it "
+            "ran), `complete`, `stop_reason` and `events`; with `cable_model = \"slack\"` also `cable_taut` and "
+            f"`distance` (n x {sizes['n']}).", ""]
+    out += ["## Using them from C", "", C_EXAMPLE.format(**sizes), "", "## From plain CasADi (Python)", "",
+            PY_EXAMPLE.format(**sizes), "", "## From MATLAB with CasADi", "", MATLAB_EXAMPLE.format(**sizes), ""]
     return "\n".join(out)
 
 

@@ -263,6 +263,7 @@ def _cdll(path: str) -> ctypes.CDLL:
     return ctypes.CDLL(path)
 
 
+@cache  # every integration asks; the library found first serves the whole process (same bits at every level)
 def c_function(name: str, family: Path | None = None) -> dict[str, int]:
     """Addresses of the compiled ``name``'s C API (eval, work, checkout, release), for the C driver."""
     unit = unit_of(name, family)

@@ -80,11 +80,11 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
     title = "cable tensions (negative: a real cable would be slack)"
     if "cable_taut" in sig:  # the slack-cable model: shade each cable's slack phases
         title = "cable tensions (slack-cable model; shaded: slack)"
+        from cablesus.simulate import runs
+
         for i in lay.quadrotors():
-            slack = ~sig["cable_taut"][:, i]
-            edges = np.flatnonzero(np.diff(np.r_[0, slack.astype(int), 0]))
-            for a, b in zip(edges[::2], edges[1::2]):
-                ax.axvspan(t[a], t[min(b, len(t) - 1)], color=f"C{i}", alpha=0.15, lw=0)
+            for a, b in runs(~sig["cable_taut"][:, i]):
+                ax.axvspan(t[a], t[b], color=f"C{i}", alpha=0.15, lw=0)
     ax.set(title=title, xlabel="time [s]", ylabel="[N]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)

@@ -50,6 +50,7 @@ class Trajectory:
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
     slack: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
+    _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
 
 
 def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
@@ -145,8 +146,8 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
                       wall_s=res.wall_s, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject,
                       slack={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
                              "cable_tension": tension})
-    traj.events = [Event(e.t, e.kind if e.kind == "impact" else "slack_start", e.message) for e in res.events
-                   if e.kind == "impact"]
+    # the impacts; the slack intervals are reported from the records (slack_events)
+    traj.events = [Event(e.t, e.kind, e.message) for e in res.events if e.kind == "impact"]
     return traj
 
 
@@ -157,18 +158,10 @@ def slack_events(traj: Trajectory) -> list[Event]:
     events = []
     taut = traj.slack["cable_taut"]
     for i in range(taut.shape[1]):
-        j = 0
-        while j < len(taut):
-            if not taut[j, i]:
-                k = j
-                while k + 1 < len(taut) and not taut[k + 1, i]:
-                    k += 1
-                events.append(Event(traj.t[j], "slack", (
-                    f"cable {i} slack for t in [{traj.t[j]:.4f}, {traj.t[k]:.4f}] s, its distance down to "
-                    f"{traj.slack['distance'][j:k + 1, i].min():.4f} m")))
-                j = k + 1
-            else:
-                j += 1
+        for j, k in runs(~taut[:, i]):
+            events.append(Event(traj.t[j], "slack", (
+                f"cable {i} slack for t in [{traj.t[j]:.4f}, {traj.t[k]:.4f}] s, its distance down to "
+                f"{traj.slack['distance'][j:k + 1, i].min():.4f} m")))
     return events
 
 
@@ -235,27 +228,22 @@ def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     if len(traj.t) == 0:
         return []
     d, pair = min_quad_distance(traj.x, sc.p, traj.slack)
-    close = d < sc.settings.clearance
-    events, j = [], 0
-    while j < len(close):
-        if close[j]:
-            k = j
-            while k + 1 < len(close) and close[k + 1]:
-                k += 1
-            worst = j + int(np.argmin(d[j:k + 1]))
-            a, b = pair[worst]
-            events.append(Event(traj.t[j], "clearance", (
-                f"quadrotors closer than simulation.clearance = {sc.settings.clearance:g} m for t in "
-                f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {d[worst]:.3f} m (quadrotors {a} and {b}, "
-                f"t = {traj.t[worst]:.3f} s)")))
-            j = k + 1
-        else:
-            j += 1
+    events = []
+    for j, k in runs(d < sc.settings.clearance):
+        worst = j + int(np.argmin(d[j:k + 1]))
+        a, b = pair[worst]
+        events.append(Event(traj.t[j], "clearance", (
+            f"quadrotors closer than simulation.clearance = {sc.settings.clearance:g} m for t in "
+            f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {d[worst]:.3f} m (quadrotors {a} and {b}, "
+            f"t = {traj.t[worst]:.3f} s)")))
     return events
 
 
 def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     """Inputs, tensions and attitude errors along the recorded trajectory: one batched closed_loop_signals."""
+    key = (len(traj.t), sc.p.tobytes(), sc.k.tobytes())
+    if traj._signals is not None and traj._signals[0] == key:
+        return traj._signals[1]
     f = loader.load("closed_loop_signals", family=sc.family)
     n = len(traj.t)
     names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
@@ -267,7 +255,14 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     if traj.slack is not None:  # the rigid plant's tensions do not apply: the hybrid run's own
         sig["cable_tension"] = traj.slack["cable_tension"]
         sig["cable_taut"] = traj.slack["cable_taut"]
+    traj._signals = (key, sig)
     return sig
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of True in a 1-D mask, as (first, last) indices, both inclusive."""
+    edges = np.flatnonzero(np.diff(np.r_[0, np.asarray(mask, dtype=int), 0]))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
 
 
 def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
@@ -277,20 +272,11 @@ def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     T = signals(traj, sc)["cable_tension"]
     events = []
     for i in range(T.shape[1]):
-        neg = T[:, i] < 0
-        j = 0
-        while j < len(neg):
-            if neg[j]:
-                k = j
-                while k + 1 < len(neg) and neg[k + 1]:
-                    k += 1
-                worst = j + int(np.argmin(T[j:k + 1, i]))
-                events.append(Event(traj.t[j], "slack", (
-                    f"cable {i} tension negative (a real cable would be slack) for t in "
-                    f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {T[worst, i]:.3g} N at t = {traj.t[worst]:.3f} s")))
-                j = k + 1
-            else:
-                j += 1
+        for j, k in runs(T[:, i] < 0):
+            worst = j + int(np.argmin(T[j:k + 1, i]))
+            events.append(Event(traj.t[j], "slack", (
+                f"cable {i} tension negative (a real cable would be slack) for t in "
+                f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {T[worst, i]:.3g} N at t = {traj.t[worst]:.3f} s")))
     return sorted(events, key=lambda e: e.t)
 
 

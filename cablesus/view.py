@@ -19,7 +19,7 @@ from cablesus import config
 from cablesus.animate import PLATE_HALF
 from cablesus.layout import for_state
 from cablesus.outputs import atomic_write_bytes
-from cablesus.simulate import quad_positions
+from cablesus.simulate import quad_positions, runs
 
 
 def _asset(name: str) -> str:
@@ -27,12 +27,8 @@ def _asset(name: str) -> str:
 
 
 def _intervals(t: np.ndarray, mask: np.ndarray, kind: str) -> list[dict]:
-    out = []
-    for i in range(mask.shape[1]):
-        edges = np.flatnonzero(np.diff(np.r_[0, mask[:, i].astype(int), 0]))
-        out += [{"kind": kind, "cable": i, "t0": float(t[a]), "t1": float(t[min(b, len(t) - 1)])}
-                for a, b in zip(edges[::2], edges[1::2])]
-    return out
+    return [{"kind": kind, "cable": i, "t0": float(t[a]), "t1": float(t[b])}
+            for i in range(mask.shape[1]) for a, b in runs(mask[:, i])]
 
 
 def page_data(run: dict) -> dict:

@@ -168,17 +168,25 @@ def full_system(n: int = N_QUAD) -> DerivedSystem:
         coords.append(Rotation(f"R_{i}", x[f"R_{i}"], x[f"W_{i}"]))
     system = MechanicalSystem(coords, state_rates(x, acc, n))
 
-    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(n)]
-    T = sp.Add(*[t for t, _ in parts])
-    V = sp.Add(*[v for _, v in parts])
+    T, V = energies(kin, n)
+    dW = actuator_work(kin, system, coords, u, n)
+    return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), u=u)
 
+
+def energies(kin: Kinematics, n: int) -> tuple[sp.Expr, sp.Expr]:
+    """T and U of plate, ball and n quadrotors (each body's terms as printed in Section II-A)."""
+    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(n)]
+    return sp.Add(*[t for t, _ in parts]), sp.Add(*[v for _, v in parts])
+
+
+def actuator_work(kin: Kinematics, system: MechanicalSystem, coords: list, u: Symbols, n: int) -> sp.Expr:
+    """Virtual work of the thrusts f_i R_i e3 (at the quadrotors) and the moments M_i."""
     eta = {c.name: c.variation for c in coords}
     dW = sp.Integer(0)
     for i in range(n):
-        thrust = u.scalar(f"f_{i}") * x[f"R_{i}"] * E3
+        thrust = u.scalar(f"f_{i}") * kin.x[f"R_{i}"] * E3
         dW += thrust.dot(system.vary(kin.quad_position(i))) + u[f"M_{i}"].dot(eta[f"R_{i}"])
-
-    return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), u=u)
+    return dW
 
 
 @cache

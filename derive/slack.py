@@ -35,8 +35,8 @@ import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts, slack_state
 from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
-from derive.model import Accelerations, Kinematics, state_rates
-from derive.symbolic import E3, Symbols, gradient, hat, jacobian, vector_symbols
+from derive.model import Accelerations, Kinematics, actuator_work, energies, state_rates
+from derive.symbolic import E3, Symbols, hat, jacobian, vector_symbols
 from derive.to_casadi import SympyToSX
 
 
@@ -95,15 +95,9 @@ def slack_system(n: int = N_QUAD) -> SlackSystem:
     rates.update({x["rho"][i]: x["rho_dot"][i] for i in range(n)})
     rates.update({x["rho_dot"][i]: ddrho[i] for i in range(n)})
     system = MechanicalSystem(coords, rates)
-    parts = [kin.plate_energy(), kin.ball_energy()] + [kin.quad_energy(i) for i in range(n)]
-    T = sp.Add(*[t for t, _ in parts])
-    V = sp.Add(*[v for _, v in parts])
+    T, V = energies(kin, n)
     eta = {c.name: c.variation for c in coords}
-    dW = sp.Integer(0)
-    for i in range(n):
-        thrust = u.scalar(f"f_{i}") * x[f"R_{i}"] * E3
-        dW += (thrust.dot(system.vary(kin.quad_position(i))) + u[f"M_{i}"].dot(eta[f"R_{i}"])
-               - tension[i] * eta[f"rho_{i}"][0])
+    dW = actuator_work(kin, system, coords, u, n) - sp.Add(*[tension[i] * eta[f"rho_{i}"][0] for i in range(n)])
     return SlackSystem(n, x, p, u, acc, ddrho, tension, kin, system, T, V, system.equations(T, V, dW))
 
 
@@ -156,7 +150,7 @@ def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     xm, um, pm, tm = (ca.MX.sym(name, v.sparsity()) for name, v in zip(("x", "u", "p", "taut"), (x, u, p, taut)))
     Am, bm = mode_system(xm, um, pm, tm)
     sol = ca.solve(Am, bm, "qr")
-    lay, xl = layouts(n), slack_state(n)
+    xl = slack_state(n)
     k = {"a_b": 2, "a_p": 3, "dW_p": 3}
     off = 0
     part: dict[str, ca.MX] = {}
@@ -191,7 +185,6 @@ def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     xdot = ca.vertcat(*[rates[fl.name] for fl in xl])
     dynamics = ca.Function("slack_dynamics", [xm, um, pm, tm], [xdot, tension], ["x", "u", "p", "taut"],
                            ["xdot", "tension"])
-    del lay
 
     # the impact map on the generalized velocities nu = [v_p, W_p, v_b, w_i, rho_dot_i, W_i]
     X = s.x
@@ -200,7 +193,7 @@ def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     nu = sp.Matrix.vstack(*nu_blocks)
     T_vel = s.system.on_velocities(sp.Matrix([s.T]))[0]
     M_sym = sp.hessian(T_vel, nu)
-    xs, ps, ts = _inputs(n)[0], _inputs(n)[2], _inputs(n)[3]
+    xs, _, ps, ts = _inputs(n)
     conv = _converter(s, xs, ca.SX.zeros(layouts(n).u.size), ps, taut_sym, ts)
     M = conv.matrix(M_sym)
     nu_sx = conv.matrix(nu)
@@ -255,8 +248,6 @@ def guards(x: ca.MX, tension: ca.MX, p: ca.MX, taut: ca.MX, n: int) -> ca.MX:
     lengths = ca.vertcat(*[p[lay.p.slice(f"l_{i}")] for i in range(n)])
     return taut * tension + (1 - taut) * (lengths - x[xl.slice("rho")])
 
-
-_ = gradient  # kept for symmetry with derive.model (gradients of dW are taken by the engine)
 
 
 def closed_loop_slack(slack: dict[str, ca.Function], signals: ca.Function, n: int = N_QUAD) -> ca.Function:

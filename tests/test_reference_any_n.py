@@ -29,6 +29,15 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import reference as ref  # noqa: E402
+from test_reference_selfcheck import (  # noqa: E402  (the N-generic helpers of the N = 3 self-checks)
+    accelerations,
+    assert_momentum_balance,
+    random_rotation,
+    random_spd,
+    random_unit,
+    scale_of,
+    supplied_power,
+)
 
 E1 = np.array([1.0, 0.0, 0.0])
 E3 = np.array([0.0, 0.0, 1.0])
@@ -41,32 +50,6 @@ CASES = [(n, s) for n in NS for s in SEEDS]
 # ---------------------------------------------------------------------------
 # independent helpers and random heterogeneous problems
 # ---------------------------------------------------------------------------
-def skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def random_rotation(rng):
-    Q, Rr = np.linalg.qr(rng.normal(size=(3, 3)))
-    Q = Q @ np.diag(np.sign(np.diag(Rr)))
-    if np.linalg.det(Q) < 0:
-        Q[:, 0] = -Q[:, 0]
-    return Q
-
-
-def random_spd(rng, scale):
-    A = rng.normal(size=(3, 3))
-    return scale * (A @ A.T + 0.3 * np.eye(3))
-
-
-def random_unit(rng):
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
-
-
-def scale_of(*arrs) -> float:
-    return max(1.0, max(float(np.max(np.abs(a))) for a in arrs))
-
-
 def rel(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b))) / max(1.0, float(np.max(np.abs(b))), float(np.max(np.abs(a))))
@@ -114,26 +97,9 @@ def random_gains(rng, k_int=None):
     return k if k_int is None else np.r_[k, k_int]
 
 
-def accelerations(x, u, p):
-    """Inertial accelerations of plate, ball and quadrotors from full_dynamics."""
-    st, pr = ref.unpack_x(x), ref.unpack_p(p)
-    xd = ref.unpack_x(ref.full_dynamics(x, u, p))
-    R, W, dW = st.R_p, st.W_p, xd.W_p
-    Wh = skew(W)
-    ddo = xd.v_p
-    Er, Erd, Erdd = E_MAT @ st.r_b, E_MAT @ st.v_b, E_MAT @ xd.v_b
-    a_b = ddo + R @ (Wh @ Wh @ Er + np.cross(dW, Er) + 2 * Wh @ Erd + Erdd)
-    a_q = []
-    for i in range(len(st.quads)):
-        q, w, dw = st.quads[i].q, st.quads[i].w, xd.quads[i].w
-        ddq = np.cross(dw, q) + np.cross(w, np.cross(w, q))
-        a_q.append(ddo + R @ (Wh @ Wh @ pr.xa[i] + np.cross(dW, pr.xa[i])) + pr.l[i] * ddq)
-    return st, pr, xd, a_b, np.array(a_q)
-
-
 def alloc_matrix(xa):
     """A (6 x 3N) built here: [sum lambda_i; sum x_i x lambda_i] = A lambda."""
-    return np.vstack([np.hstack([np.eye(3)] * len(xa)), np.hstack([skew(x) for x in xa])])
+    return np.vstack([np.hstack([np.eye(3)] * len(xa)), np.hstack([ref.hat(x) for x in xa])])
 
 
 def svd_min_norm(A, b):
@@ -209,9 +175,9 @@ def test_kinematics_and_constraints(n, seed):
     st = ref.unpack_x(x)
     xd = ref.unpack_x(ref.full_dynamics(x, u, p))
     assert np.allclose(xd.o_p, st.v_p) and np.allclose(xd.r_b, st.v_b)
-    assert np.allclose(xd.R_p, st.R_p @ skew(st.W_p))
+    assert np.allclose(xd.R_p, st.R_p @ ref.hat(st.W_p))
     for qs, qd in zip(st.quads, xd.quads):
-        assert np.allclose(qd.R, qs.R @ skew(qs.W))
+        assert np.allclose(qd.R, qs.R @ ref.hat(qs.W))
         assert np.allclose(qd.q, np.cross(qs.w, qs.q))
         assert abs(qs.q @ qd.q) < 1e-12
         assert abs(qd.w @ qs.q + qs.w @ qd.q) < 1e-10
@@ -257,41 +223,7 @@ def test_newton_euler(n, seed):
 
 @pytest.mark.parametrize("n,seed", CASES)
 def test_momentum_balance(n, seed):
-    x, u, p = random_problem(n, seed)
-    st, pr, xd, a_b, a_q = accelerations(x, u, p)
-    uvec = ref.thrust_vectors(x, u)
-    _, Mq = ref.unpack_u(u)
-    R = st.R_p
-    o_b = st.o_p + R @ E_MAT @ st.r_b
-    o_q = [st.o_p + R @ pr.xa[i] + pr.l[i] * st.quads[i].q for i in range(n)]
-    mtot = pr.m_p + pr.m_b + pr.m.sum()
-    dP = pr.m_p * xd.v_p + pr.m_b * a_b + sum(pr.m[i] * a_q[i] for i in range(n))
-    F_ext = uvec.sum(0) - mtot * pr.g * E3
-    assert np.allclose(dP, F_ext, atol=1e-10 * scale_of(dP, F_ext), rtol=0)
-    dH = pr.m_p * np.cross(st.o_p, xd.v_p) + pr.m_b * np.cross(o_b, a_b)
-    dH = dH + R @ (pr.J_p @ xd.W_p + np.cross(st.W_p, pr.J_p @ st.W_p))
-    tau_ext = np.cross(st.o_p, -pr.m_p * pr.g * E3) + np.cross(o_b, -pr.m_b * pr.g * E3)
-    for i in range(n):
-        qs, qd = st.quads[i], xd.quads[i]
-        dH = dH + pr.m[i] * np.cross(o_q[i], a_q[i])
-        dH = dH + qs.R @ (pr.J[i] @ qd.W + np.cross(qs.W, pr.J[i] @ qs.W))
-        tau_ext = tau_ext + np.cross(o_q[i], uvec[i] - pr.m[i] * pr.g * E3) + qs.R @ Mq[i]
-    s = scale_of(dH, tau_ext) * scale_of(x[:3], *o_q)
-    assert np.allclose(dH, tau_ext, atol=1e-10 * s, rtol=0)
-
-
-# ---------------------------------------------------------------------------
-# energy
-# ---------------------------------------------------------------------------
-def supplied_power(x, u, p) -> float:
-    st, pr = ref.unpack_x(x), ref.unpack_p(p)
-    uvec = ref.thrust_vectors(x, u)
-    _, Mq = ref.unpack_u(u)
-    P = 0.0
-    for i, qs in enumerate(st.quads):
-        vi = st.v_p + st.R_p @ np.cross(st.W_p, pr.xa[i]) + pr.l[i] * np.cross(qs.w, qs.q)
-        P += uvec[i] @ vi + Mq[i] @ qs.W
-    return float(P)
+    assert_momentum_balance(*random_problem(n, seed))
 
 
 def energy_here(x, p) -> float:
@@ -316,12 +248,12 @@ def test_energy_matches_and_balances(n, seed):
     # analytic: dE/dt from the inertial accelerations equals the input power
     st, pr, xd, a_b, a_q = accelerations(x, u, p)
     R = st.R_p
-    v_b = st.v_p + R @ skew(st.W_p) @ E_MAT @ st.r_b + R @ E_MAT @ st.v_b
+    v_b = st.v_p + R @ ref.hat(st.W_p) @ E_MAT @ st.r_b + R @ E_MAT @ st.v_b
     dE = pr.m_p * st.v_p @ xd.v_p + st.W_p @ pr.J_p @ xd.W_p + pr.m_b * v_b @ a_b
     dE += pr.m_p * pr.g * st.v_p[2] + pr.m_b * pr.g * v_b[2]
     for i in range(n):
         qs, qd = st.quads[i], xd.quads[i]
-        vi = st.v_p + R @ skew(st.W_p) @ pr.xa[i] + pr.l[i] * np.cross(qs.w, qs.q)
+        vi = st.v_p + R @ ref.hat(st.W_p) @ pr.xa[i] + pr.l[i] * np.cross(qs.w, qs.q)
         dE += pr.m[i] * vi @ a_q[i] + qs.W @ pr.J[i] @ qd.W + pr.m[i] * pr.g * vi[2]
     P = supplied_power(x, u, p)
     assert abs(dE - P) < 1e-9 * max(1.0, abs(P))

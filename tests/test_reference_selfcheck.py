@@ -88,7 +88,7 @@ def accelerations(x, u, p):
     Er, Erd, Erdd = E_MAT @ st.r_b, E_MAT @ st.v_b, E_MAT @ xd.v_b
     a_b = ddo + R @ (Wh @ Wh @ Er + np.cross(dW, Er) + 2 * Wh @ Erd + Erdd)
     a_q = []
-    for i in range(3):
+    for i in range(len(st.quads)):
         q, w, dw = st.quads[i].q, st.quads[i].w, xd.quads[i].w
         ddq = np.cross(dw, q) + np.cross(w, np.cross(w, q))
         xi = pr.xa[i]
@@ -258,15 +258,20 @@ def test_newton_euler_ball_and_plate(seed):
 @pytest.mark.parametrize("seed", SEEDS)
 def test_momentum_balance(seed):
     """Total linear and angular momentum (about the inertial origin)."""
-    x, u, p = random_problem(seed)
+    assert_momentum_balance(*random_problem(seed))
+
+
+def assert_momentum_balance(x, u, p) -> None:
+    """dP/dt = external forces and dH/dt = their torques plus the moments, for any N (reference only)."""
     st, pr, xd, a_b, a_q = accelerations(x, u, p)
+    n = len(st.quads)
     uvec = ref.thrust_vectors(x, u)
     _, Mq = ref.unpack_u(u)
     R = st.R_p
     o_b = st.o_p + R @ E_MAT @ st.r_b
-    o_q = [st.o_p + R @ pr.xa[i] + pr.l[i] * st.quads[i].q for i in range(3)]
+    o_q = [st.o_p + R @ pr.xa[i] + pr.l[i] * st.quads[i].q for i in range(n)]
     mtot = pr.m_p + pr.m_b + pr.m.sum()
-    dP = pr.m_p * xd.v_p + pr.m_b * a_b + sum(pr.m[i] * a_q[i] for i in range(3))
+    dP = pr.m_p * xd.v_p + pr.m_b * a_b + sum(pr.m[i] * a_q[i] for i in range(n))
     F_ext = uvec.sum(0) - mtot * pr.g * E3
     s = scale_of(dP, F_ext)
     assert np.allclose(dP, F_ext, atol=1e-10 * s, rtol=0)
@@ -274,7 +279,7 @@ def test_momentum_balance(seed):
     dH = pr.m_p * np.cross(st.o_p, xd.v_p) + pr.m_b * np.cross(o_b, a_b)
     dH = dH + R @ (pr.J_p @ xd.W_p + np.cross(st.W_p, pr.J_p @ st.W_p))
     tau_ext = np.cross(st.o_p, -pr.m_p * pr.g * E3) + np.cross(o_b, -pr.m_b * pr.g * E3)
-    for i in range(3):
+    for i in range(n):
         qs, qd = st.quads[i], xd.quads[i]
         dH = dH + pr.m[i] * np.cross(o_q[i], a_q[i])
         dH = dH + qs.R @ (pr.J[i] @ qd.W + np.cross(qs.W, pr.J[i] @ qs.W))
@@ -291,8 +296,7 @@ def supplied_power(x, u, p) -> float:
     uvec = ref.thrust_vectors(x, u)
     _, Mq = ref.unpack_u(u)
     P = 0.0
-    for i in range(3):
-        qs = st.quads[i]
+    for i, qs in enumerate(st.quads):
         vi = st.v_p + st.R_p @ np.cross(st.W_p, pr.xa[i]) + pr.l[i] * np.cross(qs.w, qs.q)
         P += uvec[i] @ vi + Mq[i] @ qs.W
     return P
