@@ -117,10 +117,10 @@ def _summary(traj, sig, sc, wall: float) -> list[str]:
 def _simulate(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     _check_paths(args)
-    sc = config.load(args.scenario, t_final=args.t_final)
-    if args.integrator is not None:
-        sc.settings.integrator = args.integrator
-        sc.document["simulation"]["integrator"] = args.integrator
+    # command-line overrides are scenario values: the same checks, the same one-line refusals
+    overrides = {key: value for key, value in (("simulation.t_final", args.t_final),
+                                               ("simulation.integrator", args.integrator)) if value is not None}
+    sc = config.load(args.scenario, overrides=overrides)
     from cablesus import simulate
     from cablesus.outputs import atomic_write_bytes, csv_bytes, npz_bytes
 

@@ -17,8 +17,9 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,7 @@ else:  # pragma: no cover
 import tomlkit
 
 from cablesus import scenario as paper
-from cablesus.layout import MIN_QUADROTORS, N_QUAD, Layouts, layouts
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts
 
 UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
@@ -48,12 +49,60 @@ class ScenarioError(ValueError):
         self.key, self.reason = key, reason
 
 
+def key_path(key: str) -> list[str | int]:
+    """A scenario key split into its steps: ``quadrotor[1].inertia[0][2]`` -> quadrotor, 1, inertia, 0, 2."""
+    parts: list[str | int] = []
+    for tok in key.split("."):
+        m = _TOKEN.match(tok)
+        if not m:
+            raise ScenarioError(key, "not a scenario key (expected e.g. gains.k1, initial.r_b[0], "
+                                     "quadrotor[1].mass)")
+        parts.append(m.group(1))
+        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
+    return parts
+
+
+_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+
+PLANT_SECTIONS = tuple(dict.fromkeys(key_path(f.key)[0] for f in layouts(N_QUAD).p))
+"""The top-level entries that hold physical parameters (what a model mismatch may change)."""
+
+
+def _put(doc: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``key`` in ``doc``, making the tables on its path (a ``[[quadrotor]]`` entry must exist)."""
+    *head, last = key_path(key)
+    node: Any = doc
+    for part in head:
+        node = node.setdefault(part, {}) if isinstance(part, str) else node[part]
+    node[last] = value
+
+
+def _get(doc: dict[str, Any], key: str) -> Any:
+    node: Any = doc
+    for part in key_path(key):
+        node = node[part]
+    return node
+
+
+def _toml_value(value: Any) -> Any:
+    return [_toml_value(v) for v in value] if isinstance(value, (tuple, list)) else value
+
+
+def _declared_document(lay: Layouts) -> dict[str, Any]:
+    """Every declared parameter and gain at its key, with its default; top-level numbers before tables
+    (TOML's order), each part in declaration order."""
+    doc: dict[str, Any] = {"quadrotor": [{} for _ in lay.quadrotors()]}
+    for f in [*lay.p, *lay.k]:
+        _put(doc, f.key, _toml_value(f.default))
+    scalars = {k: v for k, v in doc.items() if not isinstance(v, (dict, list))}
+    order = [f.key.split(".")[0].split("[")[0] for f in [*lay.p, *lay.k]]
+    tables = {k: doc[k] for k in dict.fromkeys(order) if k not in scalars}
+    return {**scalars, **tables}
+
+
 def default_document(n: int = N_QUAD) -> dict[str, Any]:
     """The paper's scenario as a TOML-ready document; for n != 3 quadrotors, the paper's quadrotor n times,
     attachments evenly spaced on the same circle and cables starting vertical (docs/any_n.md)."""
-    quads = [{"mass": paper.QUAD_MASS, "inertia": paper.QUAD_INERTIA.tolist(),
-              "cable_length": paper.CABLE_LENGTH, "attachment": paper.attachment(i, n).round(12).tolist()}
-             for i in range(n)]
     initial: dict[str, Any] = {"o_p": [0.0, 0.0, 0.0], "v_p": [0.0, 0.0, 0.0],
                                "R_p": paper.INITIAL["R_p"], "W_p": paper.INITIAL["W_p"],
                                "r_b": paper.INITIAL["r_b"], "v_b": paper.INITIAL["v_b"]}
@@ -63,18 +112,8 @@ def default_document(n: int = N_QUAD) -> dict[str, Any]:
                         f"w_{i}": paper.INITIAL[f"w_{i}"] if printed else [0.0, 0.0, 0.0],
                         f"R_{i}": "commanded", f"W_{i}": [0.0, 0.0, 0.0]})
     initial["distance"] = "taut"  # the slack-cable model's rho_i(0): "taut" (= l_i) or one distance per cable
-    return {
-        "gravity": paper.GRAVITY,
-        "plate": {"mass": paper.PLATE_MASS, "inertia": paper.PLATE_INERTIA.tolist()},
-        "ball": {"mass": paper.BALL_MASS},
-        "quadrotor": quads,
-        "gains": dict(paper.GAINS),
-        "initial": initial,
-        "simulation": {"t_final": 20.0, "integrator": "lie-dop853", "rtol": 1e-8, "atol": 1e-8,
-                       "dt": 1e-4, "dt_max": math.inf, "record_dt": 0.01, "min_tension_command": 1e-6,
-                       "max_speed": 1e3, "max_rate": 1e6, "max_steps_per_second": 5e4, "clearance": 0.5,
-                       "cable_model": "rigid"},
-    }
+    return {**_declared_document(layouts(n)), "initial": initial,
+            "simulation": {f.name: f.default for f in fields(Settings)}}
 
 
 def default_toml() -> str:
@@ -140,21 +179,68 @@ def _inertia(value: Any, key: str) -> np.ndarray:
     return J
 
 
+def _setting(default: Any, rule: str | tuple[str, ...], unit: str, doc: str, driver: bool = True):
+    """One [simulation] setting: its default, rule (a RULES name, "positive_or_inf", or the allowed
+    choices), unit and meaning; ``driver``: passed to the integration driver (cablesus.integrate)."""
+    return field(default=default, metadata={"rule": rule, "unit": unit, "doc": doc, "driver": driver})
+
+
 @dataclass
 class Settings:
-    t_final: float
-    integrator: str
-    rtol: float
-    atol: float
-    dt: float
-    dt_max: float
-    record_dt: float
-    min_tension_command: float
-    max_speed: float
-    max_rate: float
-    max_steps_per_second: float
-    clearance: float
-    cable_model: str = "rigid"
+    """The run's ``[simulation]`` settings, each declared once: the default document, the reader and its
+    one-line errors, the command-line overrides and the driver's keywords all come from these fields."""
+
+    t_final: float = _setting(20.0, "positive", "s", "simulated time")
+    integrator: str = _setting("lie-dop853", INTEGRATORS, "", "integration method (docs/integration.md)",
+                               driver=False)
+    rtol: float = _setting(1e-8, "positive", "", "relative error tolerance per step")
+    atol: float = _setting(1e-8, "positive", "", "absolute error tolerance per step")
+    dt: float = _setting(1e-4, "positive", "s", "first step (the fixed step of rkmk4-fixed)")
+    dt_max: float = _setting(math.inf, "positive_or_inf", "s", "largest step (inf: no cap)")
+    record_dt: float = _setting(0.01, "positive", "s", "spacing of the recorded states")
+    min_tension_command: float = _setting(1e-6, "positive", "N", "smallest |mu_i| before the cable command "
+                                                                 "is singular (the run stops)")
+    max_speed: float = _setting(1e3, "positive_or_inf", "m/s", "divergence bound on every m/s entry")
+    max_rate: float = _setting(1e6, "positive_or_inf", "rad/s", "divergence bound on every rad/s entry")
+    max_steps_per_second: float = _setting(5e4, "positive_or_inf", "1/s", "stall budget: attempts per "
+                                                                           "simulated second")
+    clearance: float = _setting(0.5, "positive", "m", "closest allowed pair of quadrotors (an event below)",
+                                driver=False)
+    cable_model: str = _setting("rigid", CABLE_MODELS, "", "rigid links (the paper) or slack cables",
+                                driver=False)
+
+    @classmethod
+    def from_section(cls, sim: dict[str, Any]) -> Settings:
+        """Validate a merged [simulation] table, setting by setting, then across settings."""
+        values = {}
+        for f in fields(cls):
+            key, rule, value = f"simulation.{f.name}", f.metadata["rule"], sim[f.name]
+            if isinstance(rule, tuple):
+                if value not in rule:
+                    raise ScenarioError(key, f"must be one of {', '.join(rule)}, got {value!r}"
+                                        + _suggest(str(value), rule))
+                values[f.name] = value
+            else:
+                values[f.name] = _number(value, key, positive=True, allow_inf=rule == "positive_or_inf")
+        s = cls(**values)
+        rtol_min = 100 * np.finfo(float).eps  # SciPy's floor: a smaller rtol cannot be met in double precision
+        if s.rtol < rtol_min:
+            raise ScenarioError("simulation.rtol", f"must be >= {rtol_min:.3g} (100 machine epsilons), "
+                                                   f"got {s.rtol:g}")
+        if s.dt_max < 1e-9:
+            raise ScenarioError("simulation.dt_max", f"must be >= 1e-09 s (the step-collapse limit), "
+                                                     f"got {s.dt_max:g}")
+        if s.t_final / s.record_dt > 1e7:
+            raise ScenarioError("simulation.record_dt", f"{s.record_dt:g} s would record "
+                                                        f"{s.t_final / s.record_dt:.3g} states; at most 1e7")
+        if s.cable_model == "slack" and s.integrator != "lie-dop853":
+            raise ScenarioError("simulation.integrator", "the slack cable model needs lie-dop853 (its events "
+                                                         f"are located on the dense output), got {s.integrator!r}")
+        return s
+
+    def driver(self) -> dict[str, float]:
+        """The keywords of cablesus.integrate.integrate that these settings give."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.metadata["driver"]}
 
 
 @dataclass
@@ -233,69 +319,35 @@ def _check_allocation(pv: dict[str, Any], n: int) -> None:
                                                        "A A^T is singular, no torque allocation)")
 
 
-def from_document(doc: dict[str, Any], t_final: float | None = None) -> Loaded:
+def declared_value(doc: dict[str, Any], f: Field) -> Any:
+    """The value of a declared parameter or gain in a merged document, checked against its rule."""
+    value, key = _get(doc, f.key), f.key
+    if f.rule == "inertia":
+        return _inertia(value, key)
+    arr = _number(value, key) if f.size == 1 else _array(value, f.shape, key)
+    if f.rule == "positive" and np.any(arr <= 0):
+        raise ScenarioError(key, f"must be > 0, got {value!r}")
+    if f.rule == "nonnegative" and np.any(arr < 0):
+        raise ScenarioError(key, f"must be >= 0, got {value!r}")
+    return arr
+
+
+def from_document(doc: dict[str, Any], t_final: float | None = None,
+                  overrides: dict[str, Any] | None = None) -> Loaded:
+    """Validate a scenario document.  ``overrides`` (scenario key -> value, e.g. the command line's
+    ``simulation.integrator``) replace the document's values and pass through the same checks;
+    ``t_final`` is short for the ``simulation.t_final`` override."""
     n = quadrotor_count(doc)
     lay = layouts(n)
     doc = _merge(default_document(n), doc)
-    if t_final is not None:
-        doc["simulation"]["t_final"] = t_final
-    pv: dict[str, Any] = {
-        "g": _number(doc["gravity"], "gravity", positive=True),
-        "m_p": _number(doc["plate"]["mass"], "plate.mass", positive=True),
-        "J_p": _inertia(doc["plate"]["inertia"], "plate.inertia"),
-        "m_b": _number(doc["ball"]["mass"], "ball.mass", positive=True),
-    }
-    for i, q in enumerate(doc["quadrotor"]):
-        w = f"quadrotor[{i}]."
-        pv[f"m_{i}"] = _number(q["mass"], w + "mass", positive=True)
-        pv[f"J_{i}"] = _inertia(q["inertia"], w + "inertia")
-        pv[f"l_{i}"] = _number(q["cable_length"], w + "cable_length", positive=True)
-        pv[f"x_{i}"] = _array(q["attachment"], (3,), w + "attachment")
+    overrides = {**(overrides or {}), **({} if t_final is None else {"simulation.t_final": t_final})}
+    for key, value in overrides.items():
+        _get(doc, key)  # exists
+        _put(doc, key, value)
+    pv = {f.name: declared_value(doc, f) for f in lay.p}
     _check_allocation(pv, n)
-
-    gains = doc["gains"]
-    kv = {}
-    for name in lay.k.names:
-        kv[name] = _number(gains[name], f"gains.{name}", positive=name not in ("z_d", "k_int"))
-    if kv["k_int"] < 0:
-        raise ScenarioError("gains.k_int", f"must be >= 0 (a pull, not a push), got {kv['k_int']!r}")
-
-    sim = doc["simulation"]
-    settings = Settings(
-        t_final=_number(sim["t_final"], "simulation.t_final", positive=True),
-        integrator=sim["integrator"], rtol=_number(sim["rtol"], "simulation.rtol", positive=True),
-        atol=_number(sim["atol"], "simulation.atol", positive=True),
-        dt=_number(sim["dt"], "simulation.dt", positive=True),
-        dt_max=_number(sim["dt_max"], "simulation.dt_max", positive=True, allow_inf=True),
-        record_dt=_number(sim["record_dt"], "simulation.record_dt", positive=True),
-        min_tension_command=_number(sim["min_tension_command"], "simulation.min_tension_command", positive=True),
-        max_speed=_number(sim["max_speed"], "simulation.max_speed", positive=True, allow_inf=True),
-        max_rate=_number(sim["max_rate"], "simulation.max_rate", positive=True, allow_inf=True),
-        max_steps_per_second=_number(sim["max_steps_per_second"], "simulation.max_steps_per_second",
-                                     positive=True, allow_inf=True),
-        clearance=_number(sim["clearance"], "simulation.clearance", positive=True),
-    )
-    rtol_min = 100 * np.finfo(float).eps  # SciPy's floor: a smaller rtol cannot be met in double precision
-    if settings.rtol < rtol_min:
-        raise ScenarioError("simulation.rtol", f"must be >= {rtol_min:.3g} (100 machine epsilons), "
-                                               f"got {settings.rtol:g}")
-    if settings.dt_max < 1e-9:
-        raise ScenarioError("simulation.dt_max", f"must be >= 1e-09 s (the step-collapse limit), "
-                                                 f"got {settings.dt_max:g}")
-    if settings.t_final / settings.record_dt > 1e7:
-        raise ScenarioError("simulation.record_dt", f"{settings.record_dt:g} s would record "
-                                                    f"{settings.t_final / settings.record_dt:.3g} states; at most 1e7")
-    settings.cable_model = sim["cable_model"]
-    if settings.cable_model not in CABLE_MODELS:
-        raise ScenarioError("simulation.cable_model", f"must be one of {', '.join(CABLE_MODELS)}, got "
-                                                      f"{settings.cable_model!r}")
-    if settings.cable_model == "slack" and settings.integrator != "lie-dop853":
-        raise ScenarioError("simulation.integrator", "the slack cable model needs lie-dop853 (its events are "
-                                                     f"located on the dense output), got {settings.integrator!r}")
-    if settings.integrator not in INTEGRATORS:
-        raise ScenarioError("simulation.integrator", f"must be one of {', '.join(INTEGRATORS)}, got "
-                                                     f"{settings.integrator!r}" + _suggest(str(settings.integrator),
-                                                                                           INTEGRATORS))
+    kv = {f.name: declared_value(doc, f) for f in lay.k}
+    settings = Settings.from_section(doc["simulation"])
 
     p, k = lay.p.pack(pv), lay.k.pack(kv)
     x0, commanded, cables = _initial_state(doc["initial"], lay)
@@ -395,8 +447,7 @@ def read_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:
         raise ScenarioError(str(path), f"malformed TOML: {exc}") from None
 
 
-def load(path: str | Path | None, t_final: float | None = None) -> Loaded:
-    """Read and validate a scenario file (None: the default scenario)."""
-    if path is None:
-        return from_document({}, t_final)
-    return from_document(read_toml(path), t_final)
+def load(path: str | Path | None, t_final: float | None = None,
+         overrides: dict[str, Any] | None = None) -> Loaded:
+    """Read and validate a scenario file (None: the default scenario); see ``from_document``."""
+    return from_document({} if path is None else read_toml(path), t_final, overrides)

@@ -57,12 +57,23 @@ A  = full(J(x, p, k));                                  % {nx} x {nx}
 
 
 def _layout_table(layout) -> list[str]:
-    rows = ["| slice | name | shape | unit | meaning |", "|---|---|---|---|---|"]
+    """One row per field; a declared layout (p, k) adds each field's scenario key, default and rule."""
+    declared = any(f.key for f in layout)
+    extra = " scenario key | default | rule |" if declared else ""
+    rows = ["| slice | name | shape | unit | meaning |" + extra, "|---|---|---|---|---|" + "---|" * (3 * declared)]
     for f in layout:
         s = layout.slice(f.name)
         shape = "x".join(map(str, f.shape))
-        rows.append(f"| {s.start}:{s.stop} | `{f.name}` | {shape} | {f.unit or '-'} | {f.doc} |")
+        row = f"| {s.start}:{s.stop} | `{f.name}` | {shape} | {f.unit or '-'} | {f.doc} |"
+        if declared:
+            default = str(_plain(f.default)).replace(" ", "")
+            row += f" `{f.key}` | `{default}` | {f.rule} |"
+        rows.append(row)
     return rows
+
+
+def _plain(value):
+    return [_plain(v) for v in value] if isinstance(value, (tuple, list)) else value
 
 
 def render() -> str:

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
-from math import prod
+from math import cos, pi, prod, sin
 
 import numpy as np
 
@@ -40,9 +40,26 @@ the linearization's tangent basis are all read off these kinds.
 """
 
 
+RULES = ("positive", "nonnegative", "finite", "inertia")
+"""What a declared value must satisfy (cablesus.config checks each, one line per failure):
+
+* ``positive``: every entry finite and > 0;
+* ``nonnegative``: every entry finite and >= 0;
+* ``finite``: every entry finite;
+* ``inertia``: a 3x3 rigid-body inertia: symmetric, positive definite, principal moments obeying the
+  triangle inequality.
+"""
+
+
 @dataclass(frozen=True)
 class Field:
-    """One named block of a flat vector; ``rate`` names the field that moves it (groups only)."""
+    """One named block of a flat vector.
+
+    ``rate`` names the field that moves it: every group field has one, and a vector field that is a
+    configuration coordinate (a position, a length) names its velocity.  A *declared* field -- every
+    parameter and gain -- also carries the scenario ``key`` that sets it (a TOML path such as
+    ``plate.mass`` or ``quadrotor[2].drag``), its ``default`` (the paper's) and the ``rule`` its value obeys.
+    """
 
     name: str
     shape: tuple[int, ...]
@@ -50,12 +67,19 @@ class Field:
     doc: str
     kind: str = VECTOR
     rate: str | None = None
+    key: str | None = None
+    default: object = None
+    rule: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"field {self.name!r}: kind must be one of {KINDS}, not {self.kind!r}")
-        if (self.kind == VECTOR) != (self.rate is None):
-            raise ValueError(f"field {self.name!r}: a group field needs its rate field, a vector none")
+        if self.kind != VECTOR and self.rate is None:
+            raise ValueError(f"field {self.name!r}: a group field needs its rate field")
+        if (self.key is None) != (self.rule is None) or self.rule is not None and self.rule not in RULES:
+            raise ValueError(f"field {self.name!r}: a declared field needs a key and one of the rules {RULES}")
+        if self.key is not None and np.shape(self.default) != (self.shape if self.size > 1 else ()):
+            raise ValueError(f"field {self.name!r}: default {self.default!r} does not have shape {self.shape}")
         if self.kind == ROTATION and self.shape != (3, 3) or self.kind == DIRECTION and self.shape != (3,):
             raise ValueError(f"field {self.name!r}: a {self.kind} has shape "
                              f"{(3, 3) if self.kind == ROTATION else (3,)}, not {self.shape}")
@@ -105,6 +129,10 @@ class VectorLayout:
             return self._slices[name]
         except KeyError:
             raise KeyError(f"{self.name} has no field {name!r}") from None
+
+    def defaults(self) -> np.ndarray:
+        """The flat vector of every declared default (the paper's parameters or gains)."""
+        return self.pack({f.name: f.default for f in self.fields})
 
     def of_kind(self, kind: str) -> list[Field]:
         """The fields of one kind, in layout order."""
@@ -164,11 +192,11 @@ def _state(n: int) -> VectorLayout:
     return VectorLayout(
         "x",
         [
-            Field("o_p", (3,), "m", "plate centre of mass, inertial"),
+            Field("o_p", (3,), "m", "plate centre of mass, inertial", rate="v_p"),
             Field("v_p", (3,), "m/s", "plate velocity, inertial"),
             Field("R_p", (3, 3), "1", "plate attitude, body to inertial", ROTATION, "W_p"),
             Field("W_p", (3,), "rad/s", "plate angular velocity, body frame"),
-            Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)"),
+            Field("r_b", (2,), "m", "ball position on the plate, plate frame (x, y)", rate="v_b"),
             Field("v_b", (2,), "m/s", "ball velocity relative to the plate, plate frame"),
         ]
         + [f for i in range(n) for f in _quad_state(i)],
@@ -195,38 +223,65 @@ def _inputs(n: int) -> VectorLayout:
     )
 
 
+# The paper's values (Section IV) and the ones it leaves open (chosen in docs/scenario.md).
+PLATE_INERTIA = ((0.006, 0.0, 0.0), (0.0, 0.008, 0.0), (0.0, 0.0, 0.012))  # printed
+QUAD_INERTIA = ((0.0820, 0.0, 0.0), (0.0, 0.0845, 0.0), (0.0, 0.0, 0.1377))  # Lee, Sreenath, Kumar (CDC 2013)
+ATTACHMENT_RADIUS = 0.15  # inside the 0.36 m x 0.31 m plate that J_p implies for m_p
+
+
+def attachment(i: int, n: int) -> tuple[float, float, float]:
+    """Attachment i of n, evenly spaced on the ATTACHMENT_RADIUS circle (the paper's three for n = 3)."""
+    ang = 2 * pi * i / n
+    return tuple(round(ATTACHMENT_RADIUS * v, 12) for v in (cos(ang), sin(ang), 0.0))
+
+
 def _params(n: int) -> VectorLayout:
+    """p: each entry declared once, with the scenario key that sets it, the paper's default and its rule.
+
+    The wind and drag entries come after every one of the paper's, so that its offsets never move."""
     return VectorLayout(
         "p",
         [
-            Field("m_p", (1,), "kg", "plate mass"),
-            Field("m_b", (1,), "kg", "ball mass"),
-            Field("J_p", (3, 3), "kg m^2", "plate inertia about its centre of mass, body frame"),
-            Field("g", (1,), "m/s^2", "gravitational acceleration (gravity is -g e3)"),
+            Field("m_p", (1,), "kg", "plate mass", key="plate.mass", default=0.75, rule="positive"),
+            Field("m_b", (1,), "kg", "ball mass", key="ball.mass", default=0.1, rule="positive"),
+            Field("J_p", (3, 3), "kg m^2", "plate inertia about its centre of mass, body frame",
+                  key="plate.inertia", default=PLATE_INERTIA, rule="inertia"),
+            Field("g", (1,), "m/s^2", "gravitational acceleration (gravity is -g e3)", key="gravity",
+                  default=9.81, rule="positive"),
         ]
         + [
             f
             for i in range(n)
             for f in (
-                Field(f"m_{i}", (1,), "kg", f"quadrotor {i} mass"),
-                Field(f"J_{i}", (3, 3), "kg m^2", f"quadrotor {i} inertia, body frame"),
-                Field(f"l_{i}", (1,), "m", f"cable {i} length"),
-                Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame"),
+                Field(f"m_{i}", (1,), "kg", f"quadrotor {i} mass", key=f"quadrotor[{i}].mass", default=0.755,
+                      rule="positive"),
+                Field(f"J_{i}", (3, 3), "kg m^2", f"quadrotor {i} inertia, body frame",
+                      key=f"quadrotor[{i}].inertia", default=QUAD_INERTIA, rule="inertia"),
+                Field(f"l_{i}", (1,), "m", f"cable {i} length", key=f"quadrotor[{i}].cable_length", default=1.0,
+                      rule="positive"),
+                Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame",
+                      key=f"quadrotor[{i}].attachment", default=attachment(i, n), rule="finite"),
             )
         ],
         "physical parameters",
     )
 
 
+def _gain(name: str, default: float, doc: str, unit: str = "", rule: str = "positive") -> Field:
+    return Field(name, (1,), unit, doc, key=f"gains.{name}", default=default, rule=rule)
+
+
+_PAPER_GAINS = {"k1": 4.0, "k2": 4.0, "k3": 2.0, "k4": 1.0, "k5": 3.0, "k6": 2.25, "k7": 900.0, "k8": 60.0}
 _GAINS = VectorLayout(
     "k",
-    [Field(f"k{j}", (1,), "", f"paper's gain k{j}") for j in range(1, 9)]
+    [_gain(name, value, f"paper's gain {name}") for name, value in _PAPER_GAINS.items()]
     + [
-        Field("kR", (1,), "", "quadrotor attitude gain k_R"),
-        Field("kW", (1,), "", "quadrotor angular-velocity gain k_Omega"),
-        Field("eps", (1,), "", "time-scale parameter epsilon of the attitude loop"),
-        Field("z_d", (1,), "m", "target plate height"),
-        Field("k_int", (1,), "N", "internal tension: null-space pull spreading the cables (0: the paper)"),
+        _gain("kR", 8.81, "quadrotor attitude gain k_R"),
+        _gain("kW", 2.54, "quadrotor angular-velocity gain k_Omega"),
+        _gain("eps", 0.1, "time-scale parameter epsilon of the attitude loop"),
+        _gain("z_d", 0.0, "target plate height", "m", "finite"),
+        _gain("k_int", 0.0, "internal tension: null-space pull spreading the cables (0: the paper)", "N",
+              "nonnegative"),
     ],
     "controller gains",
 )
@@ -291,12 +346,12 @@ def slack_state(n: int) -> VectorLayout:
     attachment point to quadrotor i and its angular velocity, taut or slack."""
     x = layouts(n).x
     return VectorLayout("x_slack", list(x.fields) + [
-        Field("rho", (n,), "m", "distance from each attachment point to its quadrotor (l_i while taut)"),
+        Field("rho", (n,), "m", "distance from each attachment point to its quadrotor (l_i while taut)",
+              rate="rho_dot"),
         Field("rho_dot", (n,), "m/s", "its rate (0 while taut)"),
     ], "slack-cable state")
 
 
 PAPER = layouts(N_QUAD)
 X, X_BP, U, P, K = PAPER.x, PAPER.x_bp, PAPER.u, PAPER.p, PAPER.k
-X_BP_SIZE = X_BP.size
 LAYOUTS: dict[str, VectorLayout] = PAPER.as_dict()

@@ -1,19 +1,17 @@
-"""The paper's simulation (Section IV) as packed vectors, and the choices it leaves open.
+"""The paper's initial state (Section IV), and the initial attitudes and cables set from its commands.
 
-The values the paper prints are used as printed (including q_2(0) = q_3(0));
-every other value is a choice, justified in docs/scenario.md.
+The values the paper prints are used as printed (including q_2(0) = q_3(0)).
+Its parameters and gains, and the values it leaves open, are declared with
+their fields in cablesus.layout (justified in docs/scenario.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cablesus.layout import N_QUAD, P, for_state
+from cablesus.layout import for_state
 
-# --- printed in Section IV --------------------------------------------------------
-PLATE_MASS = 0.75
-BALL_MASS = 0.1
-PLATE_INERTIA = np.diag([0.006, 0.008, 0.012])
+# --- printed in Section IV (the parameters and gains are declared in cablesus.layout) --------------------
 INITIAL = {
     "r_b": [1.0, 1.0], "v_b": [0.5, 0.5],
     "q_0": [0.0, 0.0, 1.0], "w_0": [0.0, 0.0, 0.0],
@@ -21,29 +19,6 @@ INITIAL = {
     "q_2": [-0.5126, 0.0854, 0.8544], "w_2": [0.0, 0.0, 0.0],
     "R_p": [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], "W_p": [1.0, 1.0, 2.0],
 }
-
-# --- chosen (docs/scenario.md) -------------------------------------------------------
-GRAVITY = 9.81
-QUAD_MASS = 0.755  # Lee, Sreenath, Kumar (CDC 2013), multiple quadrotors with a payload
-QUAD_INERTIA = np.diag([0.0820, 0.0845, 0.1377])
-CABLE_LENGTH = 1.0
-ATTACHMENT_RADIUS = 0.15  # inside the 0.36 m x 0.31 m plate that J_p implies for m_p
-GAINS = {"k1": 4.0, "k2": 4.0, "k3": 2.0, "k4": 1.0, "k5": 3.0, "k6": 2.25, "k7": 900.0, "k8": 60.0,
-         "kR": 8.81, "kW": 2.54, "eps": 0.1, "z_d": 0.0, "k_int": 0.0}
-
-
-def attachment(i: int, n: int = N_QUAD) -> np.ndarray:
-    """Attachment i of n, evenly spaced on the ATTACHMENT_RADIUS circle (the paper's three for n = 3)."""
-    ang = 2 * np.pi * i / n
-    return ATTACHMENT_RADIUS * np.array([np.cos(ang), np.sin(ang), 0.0])
-
-
-def paper_parameters() -> np.ndarray:
-    vals: dict[str, object] = {"m_p": PLATE_MASS, "m_b": BALL_MASS, "J_p": PLATE_INERTIA, "g": GRAVITY}
-    for i in range(N_QUAD):
-        vals.update({f"m_{i}": QUAD_MASS, f"J_{i}": QUAD_INERTIA, f"l_{i}": CABLE_LENGTH,
-                     f"x_{i}": attachment(i)})
-    return P.pack(vals)
 
 
 def commanded_cables(x: np.ndarray, p: np.ndarray, k: np.ndarray, only: list[int], family=None) -> np.ndarray:

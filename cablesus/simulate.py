@@ -83,13 +83,6 @@ def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout) -> st
     return ""
 
 
-def driver_settings(s: Settings) -> dict:
-    """The integrate() keywords a scenario's [simulation] gives."""
-    return {"t_final": s.t_final, "record_dt": s.record_dt, "rtol": s.rtol, "atol": s.atol, "dt": s.dt,
-            "dt_max": s.dt_max, "min_tension_command": s.min_tension_command, "max_speed": s.max_speed,
-            "max_rate": s.max_rate, "max_steps_per_second": s.max_steps_per_second}
-
-
 def quad_positions(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> np.ndarray:
     """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i (rho_i = l_i unless slack data says
     otherwise): shape (len(x), N, 3)."""
@@ -112,7 +105,7 @@ def min_quad_distance(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -
 
 def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
     res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, sc.layouts.x, method_name=method,
-                              progress=progress, family=sc.family, **driver_settings(sc.settings))
+                              progress=progress, family=sc.family, **sc.settings.driver())
     if res.status == "singular":
         stop = singular_message(res.stop_t, res.stop_x, sc)
     else:
@@ -128,7 +121,7 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
 
     lay, xl = sc.layouts, slack_state(sc.n)
     x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
-    res = hybrid.run(x0, sc.p, sc.k, lay, sc.family, driver_settings(sc.settings), progress=progress)
+    res = hybrid.run(x0, sc.p, sc.k, lay, sc.family, sc.settings.driver(), progress=progress)
     if res.status == "singular":
         stop = singular_message(res.stop_t, res.stop_x[:lay.x.size], sc)
     elif res.status == "chattering":

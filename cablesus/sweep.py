@@ -48,7 +48,6 @@ from __future__ import annotations
 import copy
 import itertools
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -106,25 +105,10 @@ class SweepSpec:
 
 # -- keys into a scenario document ----------------------------------------------------
 
-_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
-
-
-def _path(key: str) -> list[str | int]:
-    parts: list[str | int] = []
-    for tok in key.split("."):
-        m = _TOKEN.match(tok)
-        if not m:
-            raise ScenarioError(key, "not a scenario key (expected e.g. gains.k1, initial.r_b[0], "
-                                     "quadrotor[1].mass)")
-        parts.append(m.group(1))
-        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
-    return parts
-
-
 def set_key(doc: dict[str, Any], key: str, value: float) -> None:
     """Set the number ``key`` names; an off-diagonal inertia entry sets its mirror too (J stays symmetric)."""
     node: Any = doc
-    parts = _path(key)
+    parts = config.key_path(key)
     visited: list[Any] = []
     for j, part in enumerate(parts):
         visited.append(node)
@@ -147,7 +131,7 @@ def set_key(doc: dict[str, Any], key: str, value: float) -> None:
 
 # -- reading a sweep file ---------------------------------------------------------------
 
-PLANT_SECTIONS = ("gravity", "plate", "ball", "quadrotor")  # what a plant mismatch can change
+PLANT_SECTIONS = config.PLANT_SECTIONS  # what a plant mismatch can change: the physical parameters' tables
 
 
 def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
@@ -157,7 +141,7 @@ def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
     if "key" not in entry or not isinstance(entry["key"], str):
         raise ScenarioError(f"{where}.key", "missing (a scenario key such as gains.k1)")
     ax = Axis(entry["key"], target)
-    if target == "plant" and _path(ax.key)[0] not in PLANT_SECTIONS:
+    if target == "plant" and config.key_path(ax.key)[0] not in PLANT_SECTIONS:
         raise ScenarioError(f"{where}.key", f"{ax.key}: a mismatch changes the plant's physical parameters "
                                             f"({', '.join(PLANT_SECTIONS)}); use [[sweep.vary]] for the rest")
     set_key(copy.deepcopy(base), ax.key, 0.0)  # the key must exist and name a number
@@ -302,7 +286,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
     args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
     res = integrate.integrate(name, args, sc.x0, sc.layouts.x, method_name="lie-dop853", family=sc.family,
-                              **simulate.driver_settings(sc.settings))
+                              **sc.settings.driver())
     f = loader.load(name, family=sc.family).map(len(res.t))
     out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
                           [res.x.T, *args[1:]])))

@@ -39,31 +39,12 @@ from dataclasses import dataclass
 import casadi as ca
 
 from cablesus.layout import N_QUAD, layouts
+from derive.plant import quadrotor_loads
+from derive.so3 import fields, flat, hat, mat, vee
 
 E3 = ca.DM([0, 0, 1])
 E1 = ca.DM([1, 0, 0])
 E_PLANE = ca.DM([[1, 0], [0, 1], [0, 0]])
-
-
-def hat(v: ca.SX) -> ca.SX:
-    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
-
-
-def vee(S: ca.SX) -> ca.SX:
-    return ca.vertcat(S[2, 1], S[0, 2], S[1, 0])
-
-
-def mat(v: ca.SX) -> ca.SX:
-    """3x3 from its row-major flattening."""
-    return ca.reshape(v, 3, 3).T
-
-
-def flat(M: ca.SX) -> ca.SX:
-    return ca.reshape(M.T, 9, 1)
-
-
-def fields(layout, vec: ca.SX) -> dict[str, ca.SX]:
-    return {f.name: vec[layout.slice(f.name)] for f in layout}
 
 
 @dataclass
@@ -140,6 +121,10 @@ class ControllerBuilder:
         law = self.pfl(x_bp)
         R, W = mat(xs["R_p"]), hat(xs["W_p"])
         nominal = self.nominal_field(x_bp, law)
+        # each quadrotor's thrust cancels its own declared loads (derive.loads), so its cable sees the
+        # paper's quadrotor: the tension (15) and the cable loop (32) hold as printed
+        loads = quadrotor_loads(self.lay.n)
+        D = loads(self.x, self.p) if loads is not None else None
         out, info = [], {"q_d": [], "w_d": [], "dw_d": [], "u_par": [], "u_perp": []}
         for i in self.lay.quadrotors():
             q, w = xs[f"q_{i}"], xs[f"w_{i}"]
@@ -163,7 +148,7 @@ class ControllerBuilder:
             inner = (ks["k7"] * e_q + ks["k8"] * e_w + ca.dot(q, w_d) * qdot
                      + ca.mtimes(qh, ca.mtimes(qh, dw_d)))
             u_perp = -m * ca.mtimes(qh, ca.mtimes(qh, a)) + m * l * ca.mtimes(qh, inner)
-            out.append(u_par + u_perp)
+            out.append(u_par + u_perp if D is None else u_par + u_perp - D[:, i])
             for key, val in (("q_d", q_d), ("w_d", w_d), ("dw_d", dw_d), ("u_par", u_par), ("u_perp", u_perp)):
                 info[key].append(val)
         return out, law, info

@@ -155,7 +155,7 @@ class MechanicalSystem:
         eqs = {}
         for name, c in self.coordinates.items():
             el = c.euler_lagrange(L, self.ddt, self.on_velocities)
-            Q = gradient(dW, c.variation)
+            Q = self.on_velocities(gradient(dW, c.variation))  # a load may depend on the velocities
             eqs[name] = el - Q
         return eqs
 
@@ -165,4 +165,4 @@ class MechanicalSystem:
 
     def generalized_forces(self, virtual_work: sp.Expr) -> dict[str, sp.Matrix]:
         dW = virtual_work
-        return {name: gradient(dW, c.variation) for name, c in self.coordinates.items()}
+        return {name: self.on_velocities(gradient(dW, c.variation)) for name, c in self.coordinates.items()}

@@ -19,8 +19,9 @@ from functools import cache
 
 import sympy as sp
 
-from cablesus.layout import N_QUAD, layouts
-from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
+from cablesus.layout import DIRECTION, N_QUAD, ROTATION, layouts
+from derive import loads
+from derive.mechanics import Coordinate, Direction, Euclidean, MechanicalSystem, Rotation
 from derive.symbolic import E3, E_PLANE, Symbols, hat, vector_symbols
 
 
@@ -56,6 +57,19 @@ class Kinematics:
         x, p = self.x, self.p
         return (x["v_p"] + x["R_p"] * hat(x["W_p"]) * p[f"x_{i}"]
                 + p.scalar(f"l_{i}") * self.qdot[i])
+
+    def body_point(self, body: str, i: int | None = None) -> tuple[sp.Matrix, sp.Matrix]:
+        """A body's centre of mass and its inertial velocity (where its loads act)."""
+        if body == "plate":
+            return self.x["o_p"], self.x["v_p"]
+        if body == "ball":
+            return self.ball_position(), self.ball_velocity()
+        return self.quad_position(i), self.quad_velocity(i)
+
+    def load_forces(self, body: str, i: int | None = None) -> list[sp.Matrix]:
+        """The force of every declared load on a body (derive.loads)."""
+        v = self.body_point(body, i)[1]
+        return [ld.force(v, self.p, i) for ld in loads.on(body)]
 
     # -- energies, term by term as printed in Section II-A ------------------
     # A point moving with inertial velocity a + R_p b (a inertial, b in the
@@ -107,6 +121,13 @@ class Accelerations:
                    [vector_symbols(f"dw_{i}", 3) for i in range(n)],
                    [vector_symbols(f"dW_{i}", 3) for i in range(n)])
 
+    def by_velocity(self) -> dict[str, sp.Matrix]:
+        """Each acceleration block under the name of the velocity field it is the rate of."""
+        out = {"v_p": self.a_p, "W_p": self.dW_p, "v_b": self.a_b}
+        for i, (dw, dW) in enumerate(zip(self.dw, self.dW)):
+            out[f"w_{i}"], out[f"W_{i}"] = dw, dW
+        return out
+
     @property
     def ball_plate(self) -> sp.Matrix:
         """[ddot r_b; ddot o_p; dot W_p]: the order of the paper's M_bp."""
@@ -116,24 +137,36 @@ class Accelerations:
         return sp.Matrix.vstack(self.ball_plate, *self.dw, *self.dW)
 
 
-def state_rates(x: Symbols, acc: Accelerations, n_quad: int) -> dict[sp.Symbol, sp.Expr]:
-    """d/dt of every state symbol: the kinematics plus the acceleration unknowns."""
+def coordinates(x: Symbols, qdot: list[sp.Matrix]) -> list[Coordinate]:
+    """The configuration coordinates, read off the layout: each field with a rate field, by its kind
+    (a direction's dq/dt is the derivation's stand-in qdot_i, later replaced by w_i x q_i)."""
+    out: list[Coordinate] = []
+    for fl in x.layout:
+        if fl.kind == ROTATION:
+            out.append(Rotation(fl.name, x[fl.name], x[fl.rate]))
+        elif fl.kind == DIRECTION:
+            out.append(Direction(fl.name, x[fl.name], qdot[x.layout.of_kind(DIRECTION).index(fl)], angular=x[fl.rate]))
+        elif fl.rate is not None:
+            out.append(Euclidean(fl.name, x[fl.name], x[fl.rate]))
+    return out
+
+
+def state_rates(x: Symbols, accelerations: dict[str, sp.Matrix]) -> dict[sp.Symbol, sp.Expr]:
+    """d/dt of every state symbol, read off the layout's kinds (the SymPy twin of ``derive.so3.state_rates``):
+    R hat(W) for a rotation, w x q for a direction, the velocity for a coordinate, and
+    ``accelerations[name]`` (the unknowns) for each velocity field."""
     rates: dict[sp.Symbol, sp.Expr] = {}
-
-    def put(block: sp.Matrix, value: sp.Matrix) -> None:
+    for fl in x.layout:
+        block = x[fl.name]
+        if fl.kind == ROTATION:
+            value = block * hat(x[fl.rate])
+        elif fl.kind == DIRECTION:
+            value = hat(x[fl.rate]) * block
+        elif fl.rate is not None:
+            value = x[fl.rate]
+        else:
+            value = accelerations[fl.name]
         rates.update(zip(block, value))
-
-    put(x["o_p"], x["v_p"])
-    put(x["v_p"], acc.a_p)
-    put(x["R_p"], x["R_p"] * hat(x["W_p"]))
-    put(x["W_p"], acc.dW_p)
-    put(x["r_b"], x["v_b"])
-    put(x["v_b"], acc.a_b)
-    for i in range(n_quad):
-        put(x[f"q_{i}"], hat(x[f"w_{i}"]) * x[f"q_{i}"])
-        put(x[f"w_{i}"], acc.dw[i])
-        put(x[f"R_{i}"], x[f"R_{i}"] * hat(x[f"W_{i}"]))
-        put(x[f"W_{i}"], acc.dW[i])
     return rates
 
 
@@ -161,15 +194,11 @@ def full_system(n: int = N_QUAD) -> DerivedSystem:
     qdot = [vector_symbols(f"qdot_{i}", 3) for i in range(n)]
     kin = Kinematics(x, p, qdot)
 
-    coords = [Euclidean("o_p", x["o_p"], x["v_p"]), Euclidean("r_b", x["r_b"], x["v_b"]),
-              Rotation("R_p", x["R_p"], x["W_p"])]
-    for i in range(n):
-        coords.append(Direction(f"q_{i}", x[f"q_{i}"], qdot[i], angular=x[f"w_{i}"]))
-        coords.append(Rotation(f"R_{i}", x[f"R_{i}"], x[f"W_{i}"]))
-    system = MechanicalSystem(coords, state_rates(x, acc, n))
+    coords = coordinates(x, qdot)
+    system = MechanicalSystem(coords, state_rates(x, acc.by_velocity()))
 
     T, V = energies(kin, n)
-    dW = actuator_work(kin, system, coords, u, n)
+    dW = actuator_work(kin, system, coords, u, n) + load_work(kin, system, n)
     return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), u=u)
 
 
@@ -189,6 +218,17 @@ def actuator_work(kin: Kinematics, system: MechanicalSystem, coords: list, u: Sy
     return dW
 
 
+def load_work(kin: Kinematics, system: MechanicalSystem, n: int, bodies=loads.BODIES) -> sp.Expr:
+    """Virtual work of every declared load (derive.loads) on the given bodies, each at its centre of mass."""
+    dW = sp.Integer(0)
+    for body in bodies:
+        for i in (range(n) if body == "quadrotor" else [None]):
+            point = kin.body_point(body, i)[0]
+            for force in kin.load_forces(body, i):
+                dW += force.dot(system.vary(point))
+    return dW
+
+
 @cache
 def ball_plate_system(n: int = N_QUAD) -> DerivedSystem:
     """Plate and ball driven by the n cable forces mu_i: equations (16)-(18)."""
@@ -196,12 +236,12 @@ def ball_plate_system(n: int = N_QUAD) -> DerivedSystem:
     x, p = Symbols(lay.x_bp), Symbols(lay.p)
     acc = Accelerations.make(n)
     kin = Kinematics(x, p, [])
-    coords = [Euclidean("r_b", x["r_b"], x["v_b"]), Euclidean("o_p", x["o_p"], x["v_p"]),
-              Rotation("R_p", x["R_p"], x["W_p"])]
-    system = MechanicalSystem(coords, state_rates(x, acc, 0))
+    coords = coordinates(x, [])
+    system = MechanicalSystem(coords, state_rates(x, acc.by_velocity()))
     parts = [kin.plate_energy(), kin.ball_energy()]
     T = sp.Add(*[t for t, _ in parts])
     V = sp.Add(*[v for _, v in parts])
     mu = [vector_symbols(f"mu_{i}", 3) for i in range(n)]
-    dW = sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(n)])
+    dW = (sp.Add(*[mu[i].dot(system.vary(kin.attachment_position(i))) for i in range(n)])
+          + load_work(kin, system, n, ("plate", "ball")))
     return DerivedSystem(x, p, acc, kin, system, T, V, dW, system.equations(T, V, dW), mu=mu)

@@ -18,8 +18,10 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts
+from derive import loads
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure
+from derive.so3 import state_rates
 from derive.to_casadi import SympyToSX, ldl_solve
 
 
@@ -30,11 +32,6 @@ def _inputs(*layouts):
 
 def _bind(conv: SympyToSX, flat: sp.Matrix, sx: ca.SX) -> None:
     conv.bind({s: sx[j] for j, s in enumerate(flat)})
-
-
-def _flat(m: ca.SX) -> ca.SX:
-    """Row-major flattening (CasADi's reshape is column-major)."""
-    return ca.reshape(m.T, m.numel(), 1)
 
 
 class Plant:
@@ -72,32 +69,15 @@ class Plant:
             conv.bind({sym: self.dW[i][j] for j, sym in enumerate(acc.dW[i])})
 
     def xdot(self) -> ca.SX:
-        x, X = self.x, self.lay.x
-        f = {name: x[X.slice(name)] for name in X.names}
-
-        def mat(name: str) -> ca.SX:
-            return ca.reshape(f[name], 3, 3).T
-
-        def hat_sx(v: ca.SX) -> ca.SX:
-            return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]),
-                              ca.horzcat(-v[1], v[0], 0))
-
-        z = self.z
-        parts = {
-            "o_p": f["v_p"], "v_p": z[2:5],
-            "R_p": _flat(ca.mtimes(mat("R_p"), hat_sx(f["W_p"]))), "W_p": z[5:8],
-            "r_b": f["v_b"], "v_b": z[0:2],
-        }
-        for i in self.lay.quadrotors():
-            parts[f"q_{i}"] = ca.cross(f[f"w_{i}"], f[f"q_{i}"])
-            parts[f"w_{i}"] = self.dw[i]
-            parts[f"R_{i}"] = _flat(ca.mtimes(mat(f"R_{i}"), hat_sx(f[f"W_{i}"])))
-            parts[f"W_{i}"] = self.dW[i]
-        return ca.vertcat(*[parts[name] for name in X.names])
+        z, lay = self.z, self.lay
+        acc = {"v_p": z[2:5], "W_p": z[5:8], "v_b": z[0:2]}
+        for i in lay.quadrotors():
+            acc[f"w_{i}"], acc[f"W_{i}"] = self.dw[i], self.dW[i]
+        return state_rates(lay.x, self.x, acc)
 
     def cable_tension(self) -> ca.SX:
-        """Tension from Newton's law on quadrotor i as a point mass:
-        m_i ddot o_i = u_i - m_i g e3 - T_i q_i, so T_i = q_i . (u_i - m_i g e3 - m_i ddot o_i)."""
+        """Tension from Newton's law on quadrotor i as a point mass, with its declared loads D_i (derive.loads):
+        m_i ddot o_i = u_i + D_i - m_i g e3 - T_i q_i, so T_i = q_i . (u_i + D_i - m_i g e3 - m_i ddot o_i)."""
         s, conv = self.sym, self.conv
         out = []
         for i in self.lay.quadrotors():
@@ -107,12 +87,30 @@ class Plant:
             m, g = s.p.scalar(f"m_{i}"), s.p.scalar("g")
             thrust = s.u.scalar(f"f_{i}") * s.x[f"R_{i}"] * sp.Matrix([0, 0, 1])
             force = thrust - m * g * sp.Matrix([0, 0, 1]) - m * accel
+            for load in s.kin.load_forces("quadrotor", i):
+                force += s.system.on_velocities(load)
             out.append(conv(q.dot(force)))
         return ca.vertcat(*out)
 
     def energy(self) -> tuple[ca.SX, ca.SX]:
         s = self.sym
         return self.conv(s.system.on_velocities(sp.Matrix([s.T]))[0]), self.conv(s.U)
+
+
+def quadrotor_loads(n: int = N_QUAD) -> ca.Function | None:
+    """(x, p) -> the summed declared loads on each quadrotor (3 x N, column i for quadrotor i), or None
+    when no load acts on a quadrotor: what the controller's thrusts cancel (derive.controller)."""
+    s = full_structure(n).system
+    if not loads.on("quadrotor"):
+        return None
+    x, p = _inputs(layouts(n).x, layouts(n).p)
+    conv = SympyToSX({})
+    _bind(conv, s.x.flat, x)
+    _bind(conv, s.p.flat, p)
+    cols = [conv.matrix(s.system.on_velocities(sp.Matrix.hstack(*s.kin.load_forces("quadrotor", i))
+                                               * sp.ones(len(loads.on("quadrotor")), 1)))
+            for i in range(n)]
+    return ca.Function("quadrotor_loads", [x, p], [ca.horzcat(*cols)], ["x", "p"], ["D"])
 
 
 def ball_plate_function(n: int = N_QUAD) -> tuple[list[ca.SX], list[ca.SX]]:

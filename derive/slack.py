@@ -34,9 +34,10 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts, slack_state
-from derive.mechanics import Direction, Euclidean, MechanicalSystem, Rotation
-from derive.model import Accelerations, Kinematics, actuator_work, energies, state_rates
+from derive.mechanics import MechanicalSystem
+from derive.model import Accelerations, Kinematics, actuator_work, coordinates, energies, load_work, state_rates
 from derive.symbolic import E3, Symbols, hat, jacobian, vector_symbols
+from derive import so3
 from derive.to_casadi import SympyToSX
 
 
@@ -85,19 +86,12 @@ def slack_system(n: int = N_QUAD) -> SlackSystem:
     ddrho, tension = vector_symbols("ddrho", n), vector_symbols("T", n)
     qdot = [vector_symbols(f"qdot_{i}", 3) for i in range(n)]
     kin = SlackKinematics(x, p, qdot)
-    coords = [Euclidean("o_p", x["o_p"], x["v_p"]), Euclidean("r_b", x["r_b"], x["v_b"]),
-              Rotation("R_p", x["R_p"], x["W_p"])]
-    for i in range(n):
-        coords.append(Direction(f"q_{i}", x[f"q_{i}"], qdot[i], angular=x[f"w_{i}"]))
-        coords.append(Euclidean(f"rho_{i}", sp.Matrix([x["rho"][i]]), sp.Matrix([x["rho_dot"][i]])))
-        coords.append(Rotation(f"R_{i}", x[f"R_{i}"], x[f"W_{i}"]))
-    rates = state_rates(x, acc, n)
-    rates.update({x["rho"][i]: x["rho_dot"][i] for i in range(n)})
-    rates.update({x["rho_dot"][i]: ddrho[i] for i in range(n)})
-    system = MechanicalSystem(coords, rates)
+    coords = coordinates(x, qdot)
+    system = MechanicalSystem(coords, state_rates(x, {**acc.by_velocity(), "rho_dot": ddrho}))
     T, V = energies(kin, n)
     eta = {c.name: c.variation for c in coords}
-    dW = actuator_work(kin, system, coords, u, n) - sp.Add(*[tension[i] * eta[f"rho_{i}"][0] for i in range(n)])
+    dW = (actuator_work(kin, system, coords, u, n) + load_work(kin, system, n)
+          - tension.dot(eta["rho"]))
     return SlackSystem(n, x, p, u, acc, ddrho, tension, kin, system, T, V, system.equations(T, V, dW))
 
 
@@ -113,7 +107,7 @@ def mode_residuals(s: SlackSystem, taut: sp.Matrix) -> sp.Matrix:
         q = s.x[f"q_{i}"]
         # hat(q) E = 0 fixes E's part normal to q; q . dw_i = 0 adds the missing row (w_i stays normal to q_i)
         rows.append(eq[f"q_{i}"] + q * q.dot(s.acc.dw[i]))
-    rows += [eq[f"rho_{i}"] for i in range(s.n)]
+    rows.append(eq["rho"])
     rows += [eq[f"R_{i}"] for i in range(s.n)]
     rows += [sp.Matrix([taut[i] * s.ddrho[i] + (1 - taut[i]) * s.tension[i]]) for i in range(s.n)]
     return sp.Matrix.vstack(*rows)
@@ -164,25 +158,10 @@ def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     dW = [sol[off + 3 * i: off + 3 * i + 3] for i in range(n)]
     off += 3 * n
     tension = sol[off:off + n]
-    f = {fl.name: xm[xl.slice(fl.name)] for fl in xl}
-
-    def mat(v):
-        return ca.reshape(v, 3, 3).T
-
-    def flat(M):
-        return ca.reshape(M.T, 9, 1)
-
-    def hat_mx(v):
-        return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
-
-    rates = {"o_p": f["v_p"], "v_p": part["a_p"], "R_p": flat(ca.mtimes(mat(f["R_p"]), hat_mx(f["W_p"]))),
-             "W_p": part["dW_p"], "r_b": f["v_b"], "v_b": part["a_b"], "rho": f["rho_dot"], "rho_dot": ddrho}
+    acc = {"v_p": part["a_p"], "W_p": part["dW_p"], "v_b": part["a_b"], "rho_dot": ddrho}
     for i in range(n):
-        rates[f"q_{i}"] = ca.cross(f[f"w_{i}"], f[f"q_{i}"])
-        rates[f"w_{i}"] = dw[i]
-        rates[f"R_{i}"] = flat(ca.mtimes(mat(f[f"R_{i}"]), hat_mx(f[f"W_{i}"])))
-        rates[f"W_{i}"] = dW[i]
-    xdot = ca.vertcat(*[rates[fl.name] for fl in xl])
+        acc[f"w_{i}"], acc[f"W_{i}"] = dw[i], dW[i]
+    xdot = so3.state_rates(xl, xm, acc)
     dynamics = ca.Function("slack_dynamics", [xm, um, pm, tm], [xdot, tension], ["x", "u", "p", "taut"],
                            ["xdot", "tension"])
 

@@ -117,9 +117,11 @@ def ball_plate_blocks(n: int = N_QUAD) -> BallPlateBlocks:
     plate = sp.Matrix.vstack(eq["o_p"], eq["R_p"])
     (M21, M22), N2_with_forces = affine_split(plate, unknowns, [acc.a_b, a])
     forces = s.system.generalized_forces(s.virtual_work)
-    wrench = sp.Matrix.vstack(forces["o_p"], forces["R_p"])
-    mu = [m for block in s.mu for m in block]
-    N2 = at_zero(N2_with_forces, sp.Matrix(mu))
-    if not _is_zero(forces["r_b"]):
+    mu = sp.Matrix([m for block in s.mu for m in block])
+    # the cables' part of the generalized force (the declared loads stay in N1 and N2)
+    cable = {name: Q - at_zero(Q, mu) for name, Q in forces.items()}
+    wrench = sp.Matrix.vstack(cable["o_p"], cable["R_p"])
+    N2 = at_zero(N2_with_forces, mu)
+    if not _is_zero(cable["r_b"]):
         raise StructureError("cable forces do work on the ball")
     return BallPlateBlocks(s, M11, M12, M21, M22, N1, N2, wrench)

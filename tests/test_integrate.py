@@ -185,7 +185,7 @@ def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
 
 def test_bad_arguments_are_refused_before_the_c_reads_them():
     sc = config.load(None, t_final=0.1)
-    kw = simulate.driver_settings(sc.settings)
+    kw = sc.settings.driver()
     with pytest.raises(ValueError, match="takes"):
         integrate.integrate("closed_loop_mismatch_signals", [None, sc.p, sc.k], sc.x0, X, method_name="lie-dop853",
                             **kw)
