@@ -10,8 +10,8 @@ import casadi as ca
 import numpy as np
 
 gen = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent.parent / "generated"
-full_dynamics = ca.Function.load(str(gen / "full_dynamics.casadi"))  # xdot = f(x[76], u[12], p[54])
-closed_loop = ca.Function.load(str(gen / "closed_loop.casadi"))      # xdot = f(x[76], p[54], k[13])
+full_dynamics = ca.Function.load(str(gen / "full_dynamics.casadi"))  # xdot = f(x, u, p)
+closed_loop = ca.Function.load(str(gen / "closed_loop.casadi"))      # xdot = f(x, p, k)
 print(full_dynamics)
 
 # Hover: level plate at rest, vertical cables, thrust along body z (layouts in docs/interface.md).
@@ -20,7 +20,7 @@ x[6:15] = np.eye(3).ravel()                       # R_p, row by row
 for i in range(3):
     x[22 + 18 * i: 25 + 18 * i] = [0, 0, 1]       # q_i
     x[28 + 18 * i: 37 + 18 * i] = np.eye(3).ravel()  # R_i
-p = np.zeros(54)
+p = np.zeros(full_dynamics.size1_in(2))      # sizes from the function; the rest of p (wind, drag) 0
 p[0], p[1], p[2:11], p[11] = 0.75, 0.1, np.diag([0.006, 0.008, 0.012]).ravel(), 9.81
 for i in range(3):
     b = 12 + 14 * i

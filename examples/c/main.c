@@ -2,8 +2,9 @@
  *
  *   closed_loop_demo STATE_FILE
  *
- * STATE_FILE holds 76 + 54 + 13 numbers (x, p, k as in docs/interface.md),
- * separated by white space; xdot (76 numbers) is printed one per line. */
+ * STATE_FILE holds the numbers of x, p and k (docs/interface.md; their sizes are read from the
+ * function's own sparsity, so nothing here changes when a layout grows), separated by white space;
+ * xdot is printed one number per line. */
 #include <stdio.h>
 #include <stdlib.h>
 #include "cablesus_generated.h"
@@ -18,13 +19,17 @@ int main(int argc, char **argv) {
         fprintf(stderr, "%s: cannot open %s\n", argv[0], argv[1]);
         return 2;
     }
-    static casadi_real x[76], p[54], k[13], xdot[76];
+    /* a sparsity pattern is (nrow, ncol, ...): the sizes of x, p, k and xdot */
+    casadi_int nx = closed_loop_sparsity_in(0)[0], np_ = closed_loop_sparsity_in(1)[0];
+    casadi_int nk = closed_loop_sparsity_in(2)[0], nxdot = closed_loop_sparsity_out(0)[0];
+    casadi_real *x = malloc(sizeof(*x) * (size_t)nx), *p = malloc(sizeof(*p) * (size_t)np_);
+    casadi_real *k = malloc(sizeof(*k) * (size_t)nk), *xdot = malloc(sizeof(*xdot) * (size_t)nxdot);
     casadi_real *blocks[3] = {x, p, k};
-    const int sizes[3] = {76, 54, 13};
+    const casadi_int sizes[3] = {nx, np_, nk};
     for (int b = 0; b < 3; ++b)
-        for (int j = 0; j < sizes[b]; ++j)
+        for (casadi_int j = 0; j < sizes[b]; ++j)
             if (fscanf(fh, "%lf", &blocks[b][j]) != 1) {
-                fprintf(stderr, "%s: %s: expected 142 numbers\n", argv[0], argv[1]);
+                fprintf(stderr, "%s: %s: expected %lld numbers\n", argv[0], argv[1], (long long)(nx + np_ + nk));
                 return 2;
             }
     fclose(fh);
@@ -47,7 +52,8 @@ int main(int argc, char **argv) {
         fprintf(stderr, "%s: closed_loop failed\n", argv[0]);
         return 1;
     }
-    for (int j = 0; j < 76; ++j) printf("%.17g\n", xdot[j]);
+    for (casadi_int j = 0; j < nxdot; ++j) printf("%.17g\n", xdot[j]);
     free(arg); free(res); free(iw); free(w);
+    free(x); free(p); free(k); free(xdot);
     return 0;
 }
