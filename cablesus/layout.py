@@ -262,7 +262,15 @@ def _params(n: int) -> VectorLayout:
                 Field(f"x_{i}", (3,), "m", f"cable {i} attachment point, plate frame",
                       key=f"quadrotor[{i}].attachment", default=attachment(i, n), rule="finite"),
             )
-        ],
+        ]
+        + [
+            Field("wind", (3,), "m/s", "wind velocity, inertial, constant", key="wind", default=(0.0, 0.0, 0.0),
+                  rule="finite"),
+            Field("drag_p", (2,), "N s/m, N s^2/m^2", "plate drag [c1, c2]: -(c1 + c2 |v_rel|) v_rel, "
+                  "v_rel = v_p - wind", key="plate.drag", default=(0.0, 0.0), rule="nonnegative"),
+        ]
+        + [Field(f"drag_{i}", (2,), "N s/m, N s^2/m^2", f"quadrotor {i} drag [c1, c2], as the plate's",
+                 key=f"quadrotor[{i}].drag", default=(0.0, 0.0), rule="nonnegative") for i in range(n)],
         "physical parameters",
     )
 
@@ -312,7 +320,7 @@ MIN_QUADROTORS = 3
 
 @cache
 def layouts(n: int) -> Layouts:
-    """The layouts for ``n`` quadrotors (n >= 3): x = 22 + 18 n, u = 4 n, p = 12 + 14 n."""
+    """The layouts for ``n`` quadrotors (n >= 3): x = 22 + 18 n, u = 4 n, p = 17 + 16 n."""
     if isinstance(n, bool) or not isinstance(n, int) or n < MIN_QUADROTORS:
         raise ValueError(f"the model needs an integer number of quadrotors >= {MIN_QUADROTORS}, not {n!r}")
     x = _state(n)

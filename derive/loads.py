@@ -40,8 +40,30 @@ class Load:
             raise ValueError(f"load {self.name!r}: body must be one of {BODIES}, not {self.body!r}")
 
 
-LOADS: tuple[Load, ...] = ()
-"""Every applied load besides gravity (in the potential energy), the actuators and the cables."""
+SPEED_EPS = sp.Rational(1, 10**5)
+"""m/s: the drag's speed is sqrt(|v_rel|^2 + SPEED_EPS^2), smooth at v_rel = 0 (the exact |v| v has no third
+derivative there, which the command feedforward and the linearization take); the force differs from the
+exact one by at most c2 SPEED_EPS^2 / 2 = 5e-11 c2 N."""
+
+
+def aerodynamic_drag(coefficients: str) -> Callable[[sp.Matrix, Symbols, int | None], sp.Matrix]:
+    """-(c1 + c2 |v_rel|) v_rel with v_rel = v - wind, the coefficients [c1, c2] in parameter field
+    ``coefficients`` (``{i}`` is the quadrotor's index)."""
+
+    def force(v: sp.Matrix, p: Symbols, i: int | None) -> sp.Matrix:
+        c1, c2 = p[coefficients.format(i=i)]
+        v_rel = v - p["wind"]
+        return -(c1 + c2 * sp.sqrt(v_rel.dot(v_rel) + SPEED_EPS ** 2)) * v_rel
+
+    return force
+
+
+LOADS: tuple[Load, ...] = (
+    Load("plate_drag", "plate", aerodynamic_drag("drag_p"), "aerodynamic drag of the plate in the wind"),
+    Load("quadrotor_drag", "quadrotor", aerodynamic_drag("drag_{i}"), "aerodynamic drag of each quadrotor"),
+)
+"""Every applied load besides gravity (in the potential energy), the actuators and the cables.  The ball has
+none: the plate shields it."""
 
 
 def on(body: str) -> tuple[Load, ...]:

@@ -25,6 +25,17 @@ len(p) = 12 + 14N, quadrotor blocks repeating. Every function infers N from
 the sizes of its arguments (:func:`n_quads_from_x`, :func:`n_quads_from_p`,
 :func:`n_quads_from_u`) and checks that they agree.
 
+Wind and drag: p may also have 17 + 16N entries, the paper's followed by wind
+(3, inertial), drag_p (2: c1, c2 of the plate) and drag_i (2 per quadrotor).
+Plate and quadrotors then feel D = -(c1 + c2 |v - wind|)(v - wind) at their
+CoM (the ball none); the paper's size means no wind and no drag. The drag
+enters :func:`full_dynamics`, :func:`cable_tension`, :func:`ball_plate_accel`
+(plate drag) and :func:`slack_dynamics`; :func:`drag_power` is its power.
+The controller (and :func:`ball_plate_blocks`) is the paper's and ignores it.
+
+Slack cables: :func:`slack_dynamics` is an independent Newton-Euler model of
+the hybrid plant in a given taut/slack mode, on x_slack = [x, rho, rho_dot].
+
 The gains vector k has the interface's 12 entries, optionally followed by a
 13th, ``k_int`` (internal tension, 0 or absent = the paper): the desired
 tensions become lambda = A^+ [R_p^T F; tau] + k_int N_A d, see
@@ -61,9 +72,20 @@ def input_size(n: int) -> int:
     return 4 * n
 
 
-def param_size(n: int) -> int:
-    """len(p) = 12 + 14 N."""
-    return 12 + 14 * n
+def param_size(n: int, drag: bool = False) -> int:
+    """len(p) = 12 + 14 N (the paper), or 17 + 16 N with ``drag`` (wind and drag entries appended)."""
+    return 17 + 16 * n if drag else 12 + 14 * n
+
+
+def has_drag(p) -> bool:
+    """True when len(p) = 17 + 16 N (wind and drag entries present), False when 12 + 14 N.
+
+    The two sizes never coincide (12 + 14 a = 17 + 16 b has no integer solution: the
+    left side is even, the right side odd), so the size alone decides. Raises
+    ValueError for any other size.
+    """
+    n_quads_from_p(p)
+    return (np.size(p) - 17) % 16 == 0
 
 
 def _n_from(size: int, base: int, per: int, what: str) -> int:
@@ -79,8 +101,13 @@ def n_quads_from_x(x) -> int:
 
 
 def n_quads_from_p(p) -> int:
-    """N from len(p) = 12 + 14 N."""
-    return _n_from(np.size(p), 12, 14, "p")
+    """N from len(p) = 12 + 14 N (no wind, no drag) or len(p) = 17 + 16 N (with them)."""
+    size = np.size(p)
+    for base, per in ((12, 14), (17, 16)):
+        n, r = divmod(size - base, per)
+        if r == 0 and n >= 3:
+            return n
+    raise ValueError(f"p has {size} entries: neither 12 + 14 N nor 17 + 16 N with N >= 3")
 
 
 def n_quads_from_u(u) -> int:
@@ -128,7 +155,12 @@ class State(NamedTuple):
 
 
 class Params(NamedTuple):
-    """Unpacked parameter vector p (12 + 14 N)."""
+    """Unpacked parameter vector p (12 + 14 N, or 17 + 16 N with wind and drag).
+
+    ``wind``, ``drag_p`` and ``drag`` are None for the paper's size (no wind,
+    no drag; :func:`pack_p` then writes 12 + 14 N entries) and arrays for the
+    long size; :func:`aero` reads them with None meaning zero.
+    """
     m_p: float
     m_b: float
     J_p: np.ndarray
@@ -137,6 +169,9 @@ class Params(NamedTuple):
     J: np.ndarray   # (N, 3, 3)
     l: np.ndarray   # (N,)
     xa: np.ndarray  # (N, 3) attachment points x_i (rows), plate frame
+    wind: np.ndarray | None = None    # (3,) constant inertial wind velocity, m/s
+    drag_p: np.ndarray | None = None  # (2,) plate drag c1 (N s/m), c2 (N s^2/m^2)
+    drag: np.ndarray | None = None    # (N, 2) quadrotor i drag c1, c2 (rows)
 
 
 class BPState(NamedTuple):
@@ -196,7 +231,14 @@ def pack_u(f: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 
 def unpack_p(p: np.ndarray) -> Params:
-    """Split p (12 + 14 N): m_p, m_b, J_p(9), g, then per quad m, J(9), l, x(3)."""
+    """Split p: m_p, m_b, J_p(9), g, then per quad m, J(9), l, x(3) (12 + 14 N entries);
+    with 17 + 16 N entries these are followed by wind (3), drag_p (2: c1, c2 of the
+    plate), then drag_i (2: c1, c2) for i = 0 .. N-1.
+
+    The two sizes never coincide, but one layout's vector with entries cut off can
+    have the other's size (an N = 4 paper vector less its last 3 entries is 65 =
+    17 + 16 * 3): such a vector is read as N = 3 with wind and drag, not rejected.
+    """
     p = np.asarray(p, dtype=float)
     assert p.ndim == 1
     n = n_quads_from_p(p)
@@ -210,20 +252,57 @@ def unpack_p(p: np.ndarray) -> Params:
         J[i] = p[s + 1:s + 10].reshape(3, 3)
         l[i] = p[s + 10]
         xa[i] = p[s + 11:s + 14]
+    wind = drag_p = drag = None
+    if has_drag(p):
+        s = 12 + 14 * n
+        wind = p[s:s + 3].copy()
+        drag_p = p[s + 3:s + 5].copy()
+        drag = p[s + 5:s + 5 + 2 * n].reshape(n, 2).copy()
     return Params(m_p=float(p[0]), m_b=float(p[1]), J_p=p[2:11].reshape(3, 3),
-                  g=float(p[11]), m=m, J=J, l=l, xa=xa)
+                  g=float(p[11]), m=m, J=J, l=l, xa=xa, wind=wind, drag_p=drag_p, drag=drag)
 
 
 def pack_p(pr: Params) -> np.ndarray:
-    """Inverse of :func:`unpack_p`."""
+    """Inverse of :func:`unpack_p`: 12 + 14 N entries when wind, drag_p and drag are all
+    None, else 17 + 16 N (a None among them is written as zeros)."""
     n = len(pr.m)
     assert len(pr.J) == len(pr.l) == len(pr.xa) == n
     parts = [[pr.m_p, pr.m_b], np.reshape(pr.J_p, -1), [pr.g]]
     for i in range(n):
         parts += [[pr.m[i]], np.reshape(pr.J[i], -1), [pr.l[i]], pr.xa[i]]
+    long = not (pr.wind is None and pr.drag_p is None and pr.drag is None)
+    if long:
+        wind, c_p, c = aero(pr)
+        parts += [wind, c_p, np.reshape(c, -1)]
     out = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
-    assert out.shape == (param_size(n),)
+    assert out.shape == (param_size(n, drag=long),)
     return out
+
+
+def aero(pr: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(wind (3,), plate (c1, c2) (2,), quadrotors' (c1, c2) (N, 2)); zeros for None fields."""
+    n = len(pr.m)
+    wind = np.zeros(3) if pr.wind is None else np.asarray(pr.wind, dtype=float).reshape(3)
+    c_p = np.zeros(2) if pr.drag_p is None else np.asarray(pr.drag_p, dtype=float).reshape(2)
+    c = np.zeros((n, 2)) if pr.drag is None else np.asarray(pr.drag, dtype=float).reshape(n, 2)
+    return wind, c_p, c
+
+
+def with_drag(p: np.ndarray, wind=(0.0, 0.0, 0.0), drag_p=(0.0, 0.0), drag=None) -> np.ndarray:
+    """p of the paper's size (12 + 14 N) -> the long size 17 + 16 N with the given wind (3),
+    plate drag (2) and quadrotor drags (N x 2, default zeros). A long p is re-packed with
+    the new values."""
+    pr = unpack_p(p)
+    n = len(pr.m)
+    drag = np.zeros((n, 2)) if drag is None else np.asarray(drag, dtype=float).reshape(n, 2)
+    return pack_p(pr._replace(wind=np.asarray(wind, dtype=float).reshape(3),
+                              drag_p=np.asarray(drag_p, dtype=float).reshape(2), drag=drag))
+
+
+def drag_force(v: np.ndarray, wind: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """D = -(c1 + c2 |v_rel|) v_rel with v_rel = v - wind (applied at the body's CoM)."""
+    v_rel = np.asarray(v, dtype=float) - wind
+    return -(c[0] + c[1] * np.linalg.norm(v_rel)) * v_rel
 
 
 def thrust_vectors(x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -232,6 +311,53 @@ def thrust_vectors(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     f, _ = unpack_u(u)
     assert len(f) == len(st.quads), "x and u are for different N"
     return np.array([f[i] * st.quads[i].R @ E3 for i in range(len(f))])
+
+
+def quad_velocities(x: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rigid model: quadrotor CoM velocities (rows, (N, 3)),
+    v_i = d/dt (o_p + R_p x_i + l_i q_i) = v_p + R_p (W_p x x_i) + l_i (w_i x q_i)."""
+    st, pr = unpack_x(x), unpack_p(p)
+    assert len(pr.m) == len(st.quads), "x and p are for different N"
+    return np.array([st.v_p + st.R_p @ np.cross(st.W_p, pr.xa[i]) + pr.l[i] * np.cross(qd.w, qd.q)
+                     for i, qd in enumerate(st.quads)])
+
+
+def plate_drag(v_p: np.ndarray, pr: Params) -> np.ndarray:
+    """Drag on the plate, D_p = -(c1 + c2 |v_p - wind|)(v_p - wind), at its CoM (no torque)."""
+    wind, c_p, _ = aero(pr)
+    return drag_force(v_p, wind, c_p)
+
+
+def quad_drags(v_q: np.ndarray, pr: Params) -> np.ndarray:
+    """Drag on the quadrotors (rows, (N, 3)) for CoM velocities v_q (rows), at their CoM."""
+    wind, _, c = aero(pr)
+    return np.array([drag_force(v_q[i], wind, c[i]) for i in range(len(c))])
+
+
+def drag_forces(x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid model: (D_p (3,), D (N, 3) rows D_i). The ball has no drag (shielded by the plate)."""
+    st, pr = unpack_x(x), unpack_p(p)
+    return plate_drag(st.v_p, pr), quad_drags(quad_velocities(x, p), pr)
+
+
+def drag_power(x: np.ndarray, p: np.ndarray) -> float:
+    """Power of the drag forces, D_p . v_p + sum_i D_i . v_i (<= 0 when wind = 0 and c >= 0).
+
+    x is the rigid state (22 + 18 N) or the slack state x_slack (22 + 20 N: x, rho, rho_dot),
+    told apart by N from p; for x_slack the quadrotor velocities are
+    :func:`slack_quad_velocities`.
+    """
+    pr = unpack_p(p)
+    n = len(pr.m)
+    x = np.asarray(x, dtype=float)
+    if x.shape == (state_size(n) + 2 * n,):
+        v_q = slack_quad_velocities(x, p)
+        v_p = x[3:6]
+    else:
+        v_q = quad_velocities(x, p)
+        v_p = unpack_x(x).v_p
+    D = quad_drags(v_q, pr)
+    return float(plate_drag(v_p, pr) @ v_p + sum(D[i] @ v_q[i] for i in range(n)))
 
 
 # ---------------------------------------------------------------------------
@@ -246,6 +372,15 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     i-th term of a sum (projection along q_i of the centripetal acceleration
     -l_i |omega_i|^2 q_i of quadrotor i). Everything else in (10)-(14) agrees
     with the Newton-Euler derivation and is used as printed.
+
+    Wind and drag (p of 17 + 16 N entries; zero for 12 + 14 N). Newton-Euler:
+    quadrotor i, m_i a_i = u_i + D_i - m_i g e3 - T_i q_i, the drag D_i acting
+    at its CoM like the thrust, so u_i -> u_i + D_i wherever u_i enters
+    (10), (12) (through T_i q_i = q q^T (u_i + D_i - m_i g e3 - m_i a_i)) and
+    (13); plate, m_p ddot o_p = sum T_i q_i - m_p g e3 + (ball's reaction) + D_p,
+    so D_p is added to the right side of (10); it acts at the plate's CoM, so
+    no torque in (12). The ball equation (11) is unchanged. D_i, D_p are
+    functions of the state (:func:`drag_forces`), not of the accelerations.
     """
     st = unpack_x(x)
     pr = unpack_p(p)
@@ -259,7 +394,8 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     Erh = hat(Er)
     Erd = E_MAT @ st.v_b
     g, m_b, m_p = pr.g, pr.m_b, pr.m_p
-    uvec = thrust_vectors(x, u)
+    D_p, D_q = drag_forces(x, p)
+    uvec = thrust_vectors(x, u) + D_q  # thrust + drag: both act at quadrotor i's CoM
 
     A = np.zeros((8, 8))
     b = np.zeros(8)
@@ -272,7 +408,7 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
     A[io, io] += (m_p + m_b) * np.eye(3)
     A[io, iW] += -m_b * R @ Erh
     A[io, ir] += m_b * R @ E_MAT
-    b[io] += -(m_p + m_b) * g * E3 - m_b * (R @ Wh2 @ Er + 2.0 * R @ Wh @ Erd)
+    b[io] += -(m_p + m_b) * g * E3 - m_b * (R @ Wh2 @ Er + 2.0 * R @ Wh @ Erd) + D_p
     # ---- (11) ball ---------------------------------------------------------
     # m_b E^T (R^T ddo + W^2 E r - hat(Er) dW + 2 W E dr + E ddr + R^T g e3) = 0
     A[ir, io] += m_b * E_MAT.T @ R.T
@@ -317,7 +453,7 @@ def _full_accelerations(x: np.ndarray, u: np.ndarray, p: np.ndarray):
         mi, li, xi = pr.m[i], pr.l[i], pr.xa[i]
         qh = hat(q)
         # (13): m_i (hat(q) ddo + l_i dw + hat(q) R W^2 x_i - hat(q) R hat(x_i) dW)
-        #       = hat(q) (u_i - m_i g e3);  component of dw along q is zero.
+        #       = hat(q) (u_i + D_i - m_i g e3);  component of dw along q is zero.
         rhs = qh @ (uvec[i] - mi * g * E3) - mi * qh @ (ddo + R @ Wh2 @ xi - R @ hat(xi) @ dW)
         dw[i] = rhs / (mi * li)
         # (14): J_i dW_i + W_i x J_i W_i = M_i
@@ -330,7 +466,8 @@ def full_dynamics(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     """xdot (22 + 18 N) of the full model, eqs. (10)-(14) plus the kinematics (1)-(3).
 
     dot o_p = v_p, dot R = R hat(W) (row by row), dot q_i = w_i x q_i,
-    dot r_b = v_b.
+    dot r_b = v_b. With a long p, the wind and drag forces of
+    :func:`_full_accelerations` are included.
     """
     st = unpack_x(x)
     ddo, dW, ddr, dw, dWq = _full_accelerations(x, u, p)
@@ -347,7 +484,8 @@ def full_dynamics(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
 # energy (Section II-A) and tension (15)
 # ---------------------------------------------------------------------------
 def energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
-    """Kinetic and potential energy (T, U) as printed in Section II-A."""
+    """Kinetic and potential energy (T, U) as printed in Section II-A (drag does not change them:
+    d/dt (T + U) = sum_i (u_i . v_i + M_i . W_i) + :func:`drag_power`)."""
     st = unpack_x(x)
     pr = unpack_p(p)
     assert len(pr.m) == len(st.quads), "x and p are for different N"
@@ -371,14 +509,16 @@ def energy(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
 def cable_tension(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Scalar tensions T_i (N,) with mu_i = T_i q_i, from (15).
 
-    mu_i = q q^T u_i - m_i q q^T (ddo + R W^2 x_i - R hat(x_i) dW + g e3 - l_i |w_i|^2 q_i),
-    accelerations from :func:`full_dynamics`. Positive when the cable pulls
+    mu_i = q q^T (u_i + D_i) - m_i q q^T (ddo + R W^2 x_i - R hat(x_i) dW + g e3 - l_i |w_i|^2 q_i),
+    accelerations from :func:`full_dynamics`: Newton's law for quadrotor i,
+    m_i a_i = u_i + D_i - m_i g e3 - T_i q_i, along q_i, with D_i its drag
+    (:func:`drag_forces`, zero for the paper's p). Positive when the cable pulls
     the quadrotor towards the plate (taut).
     """
     st = unpack_x(x)
     pr = unpack_p(p)
     ddo, dW, _, _, _ = _full_accelerations(x, u, p)
-    uvec = thrust_vectors(x, u)
+    uvec = thrust_vectors(x, u) + drag_forces(x, p)[1]
     R, Wh = st.R_p, hat(st.W_p)
     n = len(st.quads)
     T = np.zeros(n)
@@ -425,18 +565,214 @@ def ball_plate_accel(x_bp: np.ndarray, mu: np.ndarray, p: np.ndarray):
 
     F = sum mu_i, tau = sum hat(x_i) R_p^T mu_i. Returns
     (ddot r_b (2,), ddot o_p (3,), dot W_p (3,)).
+
+    The plate's drag D_p (:func:`plate_drag`, from v_p in x_bp; zero for the
+    paper's p) is an external force at the plate's CoM: it is added to F only
+    (no torque). :func:`ball_plate_blocks` (used by the controller) stays the
+    paper's, without drag.
     """
     s = unpack_x_bp(x_bp)
     pr = unpack_p(p)
     n = len(pr.m)
     mu = np.asarray(mu, dtype=float).reshape(n, 3)
-    F = mu.sum(axis=0)
+    F = mu.sum(axis=0) + plate_drag(s.v_p, pr)
     tau = sum(hat(pr.xa[i]) @ s.R_p.T @ mu[i] for i in range(n))
     M11, M12, M22, N1, N2 = ball_plate_blocks(x_bp, p)
     M = np.block([[M11, M12], [M12.T, M22]])
     rhs = np.concatenate([-N1, np.concatenate([F, tau]) - N2])
     z = np.linalg.solve(M, rhs)
     return z[0:2], z[2:5], z[5:8]
+
+
+# ---------------------------------------------------------------------------
+# slack cables: the hybrid model in a given mode (taut_i = 1: rigid link, 0: slack)
+# ---------------------------------------------------------------------------
+def slack_state_size(n: int) -> int:
+    """len(x_slack) = 22 + 20 N: x (22 + 18 N), then rho (N), then rho_dot (N)."""
+    return 22 + 20 * n
+
+
+def unpack_x_slack(x_slack: np.ndarray, p: np.ndarray) -> tuple[State, np.ndarray, np.ndarray]:
+    """(State of x, rho (N,), rho_dot (N,)) of x_slack; N from p."""
+    x_slack = np.asarray(x_slack, dtype=float)
+    n = n_quads_from_p(p)
+    nx = state_size(n)
+    if x_slack.shape != (slack_state_size(n),):
+        raise ValueError(f"x_slack has {np.size(x_slack)} entries, not 22 + 20 N = {slack_state_size(n)}")
+    return unpack_x(x_slack[:nx]), x_slack[nx:nx + n].copy(), x_slack[nx + n:].copy()
+
+
+def slack_quad_positions(x_slack: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """o_i = o_p + R_p x_i + rho_i q_i (rows, (N, 3))."""
+    st, rho, _ = unpack_x_slack(x_slack, p)
+    pr = unpack_p(p)
+    return np.array([st.o_p + st.R_p @ pr.xa[i] + rho[i] * qd.q for i, qd in enumerate(st.quads)])
+
+
+def slack_quad_velocities(x_slack: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """v_i = d/dt o_i = v_p + R_p (W_p x x_i) + rho_dot_i q_i + rho_i (w_i x q_i) (rows, (N, 3))."""
+    st, rho, rho_dot = unpack_x_slack(x_slack, p)
+    pr = unpack_p(p)
+    return np.array([st.v_p + st.R_p @ np.cross(st.W_p, pr.xa[i]) + rho_dot[i] * qd.q
+                     + rho[i] * np.cross(qd.w, qd.q) for i, qd in enumerate(st.quads)])
+
+
+def slack_drag_forces(x_slack: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(D_p (3,), D (N, 3)) with the quadrotor velocities of :func:`slack_quad_velocities`."""
+    pr = unpack_p(p)
+    v_p = np.asarray(x_slack, dtype=float)[3:6]
+    return plate_drag(v_p, pr), quad_drags(slack_quad_velocities(x_slack, p), pr)
+
+
+def slack_energy(x_slack: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """Kinetic and potential energy (T, U) of the whole system with o_i, v_i of x_slack."""
+    st, _, _ = unpack_x_slack(x_slack, p)
+    pr = unpack_p(p)
+    R, W = st.R_p, st.W_p
+    Er = E_MAT @ st.r_b
+    o_q, v_q = slack_quad_positions(x_slack, p), slack_quad_velocities(x_slack, p)
+    v_b = st.v_p + R @ np.cross(W, Er) + R @ E_MAT @ st.v_b
+    T = 0.5 * pr.m_p * st.v_p @ st.v_p + 0.5 * W @ pr.J_p @ W + 0.5 * pr.m_b * v_b @ v_b
+    U = pr.g * (pr.m_p * st.o_p[2] + pr.m_b * (st.o_p + R @ Er)[2])
+    for i, qd in enumerate(st.quads):
+        T += 0.5 * pr.m[i] * v_q[i] @ v_q[i] + 0.5 * qd.W @ pr.J[i] @ qd.W
+        U += pr.m[i] * pr.g * o_q[i][2]
+    return float(T), float(U)
+
+
+class SlackAccel(NamedTuple):
+    """Accelerations of :func:`slack_accelerations` (all inertial unless said)."""
+    ddo: np.ndarray       # (3,) plate CoM
+    dW: np.ndarray        # (3,) plate body angular acceleration
+    ddr: np.ndarray       # (2,) ball, plate frame
+    a_q: np.ndarray       # (N, 3) quadrotor CoM accelerations
+    dw: np.ndarray        # (N, 3) dot w_i
+    rho_ddot: np.ndarray  # (N,)
+    dWq: np.ndarray       # (N, 3) quadrotor body angular accelerations
+    tension: np.ndarray   # (N,) T_i (0 for slack cables)
+    normal: float         # ball's normal force along R_p e3 (on the ball)
+
+
+def slack_accelerations(x_slack: np.ndarray, u: np.ndarray, p: np.ndarray, taut) -> SlackAccel:
+    """Newton-Euler of the hybrid (slack-cable) model in the mode ``taut`` (N flags, 1 = taut).
+
+    Bodies and forces (D = drag, :func:`slack_drag_forces`; the ball has none):
+
+    * plate:  m_p ddo = -m_p g e3 + D_p + sum_taut T_j q_j - lam n,   n = R_p e3,
+              J_p dW + W x J_p W = sum_taut x_j x (R_p^T T_j q_j) + (E r_b) x (-lam e3);
+    * ball:   m_b a_b = -m_b g e3 + lam n (frictionless: only a normal force lam),
+              a_b = ddo + R_p (W x (W x E r) + dW x E r + 2 W x E dr + E ddr);
+    * quad i: m_i a_i = u_i + D_i - m_i g e3 - T_i q_i   (T_i = 0 when slack),
+              J_i dW_i + W_i x J_i W_i = M_i;
+    * taut cable j (rigid link, rho_ddot_j = 0): with the relative position
+      r = o_j - a_j = rho q (a_j = o_p + R_p x_j the attachment point),
+      r'' = (rho_ddot - rho |w|^2) q + 2 rho_dot (w x q) + rho (dw x q)   (w . q = 0),
+      so along q: q . (a_j - a''_j) = -rho_j |w_j|^2, with
+      a''_j = ddo + R_p (W x (W x x_j) + dW x x_j).
+
+    The unknowns (ddo, dW, ddr, lam, a_j and T_j for the taut j) are solved
+    from these 9 + 4 k linear equations (k taut cables). Slack quadrotors are
+    free point masses, a_i = (u_i + D_i)/m_i - g e3. Then for every cable the
+    relative acceleration r'' = a_i - a''_i gives, from the formula above,
+    rho_ddot = q . r'' + rho |w|^2 (replaced by 0 for taut cables, where it
+    holds by construction) and, taking q x (.) with dw . q = 0,
+    dw = (q x r'' - 2 rho_dot w) / rho.  rho and rho_dot are the state's in
+    every mode (rho = l, rho_dot = 0 for a consistent taut cable).
+    """
+    st, rho, rho_dot = unpack_x_slack(x_slack, p)
+    pr = unpack_p(p)
+    f, Mq = unpack_u(u)
+    n = len(pr.m)
+    assert len(f) == n, "x_slack, u and p are for different N"
+    taut = np.asarray(taut, dtype=float).reshape(-1)
+    assert taut.shape == (n,), "taut must have N entries"
+    is_taut = taut > 0.5
+    R, W = st.R_p, st.W_p
+    Wh = hat(W)
+    Er, Erd = E_MAT @ st.r_b, E_MAT @ st.v_b
+    nvec = R @ E3
+    g = pr.g
+    D_p, D_q = slack_drag_forces(x_slack, p)
+    F_q = np.array([f[i] * st.quads[i].R @ E3 for i in range(n)]) + D_q  # thrust + drag on quad i
+    tight = [j for j in range(n) if is_taut[j]]
+    k = len(tight)
+    # unknown vector: [ddo 0:3, dW 3:6, ddr 6:8, lam 8, then per taut j: a_j (3), T_j (1)]
+    nz = 9 + 4 * k
+    A = np.zeros((nz, nz))
+    b = np.zeros(nz)
+    io, iW, ir, il = slice(0, 3), slice(3, 6), slice(6, 8), 8
+    # plate translation (rows 0:3)
+    A[0:3, io] = pr.m_p * np.eye(3)
+    A[0:3, il] = nvec
+    b[0:3] = -pr.m_p * g * E3 + D_p
+    # plate rotation, body frame (rows 3:6)
+    A[3:6, iW] = pr.J_p
+    A[3:6, il] = np.cross(Er, E3)
+    b[3:6] = -np.cross(W, pr.J_p @ W)
+    # ball (rows 6:9), 3 components
+    A[6:9, io] = pr.m_b * np.eye(3)
+    A[6:9, iW] = -pr.m_b * R @ hat(Er)
+    A[6:9, ir] = pr.m_b * R @ E_MAT
+    A[6:9, il] = -nvec
+    b[6:9] = -pr.m_b * g * E3 - pr.m_b * R @ (Wh @ Wh @ Er + 2.0 * Wh @ Erd)
+    for c, j in enumerate(tight):
+        q, w = st.quads[j].q, st.quads[j].w
+        xj = pr.xa[j]
+        ia = slice(9 + 4 * c, 12 + 4 * c)
+        iT = 12 + 4 * c
+        # cable force T_j q_j on the plate at x_j
+        A[0:3, iT] = -q
+        A[3:6, iT] = -np.cross(xj, R.T @ q)
+        # quadrotor j (rows ia)
+        A[ia, ia] = pr.m[j] * np.eye(3)
+        A[ia, iT] = q
+        b[ia] = F_q[j] - pr.m[j] * g * E3
+        # rigid link along q_j (row iT): q . a_j - q . (ddo - R hat(x_j) dW) = q . R W^2 x_j - rho |w|^2
+        A[iT, ia] = q
+        A[iT, io] = -q
+        A[iT, iW] = q @ R @ hat(xj)
+        b[iT] = q @ R @ Wh @ Wh @ xj - rho[j] * (w @ w)
+    z = np.linalg.solve(A, b)
+    ddo, dW, ddr, lam = z[io], z[iW], z[ir], float(z[il])
+    a_q = np.zeros((n, 3))
+    T = np.zeros(n)
+    for i in range(n):
+        a_q[i] = F_q[i] / pr.m[i] - g * E3
+    for c, j in enumerate(tight):
+        a_q[j] = z[9 + 4 * c:12 + 4 * c]
+        T[j] = z[12 + 4 * c]
+    dw = np.zeros((n, 3))
+    rdd = np.zeros(n)
+    dWq = np.zeros((n, 3))
+    for i in range(n):
+        qd = st.quads[i]
+        q, w = qd.q, qd.w
+        a_att = ddo + R @ (Wh @ Wh @ pr.xa[i] + np.cross(dW, pr.xa[i]))
+        r2 = a_q[i] - a_att
+        rdd[i] = 0.0 if is_taut[i] else q @ r2 + rho[i] * (w @ w)
+        dw[i] = (np.cross(q, r2) - 2.0 * rho_dot[i] * w) / rho[i]
+        dWq[i] = np.linalg.solve(pr.J[i], Mq[i] - np.cross(qd.W, pr.J[i] @ qd.W))
+    return SlackAccel(ddo=ddo, dW=dW, ddr=ddr, a_q=a_q, dw=dw, rho_ddot=rdd, dWq=dWq,
+                      tension=T, normal=lam)
+
+
+def slack_dynamics(x_slack: np.ndarray, u: np.ndarray, p: np.ndarray, taut) -> tuple[np.ndarray, np.ndarray]:
+    """(xdot_slack (22 + 20 N), tension (N,)) of the hybrid model in mode ``taut``.
+
+    x_slack = [x (22 + 18 N), rho (N), rho_dot (N)]; accelerations from
+    :func:`slack_accelerations`; kinematics dot o_p = v_p, dot R = R hat(W),
+    dot r_b = v_b, dot q_i = w_i x q_i, dot rho = rho_dot. The tension of a
+    slack cable is 0; a taut cable's T_i is whatever the rigid link needs
+    (it may come out negative: choosing the mode is the caller's business).
+    With every cable taut and rho = l, rho_dot = 0 this is :func:`full_dynamics`.
+    """
+    st, rho, rho_dot = unpack_x_slack(x_slack, p)
+    acc = slack_accelerations(x_slack, u, p, taut)
+    quads = tuple(Quad(q=np.cross(qd.w, qd.q), w=acc.dw[i], R=qd.R @ hat(qd.W), W=acc.dWq[i])
+                  for i, qd in enumerate(st.quads))
+    xdot = State(o_p=st.v_p, v_p=acc.ddo, R_p=st.R_p @ hat(st.W_p), W_p=acc.dW,
+                 r_b=st.v_b, v_b=acc.ddr, quads=quads)
+    return np.concatenate([pack_x(xdot), rho_dot, acc.rho_ddot]), acc.tension
 
 
 # ---------------------------------------------------------------------------
@@ -611,7 +947,8 @@ def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = 
     when k_int = 0).
 
     Only feedforward=False (omega_id, dot omega_id, Omega_id, dot Omega_id
-    all zero) is implemented.
+    all zero) is implemented. p may have 17 + 16N entries: the wind and drag
+    entries are ignored (the paper's controller; drag acts as a disturbance).
     """
     if feedforward:
         raise NotImplementedError("feedforward terms of (32) and (35) are not implemented")

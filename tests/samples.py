@@ -38,8 +38,9 @@ def state(rng: np.random.Generator, n: int = N_QUAD) -> np.ndarray:
     return layouts(n).x.pack(vals)
 
 
-def params(rng: np.random.Generator, planar: bool = True, n: int = N_QUAD) -> np.ndarray:
-    """Positive masses and lengths, SPD inertias; attachments in z = 0 unless not ``planar``."""
+def params(rng: np.random.Generator, planar: bool = True, n: int = N_QUAD, aero: bool = False) -> np.ndarray:
+    """Positive masses and lengths, SPD inertias; attachments in z = 0 unless not ``planar``; no wind and no
+    drag unless ``aero`` (then drawn after everything else, so the other values do not change)."""
     vals: dict[str, object] = {"m_p": rng.uniform(0.3, 2.0), "m_b": rng.uniform(0.05, 0.6),
                                "J_p": spd(rng, 0.02), "g": rng.uniform(5.0, 12.0)}
     for i in range(n):
@@ -48,6 +49,9 @@ def params(rng: np.random.Generator, planar: bool = True, n: int = N_QUAD) -> np
         vals.update({f"m_{i}": rng.uniform(0.3, 2.0), f"J_{i}": spd(rng, 0.01),
                      f"l_{i}": rng.uniform(0.3, 2.0),
                      f"x_{i}": [rad * np.cos(ang), rad * np.sin(ang), z]})
+    vals["wind"] = rng.normal(scale=3.0, size=3) if aero else np.zeros(3)
+    for name in ["drag_p", *(f"drag_{i}" for i in range(n))]:
+        vals[name] = rng.uniform(0.0, 0.3, 2) if aero else np.zeros(2)
     return layouts(n).p.pack(vals)
 
 
@@ -59,6 +63,7 @@ def inputs(rng: np.random.Generator, n: int = N_QUAD) -> np.ndarray:
     return layouts(n).u.pack(vals)
 
 
-def problem(seed: int, planar: bool = True, n: int = N_QUAD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def problem(seed: int, planar: bool = True, n: int = N_QUAD,
+            aero: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    return state(rng, n), inputs(rng, n), params(rng, planar, n)
+    return state(rng, n), inputs(rng, n), params(rng, planar, n, aero)

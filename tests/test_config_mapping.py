@@ -16,7 +16,7 @@ N = 3  # the contract's sizes below are written out for N = 3
 
 # -- the offsets of shared/interface.md, by hand (not from cablesus.layout) -------------------
 
-P_SIZE, K_SIZE, X_SIZE = 12 + 14 * N, 13, 22 + 18 * N
+P_SIZE, K_SIZE, X_SIZE = 17 + 16 * N, 13, 22 + 18 * N
 GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int"]
 X_BLOCKS = {"o_p": (0, 3), "v_p": (3, 3), "R_p": (6, 9), "W_p": (15, 3), "r_b": (18, 2), "v_b": (20, 2)}
 for _i in range(N):
@@ -36,7 +36,14 @@ def p_entries(key: str) -> tuple[str, list[int]]:
     if path[:2] == ["plate", "inertia"]:
         r, c = path[2:]
         return "p", sorted({2 + 3 * r + c, 2 + 3 * c + r})
+    aero = 12 + 14 * N  # wind (3), drag_p (2), drag_i (2 each): after every earlier entry
+    if path[0] == "wind":
+        return "p", [aero + path[1]]
+    if path[:2] == ["plate", "drag"]:
+        return "p", [aero + 3 + path[2]]
     assert path[0] == "quadrotor", key
+    if path[2] == "drag":
+        return "p", [aero + 5 + 2 * path[1] + path[3]]
     b = 12 + 14 * path[1]
     field = path[2]
     if field == "mass":
@@ -88,13 +95,16 @@ def _inertia(moments, axis, angle) -> list[list[float]]:
 def distinct_document() -> dict:
     doc = {
         "gravity": 9.79,
-        "plate": {"mass": 0.813, "inertia": _inertia([0.0061, 0.0083, 0.0127], [1, 2, 3], 0.41)},
+        "wind": [1.3, -2.7, 0.45],
+        "plate": {"mass": 0.813, "inertia": _inertia([0.0061, 0.0083, 0.0127], [1, 2, 3], 0.41),
+                  "drag": [0.0517, 0.0123]},
         "ball": {"mass": 0.117},
         "quadrotor": [
             {"mass": 0.7 + 0.031 * i, "inertia": _inertia([0.081 + 0.002 * i, 0.0853 + 0.003 * i, 0.139 + 0.001 * i],
                                                          [3 - i, 1 + i, 2], 0.27 + 0.11 * i),
              "cable_length": 0.93 + 0.071 * i,
-             "attachment": [0.151 * math.cos(2.1 * i + 0.05), 0.149 * math.sin(2.1 * i + 0.05), 0.0]}
+             "attachment": [0.151 * math.cos(2.1 * i + 0.05), 0.149 * math.sin(2.1 * i + 0.05), 0.0],
+             "drag": [0.101 + 0.013 * i, 0.0311 + 0.0017 * i]}
             for i in range(N)],
         "gains": {"k1": 4.1, "k2": 3.9, "k3": 2.2, "k4": 1.3, "k5": 3.3, "k6": 2.45, "k7": 880.0, "k8": 61.0,
                   "kR": 8.7, "kW": 2.6, "eps": 0.11, "z_d": 0.37, "k_int": 0.013},

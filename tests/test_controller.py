@@ -43,15 +43,27 @@ def attitude_with_axis(b3: np.ndarray) -> np.ndarray:
     return np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
 
 
-def problem(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def problem(seed: int, aero: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(1000 + seed)
     x, _, p = samples.state(rng), None, samples.params(rng)
-    return x, p, gains(rng)
+    k = gains(rng)
+    if aero:  # the same problem in a wind, with drag on the plate and on every quadrotor
+        p = _with_aero(p, rng)
+    return x, p, k
 
 
-def aligned(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _with_aero(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    vals = P.unpack(p)
+    vals["wind"] = rng.normal(scale=3.0, size=3)
+    for name in vals:
+        if name.startswith("drag_"):
+            vals[name] = rng.uniform(0.0, 0.3, 2)
+    return P.pack(vals)
+
+
+def aligned(seed: int, aero: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A state with every cable along its mu_i and every thrust axis along u_i."""
-    x, p, k = problem(seed)
+    x, p, k = problem(seed, aero)
     ctrl = loader.load("controller")
     mu = np.asarray(ctrl(x, p, k)[2]).reshape(N_QUAD, 3)  # depends on x_bp only
     vals = X.unpack(x)
@@ -113,10 +125,12 @@ def ev(name, x, p, k) -> np.ndarray:
 
 # -- PFL identity -----------------------------------------------------------------------
 
+@pytest.mark.parametrize("aero", [False, True], ids=["still air", "wind and drag"])
 @pytest.mark.parametrize("seed", range(20))
-def test_pfl_identity(seed):
-    """Cables along mu_i, thrust axes along u_i: the plant does exactly what PFL asks."""
-    x, p, k = aligned(seed)
+def test_pfl_identity(seed, aero):
+    """Cables along mu_i, thrust axes along u_i: the plant does exactly what PFL asks, in still air and
+    under wind and drag (the PFL knows the plate's drag, each thrust cancels its quadrotor's)."""
+    x, p, k = aligned(seed, aero)
     xs, ks = X.unpack(x), K.unpack(k)
     xd = X.unpack(np.asarray(loader.load("closed_loop")(x, p, k)).ravel())
     U1, U2 = ev("U1", x, p, k), ev("U2", x, p, k)

@@ -73,6 +73,9 @@ def point(sysd, seed: int) -> dict[sp.Symbol, sp.Rational]:
         put(p[f"l_{i}"], [sp.Rational(rng.randint(1, 20), rng.randint(1, 9))])
         put(p[f"J_{i}"], rational_spd(rng))
         put(p[f"x_{i}"], [_rat(rng), _rat(rng), 0])
+    for name in p.layout.names:  # the paper's model: still air, no drag (tests/test_drag.py checks the drag)
+        if name == "wind" or name.startswith("drag_"):
+            put(p[name], [0] * len(p[name]))
     u = sysd.u
     if u is not None:
         for i in range(N_QUAD):

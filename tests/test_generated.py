@@ -19,11 +19,11 @@ ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
 
 CONTRACT = {  # shared/interface.md, the functions table
-    "full_dynamics": (["x", "u", "p"], [76, 12, 54], ["xdot"], [(76, 1)]),
-    "ball_plate_blocks": (["x_bp", "p"], [22, 54], ["M11", "M12", "M22", "N1", "N2"],
+    "full_dynamics": (["x", "u", "p"], [76, 12, 65], ["xdot"], [(76, 1)]),
+    "ball_plate_blocks": (["x_bp", "p"], [22, 65], ["M11", "M12", "M22", "N1", "N2"],
                           [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
-    "energy": (["x", "p"], [76, 54], ["T", "U"], [(1, 1), (1, 1)]),
-    "cable_tension": (["x", "u", "p"], [76, 12, 54], ["tension"], [(3, 1)]),
+    "energy": (["x", "p"], [76, 65], ["T", "U"], [(1, 1), (1, 1)]),
+    "cable_tension": (["x", "u", "p"], [76, 12, 65], ["tension"], [(3, 1)]),
 }
 
 
@@ -91,7 +91,7 @@ def test_c_files_carry_the_banner():
 
 def test_layout_matches_contract():
     """Offsets of shared/interface.md, written out independently of the layout module."""
-    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 54, 13, 22)
+    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 65, 13, 22)
     expect_x = {"o_p": 0, "v_p": 3, "R_p": 6, "W_p": 15, "r_b": 18, "v_b": 20}
     for i in range(3):
         expect_x.update({f"q_{i}": 22 + 18 * i, f"w_{i}": 25 + 18 * i, f"R_{i}": 28 + 18 * i,
@@ -101,7 +101,8 @@ def test_layout_matches_contract():
     expect_p = {"m_p": 0, "m_b": 1, "J_p": 2, "g": 11}
     for i in range(3):
         expect_p.update({f"m_{i}": 12 + 14 * i, f"J_{i}": 13 + 14 * i, f"l_{i}": 22 + 14 * i,
-                         f"x_{i}": 23 + 14 * i})
+                         f"x_{i}": 23 + 14 * i, f"drag_{i}": 59 + 2 * i})
+    expect_p.update({"wind": 54, "drag_p": 57})
     assert {n: P.slice(n).start for n in P.names} == expect_p
     assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
 
@@ -203,7 +204,7 @@ import warnings, numpy as np
 warnings.simplefilter("always")
 from cablesus import loader
 f = loader.load("full_dynamics")
-print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(54)))[3, 0]))
+print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(65)))[3, 0]))
 """
 
 

@@ -160,7 +160,7 @@ def test_sizes_are_checked():
         with pytest.raises(ValueError):
             ref.unpack_x(bad)
     with pytest.raises(ValueError):
-        ref.unpack_p(p[:-3])
+        ref.unpack_p(p[:-1])
     _, _, p6 = random_problem(6, 0)
     with pytest.raises(AssertionError):
         ref.full_dynamics(x, u, p6)

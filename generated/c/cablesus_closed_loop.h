@@ -6,17 +6,17 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_signals(x[76], p[54], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
- *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 38403 instructions
- *   controller(x[76], p[54], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
+ *   closed_loop_signals(x[76], p[65], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 40065 instructions
+ *   controller(x[76], p[65], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
- *   closed_loop(x[76], p[54], k[13]) -> xdot[76x1]
+ *   closed_loop(x[76], p[65], k[13]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
- *   closed_loop_no_feedforward(x[76], p[54], k[13]) -> xdot[76x1]
- *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4837 instructions
- *   controller_health(x[76], p[54], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *   closed_loop_no_feedforward(x[76], p[65], k[13]) -> xdot[76x1]
+ *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 5162 instructions
+ *   controller_health(x[76], p[65], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
- *   attitude_errors(x[76], p[54], k[13]) -> e_R[9x1], e_W[9x1]
+ *   attitude_errors(x[76], p[65], k[13]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 6 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -76,7 +76,7 @@ int controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz
 #define controller_SZ_ARG 6
 #define controller_SZ_RES 14
 #define controller_SZ_IW 0
-#define controller_SZ_W 2673
+#define controller_SZ_W 2788
 int closed_loop(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_checkout(void);
 void closed_loop_release(int mem);
@@ -94,7 +94,7 @@ int closed_loop_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *s
 #define closed_loop_SZ_ARG 6
 #define closed_loop_SZ_RES 12
 #define closed_loop_SZ_IW 0
-#define closed_loop_SZ_W 2719
+#define closed_loop_SZ_W 2834
 int closed_loop_no_feedforward(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_no_feedforward_checkout(void);
 void closed_loop_no_feedforward_release(int mem);
@@ -130,7 +130,7 @@ int controller_health_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define controller_health_SZ_ARG 6
 #define controller_health_SZ_RES 16
 #define controller_health_SZ_IW 0
-#define controller_health_SZ_W 2649
+#define controller_health_SZ_W 2764
 int attitude_errors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int attitude_errors_checkout(void);
 void attitude_errors_release(int mem);
@@ -148,7 +148,7 @@ int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define attitude_errors_SZ_ARG 6
 #define attitude_errors_SZ_RES 13
 #define attitude_errors_SZ_IW 0
-#define attitude_errors_SZ_W 2661
+#define attitude_errors_SZ_W 2776
 void cablesus_closed_loop_casadi_version(int* major, int* minor, int* patch);
 int cablesus_closed_loop_casadi_int_size(void);
 int cablesus_closed_loop_casadi_real_size(void);

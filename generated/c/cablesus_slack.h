@@ -6,13 +6,13 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_slack(x[82], p[54], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack(x[82], p[65], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|; 23 instructions
- *   slack_dynamics(x[82], u[12], p[54], taut[3]) -> xdot[82x1], tension[3x1]
+ *   slack_dynamics(x[82], u[12], p[65], taut[3]) -> xdot[82x1], tension[3x1]
  *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 196 instructions
- *   slack_impact(x[82], p[54], taut[3]) -> x_plus[82x1], impulse[3x1]
+ *   slack_impact(x[82], p[65], taut[3]) -> x_plus[82x1], impulse[3x1]
  *     inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses; 51 instructions
- *   slack_energy(x[82], p[54]) -> T[1x1], U[1x1]
+ *   slack_energy(x[82], p[65]) -> T[1x1], U[1x1]
  *     kinetic and potential energy of the slack-cable model; 532 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -54,7 +54,7 @@ int closed_loop_slack_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define closed_loop_slack_SZ_ARG 12
 #define closed_loop_slack_SZ_RES 15
 #define closed_loop_slack_SZ_IW 0
-#define closed_loop_slack_SZ_W 2746
+#define closed_loop_slack_SZ_W 2861
 int slack_dynamics(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int slack_dynamics_checkout(void);
 void slack_dynamics_release(int mem);
