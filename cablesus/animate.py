@@ -12,8 +12,6 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +114,9 @@ def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int
             if workers == 1:
                 parts = [_render_gif_frames(t, x, p, idx, slack)]
             else:
+                from concurrent.futures import ProcessPoolExecutor
+                from multiprocessing import get_context
+
                 with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
                     parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s, slack) for s in shares])))
             images = [None] * len(idx)

@@ -11,12 +11,10 @@ line on stderr; concurrent first uses wait for the one that derives.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
-import shutil
 import sys
-import tempfile
 import time
+from functools import cache
 from pathlib import Path
 
 import casadi as ca
@@ -30,9 +28,21 @@ class FamilyError(RuntimeError):
 
 
 def _key(n: int) -> str:
-    from derive.sources import sources_hash
+    """The family's cache key: N, the derivation sources' hash and the CasADi version.
 
-    h = hashlib.sha256(f"{n}\0{sources_hash()}\0{ca.__version__}".encode())
+    The sources are hashed once per process and version of the files: an edited source (another size or
+    time stamp) is hashed anew, so the key still follows the derivation.
+    """
+    from derive import sources
+
+    stamp = tuple((st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+                  for st in (path.stat() for path in sources.SOURCES))
+    return _key_of(n, sources.sources_hash, stamp, ca.__version__)
+
+
+@cache
+def _key_of(n: int, sources_hash, stamp: tuple, casadi_version: str) -> str:
+    h = hashlib.sha256(f"{n}\0{sources_hash()}\0{casadi_version}".encode())
     return f"n{n}-{h.hexdigest()[:20]}"
 
 
@@ -60,12 +70,17 @@ def family_dir(n: int, derive: bool = True, progress: bool = True) -> Path:
         raise FamilyError(f"the model for N = {n} quadrotors is derived on first use, which needs SymPy: "
                           f"pip install 'cablesus[derive]' (or, where SymPy is, run "
                           f"cablesus generate --quadrotors {n} --out DIR)") from None
+    import fcntl
+    import shutil
+    import tempfile
+
     with open(root / f".{key}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if (target / "manifest.json").is_file():
             return target
         if progress:
-            print(f"cablesus: deriving the model for N = {n} quadrotors (once; about {4 + 3 * n} s) ...",
+            # measured: 7.5 s for N = 4, 14 s for N = 6 (one core); the line through them
+            print(f"cablesus: deriving the model for N = {n} quadrotors (once; about {3.25 * n - 5.5:.0f} s) ...",
                   file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))

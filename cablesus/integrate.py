@@ -13,8 +13,9 @@ Methods (``docs/integration.md`` says why):
 * ``lie-dop853``: Dormand--Prince 8(5,3) in RKMK form, with exact dexp^{-1}
   of so(3), so order 8, the embedded 5th/3rd-order error estimate and the
   7th-order continuous extension all carry over.  The tableau is SciPy's
-  (``scipy.integrate.DOP853``), read at run time, so SciPy's DOP853 on the same
-  closed loop is a like-for-like reference.  Per-step accept/reject with
+  (``scipy.integrate.DOP853``), held as constants in ``cablesus/tableau.py`` (tested
+  bitwise against SciPy's), so SciPy's DOP853 on the same closed loop is a
+  like-for-like reference.  Per-step accept/reject with
   Hairer's PI (Lund-stabilised) controller; the record grid comes from the
   dense output, so recording never shortens a step.
 * ``rkmk4-fixed``: classical RK4 in the same RKMK form, with h = ``dt``.
@@ -38,7 +39,7 @@ from functools import cache
 
 import numpy as np
 
-from cablesus import loader
+from cablesus import loader, tableau
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, VectorLayout
 
 DT_MIN = 1e-9
@@ -101,13 +102,11 @@ class Method:
 
 @cache
 def method(name: str) -> Method:
-    """``lie-dop853`` (SciPy's DOP853 coefficients) or ``rkmk4-fixed`` (classical RK4)."""
+    """``lie-dop853`` (SciPy's DOP853 coefficients, cablesus.tableau) or ``rkmk4-fixed`` (classical RK4)."""
     if name == "lie-dop853":
-        from scipy.integrate import DOP853 as D
-
-        return Method(name, np.asarray(D.A, float), np.asarray(D.B, float), np.asarray(D.C, float), True,
-                      np.asarray(D.E3, float), np.asarray(D.E5, float), np.asarray(D.A_EXTRA, float),
-                      np.asarray(D.D, float), int(D.error_estimator_order))
+        A, B, C, E3, E5, A_extra, D = (np.array(getattr(tableau, key), dtype=np.float64)
+                                       for key in ("A", "B", "C", "E3", "E5", "A_EXTRA", "D"))
+        return Method(name, A, B, C, True, E3, E5, A_extra, D, tableau.ERROR_ESTIMATOR_ORDER)
     if name == "rkmk4-fixed":
         A = np.zeros((4, 4))
         A[1, 0], A[2, 1], A[3, 2] = 0.5, 0.5, 1.0

@@ -1,8 +1,8 @@
 """Load the generated functions: compiled C when possible, serialized CasADi otherwise.
 
 The generated C comes in units (``generated/c/cablesus_<unit>.c``, listed in
-the manifest): the plant, the closed loop (the heavy one) and the mismatch
-variant.  A unit is compiled on first use, alone, into a shared library in a
+the manifest): the plant, the closed loop (the heavy one), the mismatch
+variant and the slack-cable model.  A unit is compiled on first use, alone, into a shared library in a
 private per-user cache folder keyed by its source hash, the compiler, the
 flags, the CasADi version and the CPU.  Builds run under a file lock into a
 temporary file that is renamed into place, so concurrent first uses neither
@@ -27,16 +27,13 @@ overrides the cache folder; ``CC`` the compiler.
 from __future__ import annotations
 
 import ctypes
-import fcntl
 import hashlib
 import json
 import os
 import platform
 import shutil
 import stat
-import subprocess
 import sys
-import tempfile
 import warnings
 from functools import cache
 from importlib import resources
@@ -94,6 +91,17 @@ def unit_of(name: str, family: Path | None = None) -> str | None:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _source_sha256(path: Path) -> str:
+    """The hash of a C source, hashed once per process and version of the file (a library is always rehashed)."""
+    st = path.stat()
+    return _hash_of(str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+@cache
+def _hash_of(path: str, *stamp: int) -> str:
+    return _sha256(Path(path))
 
 
 def _compiler() -> str | None:
@@ -157,6 +165,8 @@ def _record_matches(lib: Path, c_hash: str) -> bool:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
+    import tempfile
+
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -170,16 +180,20 @@ def _atomic_write(path: Path, data: bytes) -> None:
 def library_path(src: Path, flags: tuple[str, ...], cc: str | None = None) -> Path:
     """Where the library built from ``src`` with ``flags`` lives in the cache."""
     cc = cc or _compiler() or "gcc"
-    return cache_root() / _build_key(_sha256(src), cc, flags) / f"lib{src.stem}.so"
+    return cache_root() / _build_key(_source_sha256(src), cc, flags) / f"lib{src.stem}.so"
 
 
 def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
     """The verified library of ``src``, compiling it under the folder's lock if needed."""
-    c_hash = _sha256(src)
+    c_hash = _source_sha256(src)
     lib = library_path(src, flags, cc)
     folder = private_dir(lib.parent)
     if _record_matches(lib, c_hash):
         return lib
+    import fcntl
+    import subprocess
+    import tempfile
+
     with open(folder / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if _record_matches(lib, c_hash):
@@ -202,7 +216,7 @@ def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
 def _unit_source(unit: str, family: Path | None = None) -> Path:
     info = units(family)[unit]
     src = _root(family) / info["source"]
-    if _sha256(src) != info["sha256"]:
+    if _source_sha256(src) != info["sha256"]:
         raise LoaderError(f"{src} does not match its manifest (hash differs): regenerate")
     return src
 
@@ -223,6 +237,8 @@ def _start_background(unit: str, level: str, family: Path | None = None) -> None
     if (str(src), level) in _STARTED or _failed_marker(library_path(src, (*LEVELS[level], *COMMON_FLAGS))).exists():
         return
     _STARTED.add((str(src), level))
+    import subprocess
+
     env = {**os.environ, "CABLESUS_BUILD": level}
     where = [] if family is None else ["--family", str(family)]
     try:
@@ -240,22 +256,17 @@ def unit_library(unit: str, build: bool = True, family: Path | None = None) -> P
         return None
     mode = build_mode()
     optimized = library_path(src, (*LEVELS["optimized"], *COMMON_FLAGS), cc)
-    if mode != "quick" and _record_matches(optimized, _sha256(src)):
+    if mode != "quick" and _record_matches(optimized, _source_sha256(src)):
         return optimized
     if not build:
         quick = library_path(src, (*LEVELS["quick"], *COMMON_FLAGS), cc)
-        return quick if mode != "optimized" and _record_matches(quick, _sha256(src)) else None
+        return quick if mode != "optimized" and _record_matches(quick, _source_sha256(src)) else None
     if mode == "optimized":
         return _build(src, (*LEVELS["optimized"], *COMMON_FLAGS), cc)
     lib = _build(src, (*LEVELS["quick"], *COMMON_FLAGS), cc)
     if mode == "tiered":
         _start_background(unit, "optimized", family)
     return lib
-
-
-def compiled_library(unit: str = "closed_loop", build: bool = True) -> Path | None:
-    """Path of a verified compiled library of ``unit`` (None if there is no compiler)."""
-    return unit_library(unit, build)
 
 
 @cache
@@ -347,7 +358,7 @@ def status() -> dict:
            "casadi_installed": ca.__version__, "casadi_wrote_generated": toolchain.writer_version(manifest())}
     for unit, info in units().items():
         src = generated_dir() / info["source"]
-        c_hash = _sha256(src)
+        c_hash = _source_sha256(src)
         levels = {}
         for level, flags in LEVELS.items():
             lib = library_path(src, (*flags, *COMMON_FLAGS), cc)

@@ -1,6 +1,6 @@
-"""make bench: compiled vs serialized vs NumPy reference, measured in one run.
+"""make bench: start-up, compiled vs serialized vs NumPy reference, measured in one run.
 
-    python -m tests.bench [--n N]
+    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|sweep]
 
 Batched evaluations go through ``Function.map`` with CasADi DM inputs
 converted once, so the figure is the function's own cost, not Python's.
@@ -9,9 +9,12 @@ converted once, so the figure is the function's own cost, not Python's.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import shutil
+import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -295,13 +298,47 @@ def bench_sweep(n_runs: int, t_sim: float) -> None:
             shutil.rmtree(out)
 
 
+def bench_startup(runs: int = 5) -> None:
+    """A warm ``cablesus simulate --t-final 0.01`` beside a bare ``python -c "import numpy, casadi"``.
+
+    Medians of ``runs`` fresh processes each, interleaved, after one untimed run of each (warm: the
+    compiled libraries and the OS file cache are in place).  The processes byte-compile cablesus into a
+    temporary folder (PYTHONPYCACHEPREFIX), as an installed package is, even where PYTHONDONTWRITEBYTECODE
+    is set.  Goal: the whole run within 1.5 x the bare imports.
+    """
+    script = Path(sys.executable).parent / "cablesus"
+    cli = [str(script)] if script.is_file() else [sys.executable, "-m", "cablesus.cli"]
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
+        commands = {"import numpy, casadi": [sys.executable, "-c", "import numpy, casadi"],
+                    "cablesus simulate --t-final 0.01": [*cli, "simulate", "--t-final", "0.01", "--quiet",
+                                                         "--out", str(Path(tmp) / "run.npz")]}
+        times: dict[str, list[float]] = {name: [] for name in commands}
+        for rep in range(runs + 1):
+            for name, cmd in commands.items():
+                t0 = time.perf_counter()
+                subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                if rep:  # the first of each is the warm-up
+                    times[name].append(time.perf_counter() - t0)
+    bare, whole = (statistics.median(times[name]) for name in commands)
+    print(f"\nstart-up (median of {runs} warm processes each, interleaved):")
+    for name in commands:
+        print(f"  {name:34s} {statistics.median(times[name]):6.3f} s   "
+              f"(runs: {', '.join(f'{t:.3f}' for t in times[name])})")
+    print(f"  ratio {whole / bare:.2f} (goal <= 1.5)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["functions", "levels", "simulation", "sweep"], help="run one part")
+    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "sweep"], help="run one part")
+    ap.add_argument("--startup-runs", type=int, default=5, help="processes per command in the start-up benchmark")
     ap.add_argument("--sweep-runs", type=int, default=16, help="runs in the sweep benchmark")
     ap.add_argument("--sweep-t", type=float, default=10.0, help="simulated seconds per sweep run")
     args = ap.parse_args(argv)
+    if args.only in (None, "startup"):
+        bench_startup(args.startup_runs)
     if args.only in (None, "functions"):
         bench_plant(args.n)
     if args.only in (None, "levels"):

@@ -1,4 +1,4 @@
-"""Any number of quadrotors (issue 10).
+"""Any number of quadrotors: the families for N = 4 and 6, derived on first use, and the runtime on them.
 
 Kinds of check: *independent reference* (the derived plant and allocation for
 N = 4 and 6 against tests/reference.py, which never reads derive/), *property*
@@ -28,7 +28,7 @@ EXAMPLES = ROOT / "examples" / "scenarios"
 
 
 def _gains(rng, k_int=0.0):
-    from test_controller import gains
+    from helpers import gains
 
     k = gains(rng)
     k[layouts(3).k.slice("k_int")] = k_int

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import reference as ref
 import samples
+from helpers import gains
 
 from cablesus import loader
 from cablesus.layout import N_QUAD, X_BP, K, P, X
@@ -26,13 +27,6 @@ def hat(v):
 
 def vee(S):
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
-
-
-def gains(rng: np.random.Generator) -> np.ndarray:
-    vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
-    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5),
-                z_d=rng.uniform(-1, 2), k_int=0.0)
-    return K.pack(vals)
 
 
 def attitude_with_axis(b3: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ GENERATED = ROOT / "generated"
 
 
 def _gains(seed: int) -> np.ndarray:
-    from test_controller import gains
+    from helpers import gains
 
     return gains(np.random.default_rng(seed))
 

@@ -21,15 +21,10 @@ NumPy only.
 """
 from __future__ import annotations
 
-import os
-import sys
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import reference as ref  # noqa: E402
-from test_reference_selfcheck import (  # noqa: E402  (the N-generic helpers of the N = 3 self-checks)
+import reference as ref
+from helpers import (  # the N-generic helpers of the reference's self-checks
     accelerations,
     assert_momentum_balance,
     random_rotation,

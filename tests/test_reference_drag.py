@@ -18,15 +18,10 @@ D = -(c1 + c2 |v - wind|)(v - wind) at its CoM; the ball has none. Checks:
 """
 from __future__ import annotations
 
-import os
-import sys
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import reference as ref  # noqa: E402
-import samples  # noqa: E402
+import reference as ref
+import samples
 
 E3 = np.array([0.0, 0.0, 1.0])
 E_MAT = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])

@@ -1,4 +1,4 @@
-"""The slack-cable plant of derive/slack.py (issue 11, its derivation).
+"""The slack-cable plant of derive/slack.py: its modes, its impact map and its derivation.
 
 Kinds of check: *independent reference* (the all-taut mode against the rigid
 model; momentum, angular momentum and energy of the whole system computed

@@ -105,7 +105,7 @@ def test_interrupted_sweep_resumes_without_redoing_runs(in_process, tmp_path):
 
 def test_mismatch_function():
     x, _, p = samples.problem(4)
-    from test_controller import gains
+    from helpers import gains
 
     k = gains(np.random.default_rng(4))
     same = np.asarray(loader.load("closed_loop_mismatch")(x, p, p, k))
