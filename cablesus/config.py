@@ -212,17 +212,7 @@ class Settings:
     @classmethod
     def from_section(cls, sim: dict[str, Any]) -> Settings:
         """Validate a merged [simulation] table, setting by setting, then across settings."""
-        values = {}
-        for f in fields(cls):
-            key, rule, value = f"simulation.{f.name}", f.metadata["rule"], sim[f.name]
-            if isinstance(rule, tuple):
-                if value not in rule:
-                    raise ScenarioError(key, f"must be one of {', '.join(rule)}, got {value!r}"
-                                        + _suggest(str(value), rule))
-                values[f.name] = value
-            else:
-                values[f.name] = _number(value, key, positive=True, allow_inf=rule == "positive_or_inf")
-        s = cls(**values)
+        s = cls(**_read_table(cls, sim, "simulation"))
         rtol_min = 100 * np.finfo(float).eps  # SciPy's floor: a smaller rtol cannot be met in double precision
         if s.rtol < rtol_min:
             raise ScenarioError("simulation.rtol", f"must be >= {rtol_min:.3g} (100 machine epsilons), "
@@ -243,6 +233,140 @@ class Settings:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.metadata["driver"]}
 
 
+def _read_table(cls, section: dict[str, Any], where: str) -> dict[str, Any]:
+    """Each declared field of ``cls`` (``_setting``) read from a merged table and checked by its rule."""
+    values = {}
+    for f in fields(cls):
+        key, rule, value = f"{where}.{f.name}", f.metadata["rule"], section[f.name]
+        if isinstance(rule, tuple):
+            if value not in rule:
+                raise ScenarioError(key, f"must be one of {', '.join(rule)}, got {value!r}"
+                                    + _suggest(str(value), rule))
+            values[f.name] = value
+        elif rule == "count":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+                raise ScenarioError(key, f"must be an integer >= 2, got {value!r}")
+            values[f.name] = value
+        else:
+            values[f.name] = _number(value, key, positive=True, allow_inf=rule == "positive_or_inf")
+    return values
+
+
+CONTROLLERS = ("pfl", "mpc")
+CONTROL_TABLES = ("controller", "reference", "mpc")
+"""The tables that choose the controller; [reference] and [mpc] belong to kind = "mpc" only."""
+
+
+@dataclass
+class MPCOptions:
+    """``[mpc]``: the predictive controller's settings (docs/transport.md), each declared once."""
+
+    rate: float = _setting(50.0, "positive", "Hz", "samples per second; the command is held between them")
+    tension_min: float = _setting(0.5, "positive", "N", "smallest desired |mu_i| on every predicted node")
+    tension_max: float = _setting(30.0, "positive", "N", "largest desired |mu_i| on every predicted node")
+    cone: float = _setting(45.0, "positive", "deg", "half-angle about e3 of the cone every mu_i stays in")
+    horizon: float = _setting(1.2, "positive", "s", "prediction horizon")
+    nodes: int = _setting(24, "count", "", "OCP intervals over the horizon")
+    command_bandwidth: float = _setting(60.0, "positive", "rad/s", "triple pole of the filter that takes the "
+                                                                   "command to each plan's value, smoothly")
+    solver: str = _setting("rti", ("rti", "ipopt"), "", "one real-time iteration per sample (HPIPM), or "
+                                                        "ipopt to convergence (the baseline)")
+
+    @classmethod
+    def from_section(cls, sec: dict[str, Any]) -> MPCOptions:
+        _check_keys(sec, {f.name for f in fields(cls)}, "mpc.")
+        m = cls(**_read_table(cls, {**{f.name: f.default for f in fields(cls)}, **sec}, "mpc"))
+        if m.tension_min >= m.tension_max:
+            raise ScenarioError("mpc.tension_min", f"must be < mpc.tension_max = {m.tension_max:g} N, "
+                                                   f"got {m.tension_min:g}")
+        if m.cone >= 90:
+            raise ScenarioError("mpc.cone", f"must be < 90 deg (every cable above its attachment), got {m.cone:g}")
+        if m.horizon < 2.0 / m.rate:
+            raise ScenarioError("mpc.horizon", f"must cover at least two samples (>= {2.0 / m.rate:g} s), "
+                                               f"got {m.horizon:g}")
+        return m
+
+
+@dataclass
+class Reference:
+    """The plate's reference position: waypoints (t_j, p_j), joined by minimum-jerk segments (rest to rest:
+    zero velocity and acceleration at every waypoint), held before the first and after the last."""
+
+    t: np.ndarray          # (m,) increasing
+    position: np.ndarray   # (m, 3)
+
+    def at(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at each time (shape (len(t), 3) each)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        pos = np.empty((len(t), 3))
+        vel, acc = np.zeros((len(t), 3)), np.zeros((len(t), 3))
+        pos[:] = self.position[0]
+        for j in range(len(self.t) - 1):
+            t0, t1 = self.t[j], self.t[j + 1]
+            d = self.position[j + 1] - self.position[j]
+            inside = (t >= t0) & (t <= t1)
+            tau = (t[inside] - t0) / (t1 - t0)
+            s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+            ds = (30 * tau ** 2 - 60 * tau ** 3 + 30 * tau ** 4) / (t1 - t0)
+            dds = (60 * tau - 180 * tau ** 2 + 120 * tau ** 3) / (t1 - t0) ** 2
+            pos[inside] = self.position[j] + s[:, None] * d
+            vel[inside], acc[inside] = ds[:, None] * d, dds[:, None] * d
+        pos[t > self.t[-1]] = self.position[-1]
+        return pos, vel, acc
+
+
+@dataclass
+class Control:
+    """The controller a scenario asks for: the paper's (``pfl``) or the predictive one with its reference."""
+
+    kind: str = "pfl"
+    reference: Reference | None = None
+    mpc: MPCOptions | None = None
+
+
+def _control(tables: dict[str, Any], x0: np.ndarray, z_d: float, lay: Layouts) -> Control:
+    ctrl = tables.get("controller", {})
+    if not isinstance(ctrl, dict):
+        raise ScenarioError("controller", "must be a table")
+    _check_keys(ctrl, {"kind"}, "controller.")
+    kind = ctrl.get("kind", "pfl")
+    if kind not in CONTROLLERS:
+        raise ScenarioError("controller.kind", f"must be one of {', '.join(CONTROLLERS)}, got {kind!r}"
+                            + _suggest(str(kind), CONTROLLERS))
+    for name in ("reference", "mpc"):
+        if name in tables and not isinstance(tables[name], dict):
+            raise ScenarioError(name, "must be a table")
+        if kind == "pfl" and name in tables:
+            raise ScenarioError(name, f'[{name}] belongs to controller.kind = "mpc"; the paper\'s "pfl" takes none')
+    if kind == "pfl":
+        return Control()
+    ref = tables.get("reference", {})
+    _check_keys(ref, {"position", "waypoint"}, "reference.")
+    if "position" in ref and "waypoint" in ref:
+        raise ScenarioError("reference", "give a position or waypoints, not both")
+    if "waypoint" in ref:
+        wps = ref["waypoint"]
+        if not isinstance(wps, list) or not wps or not all(isinstance(w, dict) for w in wps):
+            raise ScenarioError("reference.waypoint", "must be one or more [[reference.waypoint]] tables")
+        ts, ps = [], []
+        for j, w in enumerate(wps):
+            _check_keys(w, {"t", "position"}, f"reference.waypoint[{j}].")
+            for need in ("t", "position"):
+                if need not in w:
+                    raise ScenarioError(f"reference.waypoint[{j}].{need}", "is missing")
+            ts.append(_number(w["t"], f"reference.waypoint[{j}].t"))
+            if ts[-1] < 0 or j and ts[-1] <= ts[-2]:
+                raise ScenarioError(f"reference.waypoint[{j}].t", f"must be >= 0 and after the waypoint before it, "
+                                                                 f"got {ts[-1]:g}")
+            ps.append(_array(w["position"], (3,), f"reference.waypoint[{j}].position"))
+        reference = Reference(np.array(ts), np.array(ps))
+    else:
+        o = lay.x.unpack(x0)["o_p"]
+        default = [o[0], o[1], z_d]
+        reference = Reference(np.zeros(1), _array(ref.get("position", default), (3,), "reference.position")[None])
+    return Control("mpc", reference, MPCOptions.from_section(tables.get("mpc", {})))
+
+
 @dataclass
 class Loaded:
     x0: np.ndarray
@@ -252,6 +376,8 @@ class Loaded:
     document: dict[str, Any]
     layouts: Layouts
     distance0: np.ndarray | None = None  # rho_i(0) of the slack-cable model (default: the cable lengths)
+    control: Control = field(default_factory=Control)  # the paper's PFL unless [controller] kind = "mpc"
+    commanded: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())  # the cables, quadrotors set "commanded"
 
     @property
     def n(self) -> int:
@@ -339,7 +465,8 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
     ``t_final`` is short for the ``simulation.t_final`` override."""
     n = quadrotor_count(doc)
     lay = layouts(n)
-    doc = _merge(default_document(n), doc)
+    tables = {name: doc[name] for name in CONTROL_TABLES if name in doc}
+    doc = _merge(default_document(n), {key: v for key, v in doc.items() if key not in CONTROL_TABLES})
     overrides = {**(overrides or {}), **({} if t_final is None else {"simulation.t_final": t_final})}
     for key, value in overrides.items():
         _get(doc, key)  # exists
@@ -351,7 +478,10 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
 
     p, k = lay.p.pack(pv), lay.k.pack(kv)
     x0, commanded, cables = _initial_state(doc["initial"], lay)
-    loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n))
+    control = _control(tables, x0, float(kv["z_d"]), lay)
+    doc.update(copy.deepcopy(tables))
+    loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n), control,
+                    (tuple(cables), tuple(commanded)))
     if cables:
         loaded.x0 = paper.commanded_cables(loaded.x0, p, k, only=cables, family=_family(loaded))
     if commanded:

@@ -59,8 +59,8 @@ class HybridRun:
     wall_s: float = 0.0
 
 
-def _fns(family):
-    return (loader.load("closed_loop_slack", family=family), loader.load("slack_impact", family=family),
+def _fns(family, function: str = "closed_loop_slack"):
+    return (loader.load(function, family=family), loader.load("slack_impact", family=family),
             loader.load("slack_energy", family=family))
 
 
@@ -68,13 +68,14 @@ def _lengths(p: np.ndarray, lay) -> np.ndarray:
     return np.array([lay.p.unpack(p)[f"l_{i}"][0] for i in lay.quadrotors()])
 
 
-def settle(x: np.ndarray, taut: np.ndarray, p, k, family) -> tuple[np.ndarray, list[int]]:
+def settle(x: np.ndarray, taut: np.ndarray, p, k, family, function: str = "closed_loop_slack",
+           extra: tuple = ()) -> tuple[np.ndarray, list[int]]:
     """Release taut cables whose tension would be negative, most negative first, until none is."""
-    cl = _fns(family)[0]
+    cl = _fns(family, function)[0]
     taut = taut.copy()
     released = []
     for _ in range(len(taut)):
-        T = np.asarray(cl(x, p, k, taut)[1]).ravel()
+        T = np.asarray(cl(x, p, k, taut, *extra)[1]).ravel()
         neg = np.flatnonzero((taut == 1) & (T < 0))
         if not len(neg):
             break
@@ -85,7 +86,11 @@ def settle(x: np.ndarray, taut: np.ndarray, p, k, family) -> tuple[np.ndarray, l
 
 
 def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The post-impact state, mode and impulses: the complementarity solution over the cables at length."""
+    """The post-impact state, mode and impulses: the complementarity solution over the cables at length.
+    Entries of ``x`` after the slack state (a held command) go through unchanged."""
+    if x.size > xl.size:
+        x_plus, taut, lam = impact(x[:xl.size], p, family, lay, xl)
+        return np.concatenate([x_plus, x[xl.size:]]), taut, lam
     imp = _fns(family)[1]
     cand = np.flatnonzero(x[xl.slice("rho")] >= _lengths(p, lay) - AT_LENGTH)
     for size in range(len(cand), 0, -1):
@@ -101,19 +106,29 @@ def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, n
 
 
 def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = "lie-dop853",
-        progress=None) -> HybridRun:
-    """Integrate the slack-cable closed loop from x0 (an x_slack) through its events, to t_final."""
+        progress=None, t0: float = 0.0, taut0: np.ndarray | None = None, function: str = "closed_loop_slack",
+        extra: tuple = (), layout=None) -> HybridRun:
+    """Integrate the slack-cable closed loop from x0 (an x_slack) at t0 through its events, to t_final.
+
+    ``taut0`` is the mode to start in (default: the cables at their length, then settled); ``function``
+    and ``extra`` (inputs after ``taut``) select a commanded closed loop (``closed_loop_slack_mpc``), which
+    the predictive controller runs one sample at a time (cablesus.mpc) on ``layout``, the slack state
+    followed by the command."""
     xl = slack_state(lay.n)
-    cl, _, energy = _fns(family)
+    layout = layout or xl
+    _, _, energy = _fns(family, function)
     lengths = _lengths(p, lay)
-    taut = (x0[xl.slice("rho")] >= lengths - AT_LENGTH).astype(float)
-    taut, _ = settle(x0, taut, p, k, family)
-    x, t = x0.copy(), 0.0
-    ts, xs, modes, events = [np.array([0.0])], [x0[None, :]], [taut[None, :]], []
+    if taut0 is None:
+        taut = (x0[xl.slice("rho")] >= lengths - AT_LENGTH).astype(float)
+        taut, _ = settle(x0, taut, p, k, family, function, extra)
+    else:
+        taut = np.asarray(taut0, float).copy()
+    x, t = x0.copy(), t0
+    ts, xs, modes, events = [np.array([t0])], [x0[None, :]], [taut[None, :]], []
     counts = np.zeros(3, dtype=np.int64)
     wall, recent = 0.0, []
     while True:
-        res = integrate.integrate("closed_loop_slack", [None, p, k, taut], x, xl, method_name=method,
+        res = integrate.integrate(function, [None, p, k, taut, *extra], x, layout, method_name=method,
                                   family=family, t0=t, progress=progress, **settings)
         counts += (res.n_eval, res.n_accept, res.n_reject)
         wall += res.wall_s
@@ -133,14 +148,14 @@ def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = "lie-do
             taut[i] = 0.0
             events.append(HybridEvent(t, "slack", [i], f"cable {i} went slack at t = {t:.6g} s"))
         else:  # it reached its length while growing: an inelastic impact
-            T_before = float(energy(x, p)[0])
+            T_before = float(energy(x[:xl.size], p)[0])
             x, taut, lam = impact(x, p, family, lay, xl)
-            loss = T_before - float(energy(x, p)[0])
+            loss = T_before - float(energy(x[:xl.size], p)[0])
             hit = [int(j) for j in np.flatnonzero(taut)]
             events.append(HybridEvent(t, "impact", hit, (
                 f"cable {i} snapped taut at t = {t:.6g} s: impact on cables {hit}, impulses "
                 f"{np.round(lam[hit], 4).tolist()} N s, kinetic energy lost {loss:.4g} J"), loss))
-        taut, released = settle(x, taut, p, k, family)
+        taut, released = settle(x, taut, p, k, family, function, extra)
         for j in released:
             events.append(HybridEvent(t, "slack", [j], f"cable {j} went slack at t = {t:.6g} s"))
         ts.append(np.array([t]))

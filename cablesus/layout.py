@@ -360,6 +360,21 @@ def slack_state(n: int) -> VectorLayout:
     ], "slack-cable state")
 
 
+def command_size(n: int) -> int:
+    """Size of the predictive controller's command v = [U1 (3); U2 (3); lam_null (3N)] (docs/transport.md)."""
+    return 6 + 3 * n
+
+
+def commanded_state(base: VectorLayout, n: int, order: int) -> VectorLayout:
+    """A state followed by the predictive controller's command filter state c = [v; v'; ...; v^(order-1)],
+    which the integrator carries between samples (docs/transport.md)."""
+    m = command_size(n)
+    return VectorLayout(base.name + "_cmd", list(base.fields) + [
+        Field("v", (m,), "-", "the command: U1 (m/s^2), U2 (rad/s^2), lam_null (N, plate frame)")] + [
+        Field(f"v_d{j}", (m,), "-", f"its derivative of order {j}") for j in range(1, order)],
+        base.doc + " with the predictive controller's command filter")
+
+
 PAPER = layouts(N_QUAD)
 X, X_BP, U, P, K = PAPER.x, PAPER.x_bp, PAPER.u, PAPER.p, PAPER.k
 LAYOUTS: dict[str, VectorLayout] = PAPER.as_dict()

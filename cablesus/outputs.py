@@ -33,14 +33,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def run_arrays(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> dict[str, np.ndarray]:
-    """A run as the trajectory file's arrays (shared/interface.md): what npz files and the viewer hold."""
+    """A run as the trajectory file's arrays (docs/interface.md): what npz files and the viewer hold."""
     return dict(
         t=traj.t, x=traj.x, u=sig["u"], tension=sig["tension"], thrust=sig["thrust"],
         cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(scenario_toml),
         min_quad_distance=sig["min_quad_distance"],
         **({"cable_taut": traj.slack["cable_taut"], "distance": traj.slack["distance"]} if traj.slack else {}),
         complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
-        events=np.array([e.message for e in traj.events], dtype=str))
+        events=np.array([e.message for e in traj.events], dtype=str),
+        **({"reference": traj.reference, "mpc_t": traj.mpc.t, "mpc_solve_time": traj.mpc.solve_time,
+            "mpc_iterations": traj.mpc.iterations.astype(np.int64), "mpc_status": traj.mpc.status.astype(np.int64)}
+           if traj.mpc is not None else {}))
 
 
 def npz_bytes(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> bytes:

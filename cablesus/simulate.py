@@ -50,6 +50,8 @@ class Trajectory:
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
     slack: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
+    mpc: object | None = None  # cablesus.mpc.MPCRun of a predictive-control run
+    reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
 
 
@@ -144,6 +146,38 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
     return traj
 
 
+def _mpc(sc: Loaded, progress=None) -> Trajectory:
+    """The closed loop under the predictive controller (cablesus.mpc, docs/transport.md)."""
+    from cablesus import hybrid, mpc
+    from cablesus.layout import slack_state
+
+    (t, x, status, (stop_t, stop_x, stop_index, stop_value), counts, wall, taut, hyb_events), log = \
+        mpc.run(sc, progress=progress)
+    lay = sc.layouts
+    slack = sc.settings.cable_model == "slack"
+    res = integrate.Result(t, x, status, stop_t, stop_x, stop_index, stop_value, *counts.tolist(), wall)
+    if status == "singular":
+        stop = singular_message(stop_t, stop_x[:lay.x.size], sc)
+    elif status == "chattering":
+        stop = (f"chattering at t = {stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "
+                f"{hybrid.CHATTER_WINDOW:g} s")
+    else:
+        stop = stop_message(res, sc.settings, slack_state(sc.n) if slack else lay.x)
+    extra = None
+    if slack:
+        xl = slack_state(sc.n)
+        cl = loader.load("closed_loop_slack_mpc", family=sc.family)
+        xc = np.hstack([x, log.filter])
+        tension = np.asarray(cl.map(len(t))(xc.T, sc.p, sc.k, taut.T, log.target.T, log.omega)[1]).T
+        extra = {"cable_taut": taut.astype(bool), "distance": x[:, xl.slice("rho")], "cable_tension": tension}
+    traj = Trajectory(t, x[:, :lay.x.size], status == "done", stop or "reached t_final", wall_s=wall,
+                      n_eval=int(counts[0]), n_accept=int(counts[1]), n_reject=int(counts[2]), slack=extra,
+                      mpc=log, reference=sc.control.reference.at(t)[0])
+    traj.events = ([Event(e.t, e.kind, e.message) for e in hyb_events if e.kind == "impact"]
+                   + [Event(tj, "mpc", msg) for tj, msg in log.events])
+    return traj
+
+
 def slack_events(traj: Trajectory) -> list[Event]:
     """One event per interval in which a cable is slack (slack-cable model)."""
     if traj.slack is None:
@@ -202,6 +236,11 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     if integrator in ("lie-dop853", "rkmk4-fixed") and loader.backend() != "compiled":
         warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
         integrator = "dop853"
+    if sc.control.kind == "mpc":
+        traj = _mpc(sc, progress=progress)
+        more = slack_events(traj) if traj.slack is not None else tension_events(traj, sc)
+        traj.events = sorted(traj.events + more + clearance_events(traj, sc), key=lambda e: e.t)
+        return traj
     if sc.settings.cable_model == "slack":
         traj = _slack(sc, progress=progress)
         traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc), key=lambda e: e.t)
@@ -237,12 +276,15 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     key = (len(traj.t), sc.p.tobytes(), sc.k.tobytes())
     if traj._signals is not None and traj._signals[0] == key:
         return traj._signals[1]
-    f = loader.load("closed_loop_signals", family=sc.family)
+    f = loader.load("closed_loop_signals" if traj.mpc is None else "closed_loop_mpc_signals", family=sc.family)
     n = len(traj.t)
     names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
     if n == 0:
         return {**{name: np.zeros((0, f.size1_out(name))) for name in names}, "min_quad_distance": np.zeros(0)}
-    out = f.map(n).call({"x": traj.x.T, "p": sc.p, "k": sc.k})
+    args = {"x": traj.x.T, "p": sc.p, "k": sc.k}
+    if traj.mpc is not None:
+        args.update(c=traj.mpc.filter.T, target=traj.mpc.target.T, omega=traj.mpc.omega)
+    out = f.map(n).call(args)
     sig = {name: np.asarray(out[name]).T for name in names}
     sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.slack)[0]
     if traj.slack is not None:  # the rigid plant's tensions do not apply: the hybrid run's own

@@ -35,16 +35,22 @@ documented vector fields:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import comb
 
 import casadi as ca
 
-from cablesus.layout import N_QUAD, layouts
+from cablesus.layout import N_QUAD, command_size, layouts
 from derive.plant import quadrotor_loads
 from derive.so3 import fields, flat, hat, mat, vee
 
 E3 = ca.DM([0, 0, 1])
 E1 = ca.DM([1, 0, 0])
 E_PLANE = ca.DM([[1, 0], [0, 1], [0, 0]])
+
+
+FILTER_ORDER = 5
+"""Order of the command filter (a pole of that order at -omega): the attitude loop takes the fourth derivative
+of the command (ddu), so the fifth is the first that may jump at a sample."""
 
 
 @dataclass
@@ -60,12 +66,30 @@ class PFL:
 class ControllerBuilder:
     """Symbolic controller for symbolic (x, p, k)."""
 
-    def __init__(self, plant: dict[str, ca.Function], feedforward: bool = True, n: int = N_QUAD) -> None:
+    def __init__(self, plant: dict[str, ca.Function], feedforward: bool = True, n: int = N_QUAD,
+                 commanded: bool = False) -> None:
+        """``commanded``: the outer law is replaced by an input ``v = [U1; U2; lam_null]`` (6 + 3N; the
+        predictive controller's command, docs/transport.md): the desired plate accelerations and internal
+        tensions (plate frame, projected on null(A) here, so they never change the wrench)."""
         from derive.to_casadi import ldl_solve
 
         self.plant, self.feedforward, self.solve = plant, feedforward, ldl_solve
         self.lay = lay = layouts(n)
         self.x, self.p, self.k = ca.SX.sym("x", lay.x.size), ca.SX.sym("p", lay.p.size), ca.SX.sym("k", lay.k.size)
+        self.v = self.c = None
+        if commanded:
+            # the command v passes through a critically damped filter of order FILTER_ORDER towards the plan's
+            # target: c = [v; v'; ...; v^(order-1)] is a state, so v is C^(order-1); the loops differentiate
+            # it four times (ddu), so every command derivative they take is continuous and exact
+            m = command_size(n)
+            self.c = ca.SX.sym("c", FILTER_ORDER * m)
+            self.target, self.omega = ca.SX.sym("target", m), ca.SX.sym("omega")
+            d = [self.c[j * m:(j + 1) * m] for j in range(FILTER_ORDER)]
+            self.v = d[0]
+            top = self.omega ** FILTER_ORDER * (self.target - d[0])
+            for j in range(1, FILTER_ORDER):
+                top = top - comb(FILTER_ORDER, j) * self.omega ** (FILTER_ORDER - j) * d[j]
+            self.c_rate = ca.vertcat(*d[1:], top)
         self.xs, self.ps, self.ks = fields(lay.x, self.x), fields(lay.p, self.p), fields(lay.k, self.k)
 
     # -- layers 1-2: a function of the ball-plate state only -------------------------
@@ -74,11 +98,14 @@ class ControllerBuilder:
         R, W = mat(s["R_p"]), s["W_p"]
         M11, M12, M22, N1, N2 = self.plant["ball_plate_blocks"](x_bp, self.p)
         eta = vee(R - R.T) / 2
-        U2 = -ks["k2"] * eta - ks["k1"] * W
-        height = s["o_p"] - ks["z_d"] * E3
-        U1 = (ca.mtimes(R, E3) * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
-              + ca.mtimes(R, ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"] + ks["k3"] * s["v_b"])))
-              / ps["m_b"])
+        if self.v is None:
+            U2 = -ks["k2"] * eta - ks["k1"] * W
+            height = s["o_p"] - ks["z_d"] * E3
+            U1 = (ca.mtimes(R, E3) * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
+                  + ca.mtimes(R, ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"]
+                                                                  + ks["k3"] * s["v_b"]))) / ps["m_b"])
+        else:
+            U1, U2 = self.v[0:3], self.v[3:6]
         U = ca.vertcat(U1, U2)
         M11_inv_N1 = self.solve(M11, N1)
         M11_inv_M12 = self.solve(M11, M12)
@@ -89,9 +116,18 @@ class ControllerBuilder:
         lam = ca.mtimes(A.T, self.solve(AAt, ca.vertcat(ca.mtimes(R.T, F), tau)))
         d = self.spread_direction()
         lam = lam + ks["k_int"] * (d - ca.mtimes(A.T, self.solve(AAt, ca.mtimes(A, d))))
+        if self.v is not None:
+            extra = self.v[6:]
+            lam = lam + extra - ca.mtimes(A.T, self.solve(AAt, ca.mtimes(A, extra)))
         mu = [ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in self.lay.quadrotors()]
         rddot = -(M11_inv_N1 + ca.mtimes(M11_inv_M12, U))
         return PFL(U1, U2, F, tau, mu, rddot)
+
+    def _along(self, expr: ca.SX, state: ca.SX, rate: ca.SX) -> ca.SX:
+        """d expr/dt along ``rate`` of ``state``, plus, for a commanded builder, along the command filter's
+        own rate."""
+        out = ca.jtimes(expr, state, rate)
+        return out if self.c is None else out + ca.jtimes(expr, self.c, self.c_rate)
 
     def allocation_matrix(self) -> ca.SX:
         top = ca.horzcat(*[ca.SX.eye(3)] * self.lay.n)
@@ -135,8 +171,8 @@ class ControllerBuilder:
             u_par = q * ca.dot(q, mu + m * a) - m * l * ca.dot(w, w) * q
             q_d = mu / ca.norm_2(mu)
             if self.feedforward:
-                dq_d = ca.jtimes(q_d, x_bp, nominal)
-                ddq_d = ca.jtimes(dq_d, x_bp, nominal)
+                dq_d = self._along(q_d, x_bp, nominal)
+                ddq_d = self._along(dq_d, x_bp, nominal)
                 w_d = ca.cross(q_d, dq_d)
                 dw_d = ca.cross(q_d, ddq_d)
             else:
@@ -181,8 +217,8 @@ class ControllerBuilder:
             # along the closed loop for everything u depends on (see module doc)
             inputs = ca.vertcat(*[ca.vertcat(f[i], ca.SX.zeros(3)) for i in self.lay.quadrotors()])
             field = self.plant["full_dynamics"](self.x, inputs, self.p)
-            du = ca.jtimes(u_stack, self.x, field)
-            ddu = ca.jtimes(du, self.x, field)
+            du = self._along(u_stack, self.x, field)
+            ddu = self._along(du, self.x, field)
         else:
             du = ddu = ca.SX.zeros(u_stack.numel())
         controls, e_R_all, e_W_all = [], [], []
@@ -229,6 +265,54 @@ def _wrapper(name: str, body: ca.Function, outputs: list[str]) -> ca.Function:
     return ca.Function(name, args, [res[o] for o in outputs], body.name_in(), outputs)
 
 
+def _signals_function(name: str, builder: ControllerBuilder, plant: dict[str, ca.Function]) -> ca.Function:
+    """The heavy closed-loop body of ``builder`` (the paper's outer law, or the commanded one): SIGNALS."""
+    g = builder.build()
+    x, p, k = builder.x, builder.p, builder.k
+    xdot = plant["full_dynamics"](x, g["u"], p)
+    tension = plant["cable_tension"](x, g["u"], p)
+    A = g["A"]
+    values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
+              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
+              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
+              "e_R": g["e_R"], "e_W": g["e_W"]}
+    outs = list(SIGNALS)
+    if builder.c is None:
+        args, names = [x, p, k], ["x", "p", "k"]
+    else:
+        args, names = [x, p, k, builder.c, builder.target, builder.omega], ["x", "p", "k", "c", "target", "omega"]
+        values["c_rate"] = builder.c_rate
+        outs.append("c_rate")
+    return ca.Function(name, args, ca.cse([values[s] for s in outs]), names, outs)
+
+
+def commanded_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict[str, ca.Function]:
+    """The closed loop under the predictive controller's command (docs/transport.md).
+
+    ``closed_loop_mpc_signals(x, p, k, c, target, omega)``: ``closed_loop_signals`` with the outer law
+    replaced by the command v = [U1; U2; lam_null]. v is the output of a critically damped filter of order
+    FILTER_ORDER (a pole of that order at -omega) driven by the plan's ``target``, with state
+    c = [v; v'; ...] (its rate is the extra output ``c_rate``); so the cable and attitude commands'
+    derivatives, taken along the plant (or the nominal flow) and along the filter, are exact and continuous.
+    The PFL wrench, allocation, u_par, cable and attitude loops are the paper's.
+
+    ``closed_loop_mpc(x, p, k, target, omega)``: the same on the commanded state x = [x; c] (what the
+    integrator carries), giving xdot = [xdot; c_rate] and min |mu_i|.
+    """
+    signals = _signals_function("closed_loop_mpc_signals", ControllerBuilder(plant, True, n, commanded=True), plant)
+    return {"closed_loop_mpc_signals": signals, "closed_loop_mpc": commanded_state_function(signals, n)}
+
+
+def commanded_state_function(signals: ca.Function, n: int, name: str = "closed_loop_mpc") -> ca.Function:
+    """(x = [x; c], p, k, target, omega) -> (xdot = [xdot; c_rate], min_mu) of a commanded signals body."""
+    nx, nc = layouts(n).x.size, FILTER_ORDER * command_size(n)
+    xc, p, k = ca.MX.sym("x", nx + nc), ca.MX.sym("p", layouts(n).p.size), ca.MX.sym("k", signals.sparsity_in(2))
+    target, omega = ca.MX.sym("target", command_size(n)), ca.MX.sym("omega")
+    out = signals.call({"x": xc[:nx], "p": p, "k": k, "c": xc[nx:], "target": target, "omega": omega})
+    return ca.Function(name, [xc, p, k, target, omega], [ca.vertcat(out["xdot"], out["c_rate"]), out["min_mu"]],
+                       ["x", "p", "k", "target", "omega"], ["xdot", "min_mu"])
+
+
 def controller_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict[str, ca.Function]:
     """The Section III closed loop: one heavy SX body and the contract's functions as views of it.
 
@@ -241,20 +325,13 @@ def controller_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict
     fourth-order command derivatives once instead of four times.
     """
     full = ControllerBuilder(plant, feedforward=True, n=n)
+    signals = _signals_function("closed_loop_signals", full, plant)
     g = full.build()
     x, p, k = full.x, full.p, full.k
-    xdot = plant["full_dynamics"](x, g["u"], p)
-    tension = plant["cable_tension"](x, g["u"], p)
+    values = {"min_mu": ca.mmin(g["mu_norm"])}
     bare = ControllerBuilder(plant, feedforward=False, n=n)
     g0 = bare.build()
     xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
-    A = g["A"]
-    values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
-              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
-              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
-              "e_R": g["e_R"], "e_W": g["e_W"]}
-    signals = ca.Function("closed_loop_signals", [x, p, k], ca.cse([values[n] for n in SIGNALS]),
-                          ["x", "p", "k"], list(SIGNALS))
     # model mismatch: the controller keeps its nominal parameters, the plant has its own
     p_plant = ca.SX.sym("p_plant", full.lay.p.size)
     mismatch = ca.Function("closed_loop_mismatch_signals", [x, p_plant, p, k],

@@ -38,6 +38,7 @@ C_UNITS = {
                     "controller_health", "attitude_errors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
     "slack": ["closed_loop_slack", "slack_dynamics", "slack_impact", "slack_energy"],
+    "mpc": ["closed_loop_mpc_signals", "closed_loop_mpc", "closed_loop_slack_mpc"],
 }
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
@@ -63,6 +64,11 @@ DOCS = {
                          "slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|",
     "slack_impact": "inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses",
     "slack_energy": "kinetic and potential energy of the slack-cable model",
+    "closed_loop_mpc_signals": "closed_loop_signals with the outer law replaced by the predictive controller's "
+                               "command v = [U1; U2; lam_null] moving at vdot (docs/transport.md)",
+    "closed_loop_mpc": "closed_loop_mpc_signals on the commanded state [x; v]: xdot = [xdot; vdot], min |mu_i|",
+    "closed_loop_slack_mpc": "closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded "
+                             "state [x_slack; v]",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
@@ -73,7 +79,7 @@ ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}  # inputs 
 
 def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every function of the family for n quadrotors."""
-    from derive.controller import controller_functions
+    from derive.controller import commanded_functions, controller_functions
     from derive.jacobians import jacobian_functions
     from derive.plant import plant_functions
     from derive.slack import closed_loop_slack, slack_functions
@@ -84,6 +90,9 @@ def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     slack = slack_functions(n)
     fns.update({name: slack[name] for name in ("slack_dynamics", "slack_impact", "slack_energy")})
     fns["closed_loop_slack"] = closed_loop_slack(slack, control["closed_loop_signals"], n)
+    fns.update(commanded_functions(plant, n))
+    fns["closed_loop_slack_mpc"] = closed_loop_slack(slack, fns["closed_loop_mpc_signals"], n,
+                                                     "closed_loop_slack_mpc")
     in_units = [n for names in C_UNITS.values() for n in names]
     assert sorted(in_units + sorted(NOT_IN_C)) == sorted(fns), "every function is in one C unit or NOT_IN_C"
     return fns

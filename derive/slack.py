@@ -229,18 +229,28 @@ def guards(x: ca.MX, tension: ca.MX, p: ca.MX, taut: ca.MX, n: int) -> ca.MX:
 
 
 
-def closed_loop_slack(slack: dict[str, ca.Function], signals: ca.Function, n: int = N_QUAD) -> ca.Function:
-    """The paper's controller, unchanged (it reads q_i, w_i of x), on the slack-cable plant.
+def closed_loop_slack(slack: dict[str, ca.Function], signals: ca.Function, n: int = N_QUAD,
+                      name: str = "closed_loop_slack") -> ca.Function:
+    """The closed loop of ``signals`` (it reads q_i, w_i of x) on the slack-cable plant.
 
     closed_loop_slack(x_slack, p, k, taut) -> xdot (of x_slack), tension (0 while slack), guard, min_mu.
     guard_i is the tension while taut and l_i - rho_i while slack: an event is a guard turning negative.
+    A commanded body (``closed_loop_mpc_signals``) takes the commanded state x = [x_slack; c] and the
+    command filter's ``target`` and ``omega`` as its last inputs: xdot = [xdot_slack; c_rate].
     """
-    nx = layouts(n).x.size
-    x, p = ca.MX.sym("x", slack_state(n).size), ca.MX.sym("p", layouts(n).p.size)
+    nx, ns = layouts(n).x.size, slack_state(n).size
+    commanded = "c" in signals.name_in()
+    nc = signals.sparsity_in("c").nnz() if commanded else 0
+    x, p = ca.MX.sym("x", ns + nc), ca.MX.sym("p", layouts(n).p.size)
     k, taut = ca.MX.sym("k", signals.sparsity_in(2)), ca.MX.sym("taut", n)
-    out = signals.call({"x": x[:nx], "p": p, "k": k})
-    xdot, tension = slack["slack_dynamics"](x, out["u"], p, taut)
+    extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
+    command = {"c": x[ns:], "target": extra[0], "omega": extra[1]} if commanded else {}
+    out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
+    xdot, tension = slack["slack_dynamics"](x[:ns], out["u"], p, taut)
     tension = taut * tension  # exactly 0 while slack
-    return ca.Function("closed_loop_slack", [x, p, k, taut], [xdot, tension, guards(x, tension, p, taut, n),
-                                                                 out["min_mu"]],
-                       ["x", "p", "k", "taut"], ["xdot", "tension", "guard", "min_mu"])
+    if commanded:
+        xdot = ca.vertcat(xdot, out["c_rate"])
+    return ca.Function(name, [x, p, k, taut, *extra], [xdot, tension, guards(x[:ns], tension, p, taut, n),
+                                                      out["min_mu"]],
+                       ["x", "p", "k", "taut", *(["target", "omega"] if commanded else [])],
+                       ["xdot", "tension", "guard", "min_mu"])

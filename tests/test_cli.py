@@ -25,6 +25,8 @@ def three_quads(old: str = "", new: str = "") -> str:
     return text.replace(old, new, 1) if old else text
 
 
+MPC = "[controller]\nkind = \"mpc\"\n"
+
 BAD = {
     "unknown top-level key": ("gravty = 9.81\n", "gravty", "did you mean 'gravity'"),
     "unknown nested key": ("[plate]\nmas = 0.75\n", "plate.mas", "did you mean 'mass'"),
@@ -63,6 +65,30 @@ BAD = {
     "malformed TOML": ("[plate\nmass = 1\n", "scenario.toml", "malformed TOML"),
     "table expected": ("plate = 3\n", "plate", "must be a table"),
     "huge integer": ("gravity = " + "1" * 400 + "\n", "gravity", "finite"),
+    # wind and drag (declared in cablesus/layout.py)
+    "negative plate drag": ("[plate]\ndrag = [-0.1, 0.0]\n", "plate.drag", ">= 0"),
+    "wind of 2 numbers": ("wind = [1.0, 2.0]\n", "wind", "shape"),
+    "wind not finite": ("wind = [1.0, inf, 0.0]\n", "wind", "finite"),
+    # the controller's tables
+    "[mpc] with the paper's pfl": ("[mpc]\nrate = 50.0\n", "mpc", "belongs to"),
+    "[reference] with the paper's pfl": ("[reference]\nposition = [0.0, 0.0, 0.0]\n", "reference", "belongs to"),
+    "unknown controller": ("[controller]\nkind = \"lqr\"\n", "controller.kind", "must be one of"),
+    "unknown controller key": ("[controller]\nkid = \"mpc\"\n", "controller.kid", "unknown key"),
+    "mpc rate 0": (MPC + "[mpc]\nrate = 0.0\n", "mpc.rate", "> 0"),
+    "mpc unknown key": (MPC + "[mpc]\nhorizn = 1.0\n", "mpc.horizn", "unknown key"),
+    "mpc tension range": (MPC + "[mpc]\ntension_min = 40.0\n", "mpc.tension_min", "< mpc.tension_max"),
+    "mpc cone": (MPC + "[mpc]\ncone = 95.0\n", "mpc.cone", "< 90"),
+    "mpc solver": (MPC + "[mpc]\nsolver = \"qp\"\n", "mpc.solver", "must be one of"),
+    "mpc nodes": (MPC + "[mpc]\nnodes = 2.5\n", "mpc.nodes", "integer"),
+    "mpc short horizon": (MPC + "[mpc]\nhorizon = 0.01\n", "mpc.horizon", "two samples"),
+    "reference position": (MPC + "[reference]\nposition = [1.0, 2.0]\n", "reference.position", "shape"),
+    "reference both": (MPC + "[reference]\nposition = [0.0, 0.0, 0.0]\n[[reference.waypoint]]\nt = 0.0\n"
+                       "position = [0.0, 0.0, 0.0]\n", "reference", "not both"),
+    "waypoints out of order": (MPC + "[[reference.waypoint]]\nt = 2.0\nposition = [0.0, 0.0, 0.0]\n"
+                               "[[reference.waypoint]]\nt = 1.0\nposition = [1.0, 0.0, 0.0]\n",
+                               "reference.waypoint[1].t", "after the waypoint before it"),
+    "waypoint without t": (MPC + "[[reference.waypoint]]\nposition = [0.0, 0.0, 0.0]\n", "reference.waypoint[0].t",
+                           "missing"),
 }
 
 
@@ -164,3 +190,14 @@ def test_output_under_a_file_is_refused_before_running(tmp_path, capsys):
                             "--quiet"], capsys)
     assert code == 2 and "--out" in err and "not a folder" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_command_line_overrides_pass_the_scenario_checks(tmp_path, capsys):
+    """--integrator goes through the same validation as the file: the slack model refuses rkmk4-fixed."""
+    path = tmp_path / "slack.toml"
+    path.write_text('[simulation]\ncable_model = "slack"\n')
+    out = tmp_path / "out.npz"
+    code, _, err = run_cli(["simulate", str(path), "--integrator", "rkmk4-fixed", "--out", str(out), "--quiet"],
+                           capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "simulation.integrator: the slack" in err
+    assert not out.exists()

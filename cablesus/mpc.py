@@ -1,0 +1,276 @@
+"""The predictive controller in closed loop: sampled data, the paper's inner loops, either cable model.
+
+At each sample t_j = j / rate the real-time iteration of ``derive.mpc`` (one
+structured QP, HPIPM) plans the plate's accelerations U and the internal
+tensions z over the horizon from the measured ball-plate state; its first
+command v = [U1; U2; lam_null = B0 z] is then *held* by the compiled driver
+until the next sample, through ``closed_loop_mpc_signals`` (rigid links) or
+``closed_loop_slack_mpc`` (the taut/slack hybrid plant, events and impacts
+included).  Everything below the command -- the PFL wrench, the allocation,
+u_par, the cable loop and the attitude loop -- is the paper's.
+
+A failed sample never stops the run silently.  Its status is recorded and
+the command falls back (``STATUS``): to the last successful plan shifted by
+the time since it was made while that plan lasts, else to hover (U = 0, no
+internal tension).  Each failure is an event.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cablesus import integrate
+from cablesus.config import Loaded
+
+CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
+FILTER_ORDER = 5  # derive.controller.FILTER_ORDER: the generated closed loop's command filter (its manifest shows it)
+
+STATUS = {0: "solved", 1: "the QP solver did not converge: the last plan, shifted, is applied",
+          2: "the QP solver returned a non-finite step: the last plan, shifted, is applied",
+          3: "no plan left to fall back on: hover (U = 0, no internal tension) is applied"}
+"""``mpc_status`` codes of the trajectory file: 0 a solve that succeeded, one nonzero code per failure."""
+
+
+@dataclass
+class MPCRun:
+    """What the sampled-data run adds to a trajectory (the trajectory file's ``mpc_*`` keys)."""
+
+    t: np.ndarray              # sample times
+    solve_time: np.ndarray     # wall seconds per solve
+    iterations: np.ndarray     # QP iterations per solve
+    status: np.ndarray         # STATUS codes
+    command: np.ndarray        # (m, 6 + 3N): the plan's command v at each sample (the target of the hold)
+    events: list[tuple[float, str]] = field(default_factory=list)
+    filter: np.ndarray | None = None   # (n, 3 (6 + 3N)): the command filter's state [v; v'; v''] at each record
+    target: np.ndarray | None = None   # (n, 6 + 3N): the target it was moving to there
+    omega: float = 0.0                 # the filter's bandwidth (rad/s)
+
+
+def solver_settings(sc: Loaded):
+    """derive.mpc's settings for a scenario's [mpc] table (the rest are derive.mpc.MPCSettings' defaults)."""
+    from derive.mpc import MPCSettings
+
+    m = sc.control.mpc
+    return MPCSettings(dt_node=m.horizon / m.nodes, nodes=m.nodes, ts=1.0 / m.rate, tension_min=m.tension_min,
+                       tension_max=m.tension_max, cone_deg=m.cone,
+                       clearance=sc.settings.clearance + CLEARANCE_MARGIN)
+
+
+_BUILT: dict[tuple, tuple] = {}
+
+
+def solver(sc: Loaded):
+    """The RTI (and, for ``solver = "ipopt"``, the converged baseline) for this scenario, built once per
+    process for each (N, settings, nominal p): a sweep builds it once."""
+    from derive import mpc
+
+    settings = solver_settings(sc)
+    key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver)
+    if key not in _BUILT:
+        rti = mpc.build_rti(sc.n, settings, sc.p)
+        _BUILT[key] = rti, (mpc.build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" else None)
+    return _BUILT[key]
+
+
+def reference_nodes(sc: Loaded, times: np.ndarray) -> np.ndarray:
+    """The OCP's reference at ``times``: 9 x len(times), [o_ref; v_ref; a_ref] (derive.mpc.REF_SIZE)."""
+    pos, vel, acc = sc.control.reference.at(times)
+    return np.vstack([pos.T, vel.T, acc.T])
+
+
+class Planner:
+    """One sample at a time: the plan, its warm start and the fallback."""
+
+    def __init__(self, sc: Loaded) -> None:
+        self.sc = sc
+        self.rti, self.ipopt = solver(sc)
+        s = self.rti.ocp.settings
+        self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
+        self.X = self.W = None
+        self.plan_t = math.nan  # when the last good plan starts
+        from derive.mpc import prediction_step
+
+        self.ahead = prediction_step(sc.n, self.ts, 2)
+
+    def target(self, w: np.ndarray) -> np.ndarray:
+        """v = [U1; U2; lam_null] for the generated closed loop, from the OCP's input w = [U; z]."""
+        return np.concatenate([w[:6], self.rti.ocp.B0 @ w[6:]])
+
+    def sample(self, t: float, x_bp: np.ndarray, v_now: np.ndarray | None) -> tuple[np.ndarray, float, int, int]:
+        """(v, solve seconds, QP iterations, status) for the next sample, t + ts.
+
+        The command reaches the plan's first value at the *next* sample (the first-order hold of ``run``),
+        so the plan starts there: from the state predicted one sample ahead under the command now in force
+        (delay compensation; the ideal-PFL model of the plan), with the reference from t + ts on."""
+        p = self.sc.p
+        start = time.perf_counter()
+        if v_now is not None:
+            w_now = np.concatenate([v_now[:6], np.zeros(self.rti.ocp.nw - 6)])
+            x_bp = np.asarray(self.ahead(x_bp, w_now, p)).ravel()
+        t = t + self.ts
+        ref = reference_nodes(self.sc, t + self.dt_node * np.arange(self.K + 1))
+        if self.X is None:  # the first sample: a few iterations from the initial guess, timed as one solve
+            X, W = self.rti.initial_guess(x_bp)
+            for _ in range(4):
+                r = self.rti.step(x_bp, p, ref, X, W, shift=0.0)
+                if not r.success or not np.isfinite(r.w0).all():
+                    break
+                X, W = r.X, r.W
+            shift = 0.0
+        else:
+            X, W, shift = self.X, self.W, (t - self.plan_t) / self.dt_node
+        if self.ipopt is not None:
+            res = self.ipopt.solve(x_bp, p, ref, *self.rti.initial_guess(x_bp)) if self.X is None else \
+                self.ipopt.solve(x_bp, p, ref, X, W)
+            ok, iters, w0, Xn, Wn = res.success, res.iterations, res.W[:, 0], res.X, res.W
+        else:
+            r = self.rti.step(x_bp, p, ref, X, W, shift=shift)
+            ok, iters, w0, Xn, Wn = r.success, r.qp_iter, r.w0, r.X, r.W
+        elapsed = time.perf_counter() - start
+        finite = np.isfinite(w0).all() and np.isfinite(Xn).all() and np.isfinite(Wn).all()
+        if ok and finite:
+            self.X, self.W, self.plan_t = Xn, Wn, t
+            return self.target(w0), elapsed, iters, 0
+        status = 1 if finite else 2
+        if self.W is not None:  # the last good plan, at the node nearest to now
+            node = int(round((t - self.plan_t) / self.dt_node))
+            if node < self.K:
+                return self.target(self.W[:, node]), elapsed, iters, status
+        return np.zeros(6 + 3 * self.sc.n), elapsed, iters, 3
+
+
+def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x0, v0): where the command filter starts (at rest), and the initial state with every "commanded" cable and
+    quadrotor attitude set from the predictive controller's own commands.
+
+    Cables set "commanded" start along the first plan's tensions.  Then v0 is the command whose desired
+    tensions lie along the *actual* cables, with the plan's tension along each (at least tension_min):
+    any tensions are some command, since the wrench (U) and the null space (lam_null) span all of them.
+    So the inner loops start with no cable error, and the filter turns the cables to the plan smoothly
+    instead of the paper's step (its literal state has cables 80 deg off their commands)."""
+    from cablesus import loader
+    from cablesus.layout import command_size
+
+    lay, n, nv = sc.layouts, sc.n, command_size(sc.n)
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+    omega = sc.control.mpc.command_bandwidth
+
+    def evaluate(x_: np.ndarray, v: np.ndarray) -> dict:
+        """The signals with the filter at [v; 0...] (v may carry the first derivative too)."""
+        c = np.concatenate([v, np.zeros(FILTER_ORDER * nv - v.size)])
+        return {k: np.asarray(val).ravel() for k, val in
+                signals.call({"x": x_, "p": sc.p, "k": sc.k, "c": c, "target": v[:nv], "omega": omega}).items()}
+
+    vals = lay.x.unpack(x)
+    cables, attitudes = sc.commanded
+    mu_plan = evaluate(x, target)["tension"].reshape(n, 3)
+    for i in cables:
+        vals[f"q_{i}"], vals[f"w_{i}"] = mu_plan[i] / np.linalg.norm(mu_plan[i]), np.zeros(3)
+    x = lay.x.pack(vals)
+    # tensions along the actual cables -> lam (plate frame) -> wrench -> U, and lam's null-space part
+    q = np.array([vals[f"q_{i}"] for i in range(n)])
+    T = np.maximum(np.einsum("ij,ij->i", q, mu_plan), sc.control.mpc.tension_min)
+    R = vals["R_p"]
+    lam = np.concatenate([R.T @ (T[i] * q[i]) for i in range(n)])
+    P = lay.p.unpack(sc.p)
+    hat = lambda a: np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])  # noqa: E731
+    A = np.vstack([np.hstack([np.eye(3)] * n), np.hstack([hat(P[f"x_{i}"]) for i in range(n)])])
+    wrench_body = A @ lam
+    M11, M12, M22, N1, N2 = (np.asarray(m) for m in
+                             loader.load("ball_plate_blocks", family=sc.family)(x[:lay.x_bp.size], sc.p))
+    N1, N2 = N1.ravel(), N2.ravel()
+    S = M22 - M12.T @ np.linalg.solve(M11, M12)
+    c0 = N2 - M12.T @ np.linalg.solve(M11, N1)
+    wrench = np.concatenate([R @ wrench_body[:3], wrench_body[3:]])
+    U = np.linalg.solve(S, wrench - c0)
+    lam_null = lam - A.T @ np.linalg.solve(A @ A.T, A @ lam)
+    v0 = np.concatenate([U, lam_null])
+    thrust = evaluate(x, v0)["thrust"].reshape(n, 3)
+    e1 = np.array([1.0, 0.0, 0.0])
+    for i in attitudes:
+        b3 = thrust[i] / np.linalg.norm(thrust[i])
+        c1, c2 = e1 - b3 * (b3 @ e1), np.cross(b3, e1)
+        vals[f"R_{i}"] = np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
+    return lay.x.pack(vals), v0
+
+
+def run(sc: Loaded, progress=None):
+    """The closed loop under the predictive controller: (integrate-style result pieces, MPCRun).
+
+    Returns (t, x, status, stop_t, stop_x, stop_index, stop_value, counts, wall, slack, hybrid events),
+    ``x`` the rigid state or x_slack records."""
+    from cablesus import hybrid
+    from cablesus.layout import slack_state
+
+    from cablesus.layout import command_size, commanded_state
+
+    planner = Planner(sc)
+    lay, s = sc.layouts, sc.settings
+    slack = s.cable_model == "slack"
+    base = slack_state(sc.n) if slack else lay.x
+    xl = commanded_state(base, sc.n, FILTER_ORDER)
+    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)]) if slack else sc.x0.copy()
+    taut, nv, omega = None, command_size(sc.n), sc.control.mpc.command_bandwidth
+    c_now = None
+    m = int(math.ceil(s.t_final * sc.control.mpc.rate * (1 - 1e-12)))
+    x = None
+    ts, xs, modes, cs, targets = [np.zeros(1)], [x0[None, :]], [], [], []
+    log = MPCRun(np.zeros(m), np.zeros(m), np.zeros(m, int), np.zeros(m, int), np.zeros((m, 6 + 3 * sc.n)))
+    counts, wall, events = np.zeros(3, np.int64), 0.0, []
+    driver = s.driver()
+    status, stop = "done", (math.nan, None, -1, math.nan)
+    done = 0
+    for j in range(m):
+        t0, t1 = j / sc.control.mpc.rate, min((j + 1) / sc.control.mpc.rate, s.t_final)
+        x_now = x0 if x is None else x[:base.size]
+        target, took, iters, code = planner.sample(t0, x_now[:lay.x_bp.size], None if c_now is None else c_now[:nv])
+        if c_now is None:  # the filter starts at rest, on the command the actual cables carry
+            x_rigid, v0 = initial_command(sc, x0[:lay.x.size], target)
+            x0 = np.concatenate([x_rigid, x0[lay.x.size:]])
+            xs[0] = x0[None, :]
+            x_now = x0
+            c_now = np.concatenate([v0, np.zeros((FILTER_ORDER - 1) * nv)])
+            first_command = c_now.copy()
+        log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t0, took, iters, code, target
+        done = j + 1
+        if code:
+            log.events.append((t0, f"MPC sample at t = {t0:.4g} s: {STATUS[code]}"))
+        seg = {**driver, "t_final": t1}
+        xc = np.concatenate([x_now, c_now])
+        if slack:
+            res = hybrid.run(xc, sc.p, sc.k, lay, sc.family, seg, t0=t0, taut0=taut, function="closed_loop_slack_mpc",
+                             extra=(target, omega), progress=progress, layout=xl)
+            if j == 0:
+                first_mode = res.taut[0]
+            modes.append(res.taut[1:])
+            events += res.events
+            taut = res.taut[-1]
+        else:
+            res = integrate.integrate("closed_loop_mpc", [None, sc.p, sc.k, target, omega], xc, xl,
+                                      method_name=s.integrator, family=sc.family, t0=t0, progress=progress, **seg)
+        counts += (res.n_eval, res.n_accept, res.n_reject)
+        wall += res.wall_s
+        ts.append(res.t[1:])
+        xs.append(res.x[1:, :base.size])
+        cs.append(res.x[1:, base.size:])
+        targets.append(np.repeat(target[None, :], len(res.t) - 1, axis=0))
+        x = res.x[-1]
+        c_now = x[base.size:]
+        if res.status != "done":
+            status, stop = res.status, (res.stop_t, res.stop_x, res.stop_index, res.stop_value)
+            break
+    for name in ("t", "solve_time", "iterations", "status", "command"):
+        setattr(log, name, getattr(log, name)[:done])
+    t_all, x_all = np.concatenate(ts), np.vstack(xs)
+    log.filter = np.vstack([first_command[None, :], *cs]) if cs else first_command[None, :]
+    log.target = np.vstack([log.command[:1], *targets]) if targets else log.command[:1]
+    log.omega = omega
+    taut_all = np.vstack([first_mode[None, :], *modes]) if slack else None
+    return (t_all, x_all, status, stop, counts, wall, taut_all, events), log
+
+
+
