@@ -108,6 +108,12 @@ def _summary(traj, sig, sc, wall: float) -> list[str]:
     jd = int(np.argmin(d))
     lines.append(f"{sc.n} quadrotors; closest two {d[jd]:.3f} m apart (t = {traj.t[jd]:.3f} s; "
                  f"simulation.clearance = {sc.settings.clearance:g} m)")
+    if traj.mpc is not None:
+        err = np.linalg.norm(xs["o_p"] - traj.reference[-1])
+        ms = traj.mpc.solve_time * 1e3
+        lines.append(f"MPC: final position error {err:.3g} m (reference {np.round(traj.reference[-1], 4).tolist()}); "
+                     f"{len(ms)} solves, median {np.median(ms):.2f} ms, 99th percentile {np.percentile(ms, 99):.2f} ms; "
+                     f"{int((traj.mpc.status != 0).sum())} failed (fallback)")
     simulated = traj.t[-1]
     lines.append(f"integration ({sc.settings.integrator}): {traj.wall_s:.3f} s wall, real-time factor "
                  f"{simulated / traj.wall_s if traj.wall_s > 0 else float('inf'):.3g}; whole run {wall:.2f} s")
@@ -161,7 +167,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.plots:
         from cablesus.plots import write_plots
 
-        write_plots(Path(args.plots), traj.t, traj.x, sig)
+        write_plots(Path(args.plots), traj.t, traj.x, sig, traj.mpc, traj.reference)
     if gif is not None:
         gif.result()
     elif args.animate:

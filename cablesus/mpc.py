@@ -18,6 +18,7 @@ internal tension).  Each failure is an event.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -69,7 +70,8 @@ def solver(sc: Loaded):
     from derive import mpc
 
     settings = solver_settings(sc)
-    key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver)
+    # one per thread too: a QP solver object keeps its memory between calls (sweeps run in threads)
+    key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver, threading.get_ident())
     if key not in _BUILT:
         rti = mpc.build_rti(sc.n, settings, sc.p)
         _BUILT[key] = rti, (mpc.build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" else None)

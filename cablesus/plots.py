@@ -43,7 +43,10 @@ def _save(fig, folder: Path, name: str, written: list[Path]) -> None:
     written.append(path)
 
 
-def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.ndarray]) -> list[Path]:
+def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.ndarray], mpc=None,
+                reference: np.ndarray | None = None) -> list[Path]:
+    """The run's figures; a predictive-control run (``mpc``: cablesus.mpc.MPCRun, ``reference``: (n, 3))
+    adds the plate's position against its reference and the solve times."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,4 +103,27 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
     _save(fig, folder, "quadrotor_attitude_errors", written)
+    if mpc is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for j, lab in enumerate("xyz"):
+            line, = axes[0].plot(t, xs["o_p"][:, j], label=f"o_p {lab}")
+            axes[0].plot(t, reference[:, j], "--", color=line.get_color(), label=f"reference {lab}")
+        axes[0].set(title="plate position against its reference", ylabel="[m]")
+        axes[1].semilogy(t, np.linalg.norm(xs["o_p"] - reference, axis=1) + 1e-16)
+        axes[1].set(xlabel="time [s]", ylabel="|o_p - reference| [m]")
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="best", fontsize=8, ncol=2)
+        _save(fig, folder, "plate_position_tracking", written)
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ms = mpc.solve_time * 1e3
+        ax.plot(mpc.t, ms, ".", ms=3, label="solve")
+        bad = mpc.status != 0
+        if bad.any():
+            ax.plot(mpc.t[bad], ms[bad], "rx", label="failed (fallback)")
+        ax.axhline(np.median(ms), color="k", lw=0.8, label=f"median {np.median(ms):.2f} ms")
+        ax.set(title="MPC solve time per sample", xlabel="time [s]", ylabel="[ms]", yscale="log")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+        _save(fig, folder, "mpc_solve_time", written)
     return written

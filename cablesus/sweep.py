@@ -60,7 +60,7 @@ from cablesus import config
 from cablesus.config import ScenarioError
 from cablesus.layout import for_state
 
-TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01}
+TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01, "position": 0.05}
 SWEEP_KEYS = {"scenario", "sweep"}
 SECTION_KEYS = {"method", "samples", "seed", "t_final", "batch", "vary", "mismatch", "tolerances", "plot"}
 AXIS_KEYS = {"key", "low", "high", "values", "count"}
@@ -280,8 +280,8 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     from cablesus import integrate, loader, simulate
 
     t0 = time.perf_counter()
-    if sc.settings.cable_model == "slack":
-        return _run_one_slack(spec, sc, p_plant, t0)
+    if sc.settings.cable_model == "slack" or sc.control.kind == "mpc":
+        return _run_one_simulated(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
     args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
@@ -304,26 +304,35 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
             "t0": t0}
 
 
-def _run_one_slack(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, t0: float) -> dict[str, Any]:
-    """A run of the slack-cable model (simulate's own hybrid run): its time spent slack and its impacts too."""
+def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, t0: float) -> dict[str, Any]:
+    """A run through simulate.run: the slack-cable model (its time spent slack and its impacts too) or the
+    predictive controller (its final position error too)."""
     from cablesus import simulate
 
     if not np.array_equal(p_plant, sc.p):
-        raise ScenarioError("sweep.mismatch", "the slack cable model takes no model mismatch yet")
+        what = "the slack cable model" if sc.settings.cable_model == "slack" else "the predictive controller"
+        raise ScenarioError("sweep.mismatch", f"{what} takes no model mismatch yet")
     traj = simulate.run(sc)
-    T = traj.slack["cable_tension"]
+    T = traj.slack["cable_tension"] if traj.slack is not None else simulate.signals(traj, sc)["cable_tension"]
     z_d = float(sc.k[sc.layouts.k.slice("z_d")][0])
     ang, rb, hz = _errors(traj.x, z_d)
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
+    pos = float("nan")
+    if traj.reference is not None:
+        err = np.linalg.norm(sc.layouts.x.unpack(traj.x)["o_p"] - traj.reference, axis=1)
+        outside |= err > tol["position"]
+        pos = float(err[-1])
     reason = traj.stop_reason if not traj.complete else ""
     kind = "" if traj.complete else next((k for k in ("singular", "stalled") if reason.startswith(k)), "diverged")
-    slack_rows = ~traj.slack["cable_taut"].all(axis=1)
-    dt = np.diff(traj.t, append=traj.t[-1])
-    return {"x": traj.x[-1], "t": float(traj.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
-            "min_mu": float("nan"), "settle": float(traj.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0,
-            "stop": reason, "kind": kind, "steps": traj.n_accept, "t0": t0,
-            "slack_time": float(dt[slack_rows].sum()), "impacts": sum(e.kind == "impact" for e in traj.events)}
+    out = {"x": traj.x[-1], "t": float(traj.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
+           "min_mu": float("nan"), "settle": float(traj.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0,
+           "stop": reason, "kind": kind, "steps": traj.n_accept, "t0": t0, "position_error": pos}
+    if traj.slack is not None:
+        slack_rows = ~traj.slack["cable_taut"].all(axis=1)
+        dt = np.diff(traj.t, append=traj.t[-1])
+        out.update(slack_time=float(dt[slack_rows].sum()), impacts=sum(e.kind == "impact" for e in traj.events))
+    return out
 
 
 def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
@@ -358,7 +367,9 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     lay = for_state(len(r["x"]))
     ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][lay.k.slice("z_d")][0])))
     tol = spec.tolerances
-    converged = (not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
+    pos = r.get("position_error", float("nan"))  # the predictive controller holds a position: so must the run
+    converged = ((not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
+                 and not pos > tol["position"])
     slack = r["min_T"] < 0
     if r["kind"] in ("diverged", "stalled", "singular"):
         status = r["kind"]
@@ -372,7 +383,7 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
             "settle_time": r["settle"] if converged else float("nan"),
             "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
             "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"],
-            "slack_time": r.get("slack_time", 0.0), "impacts": r.get("impacts", 0)}
+            "slack_time": r.get("slack_time", 0.0), "impacts": r.get("impacts", 0), "final_position_error": pos}
 
 
 # -- the sweep: batches, Parquet parts, resume, Dask --------------------------------------
@@ -382,7 +393,7 @@ SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool")
                 ("final_height_error", "float64"), ("final_vx", "float64"), ("final_vy", "float64"),
                 ("settle_time", "float64"), ("min_tension", "float64"), ("max_tension", "float64"),
                 ("min_mu", "float64"), ("steps", "int64"), ("wall_s", "float64"), ("message", "string"),
-                ("slack_time", "float64"), ("impacts", "int64")]
+                ("slack_time", "float64"), ("impacts", "int64"), ("final_position_error", "float64")]
 
 
 def _schema(spec: SweepSpec):

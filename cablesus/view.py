@@ -64,6 +64,7 @@ def page_data(run: dict) -> dict:
             "cable_length": r([ps[f"l_{i}"][0] for i in lay.quadrotors()]), "plate_half": list(PLATE_HALF),
             "att_err": r(att), "rb_norm": r(np.linalg.norm(xs["r_b"], axis=1)),
             "height_err": r(xs["o_p"][:, 2] - z_d), "events": events,
+            "reference": r(run["reference"]) if "reference" in run else None,
             "title": f"cablesus run: {lay.n} quadrotors, {t[-1]:.3g} s"
                      + ("" if bool(run["complete"]) else f" (partial: {run['stop_reason']})")}
 

@@ -1,6 +1,6 @@
 """make bench: start-up, compiled vs serialized vs NumPy reference, measured in one run.
 
-    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|sweep]
+    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|sweep|mpc]
 
 Batched evaluations go through ``Function.map`` with CasADi DM inputs
 converted once, so the figure is the function's own cost, not Python's.
@@ -329,10 +329,58 @@ def bench_startup(runs: int = 5) -> None:
     print(f"  ratio {whole / bare:.2f} (goal <= 1.5)")
 
 
+def bench_mpc(ipopt_samples: int = 25) -> None:
+    """The predictive controller on examples/scenarios/hold.toml (the paper's plate and ball, slack cables,
+    20 s at 50 Hz): solve times, the whole warm run, and ipopt solving the same OCP to convergence at
+    states of that run (every k-th sample), as the baseline a user would pick instead."""
+    from pathlib import Path
+
+    from cablesus import config, mpc, simulate
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "hold.toml"
+    sc = config.load(path)
+    t = time.perf_counter()
+    mpc.solver(sc)
+    build = time.perf_counter() - t
+    t = time.perf_counter()
+    traj = simulate.run(sc)
+    wall = time.perf_counter() - t
+    st = traj.mpc.solve_time * 1e3
+    print(f"\nMPC (RTI, HPIPM) on {path.name}: {sc.settings.t_final:g} s at {sc.control.mpc.rate:g} Hz, "
+          f"{sc.settings.cable_model} cables; build {build:.2f} s (once per process)")
+    print(f"  solve: median {np.median(st):.2f} ms, 99th percentile {np.percentile(st, 99):.2f} ms, "
+          f"max {st.max():.2f} ms over {len(st)} samples; QP iterations median {np.median(traj.mpc.iterations):.0f}")
+    print(f"  whole run (warm): {wall:.2f} s wall, of which solves {st.sum() / 1e3:.2f} s; complete: {traj.complete}")
+    # ipopt to convergence on the same OCP, at every k-th sample's state of this run
+    from derive import mpc as dm
+
+    rti = mpc.solver(sc)[0]
+    ipopt = dm.build_ipopt(rti.ocp)
+    lay = sc.layouts
+    idx = np.linspace(0, len(traj.mpc.t) - 1, ipopt_samples).astype(int)
+    times, iters = [], []
+    for j in idx:
+        tj = traj.mpc.t[j]
+        row = int(np.argmin(np.abs(traj.t - tj)))
+        x_bp = traj.x[row, :lay.x_bp.size]
+        ref = mpc.reference_nodes(sc, tj + rti.ocp.settings.dt_node * np.arange(rti.ocp.settings.nodes + 1))
+        X, W = rti.initial_guess(x_bp)
+        t = time.perf_counter()
+        res = ipopt.solve(x_bp, sc.p, ref, X, W)
+        times.append(time.perf_counter() - t)
+        iters.append(res.iterations)
+    ip = np.array(times) * 1e3
+    print(f"  ipopt to convergence, same OCP, {len(idx)} states of this run: median {np.median(ip):.1f} ms "
+          f"({np.median(iters):.0f} iterations), max {ip.max():.1f} ms")
+    print(f"  ratio ipopt / RTI per solve (medians): {np.median(ip) / np.median(st):.0f}x; a 20 s run with "
+          f"ipopt would spend about {np.median(ip) * len(st) / 1e3:.0f} s in solves against {st.sum() / 1e3:.2f} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "sweep"], help="run one part")
+    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "sweep", "mpc"],
+                    help="run one part")
     ap.add_argument("--startup-runs", type=int, default=5, help="processes per command in the start-up benchmark")
     ap.add_argument("--sweep-runs", type=int, default=16, help="runs in the sweep benchmark")
     ap.add_argument("--sweep-t", type=float, default=10.0, help="simulated seconds per sweep run")
@@ -347,6 +395,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_simulation()
     if args.only in (None, "sweep"):
         bench_sweep(args.sweep_runs, args.sweep_t)
+    if args.only in (None, "mpc"):
+        bench_mpc()
     return 0
 
 

@@ -77,7 +77,7 @@ def test_manifest_matches_contract():
 
 def test_c_files_carry_the_banner():
     units = json.loads((GENERATED / "manifest.json").read_text())["c_units"]
-    assert set(units) == {"plant", "closed_loop", "mismatch", "slack"}
+    assert set(units) == {"plant", "closed_loop", "mismatch", "slack", "mpc"}
     for info in units.values():
         for key in ("source", "header"):
             head = (GENERATED / info[key]).read_text()[:4000]

@@ -123,6 +123,16 @@ def test_any_n_and_slack_cables(tmp_path, browser):
     page.close()
 
 
+def test_mpc_run_draws_its_reference_path(tmp_path, browser):
+    """A predictive-control run: the page draws the reference the file holds (read back from the scene)."""
+    html, run = _run(tmp_path, str(ROOT / "examples" / "scenarios" / "transport.toml"), "1.0", "transport")
+    page, errors, _ = _open(browser, html)
+    drawn = np.asarray(page.evaluate("window.cablesusViewer.reference()")).reshape(-1, 3)
+    assert drawn.shape == run["reference"].shape and np.allclose(drawn, run["reference"], atol=1e-5)
+    assert np.abs(drawn[-1] - drawn[0]).max() > 0.01 and errors == []  # the path moves in the first second
+    page.close()
+
+
 def test_screenshot_of_the_real_page(paper, browser, tmp_path):
     """The README's picture is this page's (CABLESUS_UPDATE_SCREENSHOT=1 writes docs/viewer.png)."""
     html, _ = paper

@@ -60,6 +60,15 @@
   const trail = new THREE.Line(trailGeom, new THREE.LineBasicMaterial({ color: 0x8c564b }));
   trail.frustumCulled = false;
   scene.add(trail);
+  if (D.reference) {  // the predictive controller's reference path, dashed, whole
+    const refGeom = new THREE.BufferGeometry().setAttribute(
+      "position", new THREE.Float32BufferAttribute(new Float32Array(D.reference.flat()), 3));
+    const ref = new THREE.Line(refGeom, new THREE.LineDashedMaterial({ color: 0x2ca02c, dashSize: 0.06, gapSize: 0.04 }));
+    ref.computeLineDistances();
+    ref.frustumCulled = false;
+    ref.name = "reference";
+    scene.add(ref);
+  }
 
   const tmax = Math.max(1e-9, ...D.tension.flat().map(Math.abs));
   function tensionColor(T) {  // blue (0) to red (max); grey for a pushing (negative) link
@@ -216,6 +225,10 @@
     seek(t) { simT = t; show(nearest(t)); return D.t[frame]; },
     pose() { return pose(frame); },
     events: D.events,
+    reference() {  // the reference path as drawn (null without one): read back from the scene itself
+      const r = scene.getObjectByName("reference");
+      return r ? Array.from(r.geometry.attributes.position.array) : null;
+    },
   };
   show(0);
 })();
