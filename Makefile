@@ -46,7 +46,7 @@ lint: $(STAMP)
 
 # The paper's scenario: trajectory, CSV, the figures and an animation under out/.
 simulate: $(STAMP)
-	$(VENV)/bin/cablesus simulate --out out/paper.npz --csv out/paper.csv --plots out/plots --animate out/paper.gif
+	$(VENV)/bin/cablesus simulate --out out/paper.npz --csv out/paper.csv --plots out/plots --animate out/paper.gif --html out/paper.html
 
 info: $(STAMP)
 	$(VENV)/bin/cablesus info

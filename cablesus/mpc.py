@@ -2,17 +2,20 @@
 
 At each sample t_j = j / rate the real-time iteration of ``derive.mpc`` (one
 structured QP, HPIPM) plans the plate's accelerations U and the internal
-tensions z over the horizon from the measured ball-plate state; its first
-command v = [U1; U2; lam_null = B0 z] is then *held* by the compiled driver
-until the next sample, through ``closed_loop_mpc_signals`` (rigid links) or
-``closed_loop_slack_mpc`` (the taut/slack hybrid plant, events and impacts
-included).  Everything below the command -- the PFL wrench, the allocation,
-u_par, the cable loop and the attitude loop -- is the paper's.
+tensions z over the horizon, from the ball-plate state predicted one sample
+ahead.  Its first command is the target of a fifth-order filter whose state
+the compiled driver integrates with the plant until the next sample, through
+``closed_loop_mpc`` (rigid links) or ``closed_loop_slack_mpc`` (the taut/slack
+hybrid plant, events and impacts included); the filter makes the command
+smooth enough for every derivative the inner loops take of it to be exact
+(docs/transport.md).  Everything below the command -- the PFL wrench, the
+allocation, u_par, the cable loop and the attitude loop -- is the paper's.
 
-A failed sample never stops the run silently.  Its status is recorded and
-the command falls back (``STATUS``): to the last successful plan shifted by
-the time since it was made while that plan lasts, else to hover (U = 0, no
-internal tension).  Each failure is an event.
+A failed sample never stops the run silently.  Its status is recorded
+(``STATUS``) and the command falls back: to the same step without the
+clearance constraint, else to the last successful plan at the node nearest
+to now while that plan lasts, else to hover (U = 0, no internal tension).
+Each failure is an event.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ FILTER_ORDER = 5  # derive.controller.FILTER_ORDER: the generated closed loop's 
 
 STATUS = {0: "solved", 1: "the QP solver did not converge: the last plan, shifted, is applied",
           2: "the QP solver returned a non-finite step: the last plan, shifted, is applied",
-          3: "no plan left to fall back on: hover (U = 0, no internal tension) is applied"}
+          3: "no plan left to fall back on: hover (U = 0, no internal tension) is applied",
+          4: "the QP with the clearance constraint failed: the plan without it is applied"}
 """``mpc_status`` codes of the trajectory file: 0 a solve that succeeded, one nonzero code per failure."""
 
 
@@ -64,17 +68,22 @@ def solver_settings(sc: Loaded):
 _BUILT: dict[tuple, tuple] = {}
 
 
-def solver(sc: Loaded):
+def solver(sc: Loaded, relaxed: bool = False):
     """The RTI (and, for ``solver = "ipopt"``, the converged baseline) for this scenario, built once per
-    process for each (N, settings, nominal p): a sweep builds it once."""
+    process for each (N, settings, nominal p): a sweep builds it once.  ``relaxed``: the same OCP without
+    the clearance constraint (the first sample's start, and the fallback of status 4)."""
+    import dataclasses
+
     from derive import mpc
 
     settings = solver_settings(sc)
+    if relaxed:
+        settings = dataclasses.replace(settings, clearance=0.0)
     # one per thread too: a QP solver object keeps its memory between calls (sweeps run in threads)
     key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver, threading.get_ident())
     if key not in _BUILT:
         rti = mpc.build_rti(sc.n, settings, sc.p)
-        _BUILT[key] = rti, (mpc.build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" else None)
+        _BUILT[key] = rti, (mpc.build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" and not relaxed else None)
     return _BUILT[key]
 
 
@@ -85,11 +94,12 @@ def reference_nodes(sc: Loaded, times: np.ndarray) -> np.ndarray:
 
 
 class Planner:
-    """One sample at a time: the plan, its warm start and the fallback."""
+    """One sample at a time: the plan, its warm start and the fallbacks."""
 
     def __init__(self, sc: Loaded) -> None:
         self.sc = sc
         self.rti, self.ipopt = solver(sc)
+        self.relaxed = solver(sc, relaxed=True)[0]
         s = self.rti.ocp.settings
         self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
         self.X = self.W = None
@@ -102,12 +112,45 @@ class Planner:
         """v = [U1; U2; lam_null] for the generated closed loop, from the OCP's input w = [U; z]."""
         return np.concatenate([w[:6], self.rti.ocp.B0 @ w[6:]])
 
-    def sample(self, t: float, x_bp: np.ndarray, v_now: np.ndarray | None) -> tuple[np.ndarray, float, int, int]:
-        """(v, solve seconds, QP iterations, status) for the next sample, t + ts.
+    def rollout(self, x_bp: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The first plan's guess: the prediction model under the paper's attitude law (U2 = -k2 eta -
+        k1 W_p, eta = vee(R_p - R_p^T) / 2) and a PD law on the position about the reference (the paper's
+        height gains k5, k6), within the input bounds. A straight line from a tilted, spinning plate
+        (the paper's start) lets the first Gauss-Newton steps level it the long way round, through the
+        upside-down plate; this rollout levels it the short way."""
+        o = self.rti.ocp
+        lay, k = self.sc.layouts.x_bp, self.sc.layouts.k.unpack(self.sc.k)
+        k1, k2, k5, k6 = (float(k[name][0]) for name in ("k1", "k2", "k5", "k6"))
+        X = np.empty((o.nx, self.K + 1))
+        W = np.zeros((o.nw, self.K))
+        X[:, 0] = x_bp
+        for j in range(self.K):
+            s = lay.unpack(X[:, j])
+            R = s["R_p"]
+            eta = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+            U2 = -k2 * eta - k1 * s["W_p"]
+            U1 = ref[6:9, j] - k5 * (s["v_p"] - ref[3:6, j]) - k6 * (s["o_p"] - ref[0:3, j])
+            W[:6, j] = np.clip(np.concatenate([U1, U2]), o.wmin[:6], o.wmax[:6])
+            X[:, j + 1] = np.asarray(o.step(X[:, j], W[:, j], self.sc.p)).ravel()
+        return X, W
 
-        The command reaches the plan's first value at the *next* sample (the first-order hold of ``run``),
-        so the plan starts there: from the state predicted one sample ahead under the command now in force
-        (delay compensation; the ideal-PFL model of the plan), with the reference from t + ts on."""
+    def _iterate(self, rti, x_bp, ref, X, W, shift, times: int):
+        """``times`` real-time iterations from (X, W); stops at the first failure. (step, X, W)."""
+        r = None
+        for _ in range(times):
+            r = rti.step(x_bp, self.sc.p, ref, X, W, shift=shift)
+            shift = 0.0
+            if not r.success or not np.isfinite(r.w0).all():
+                break
+            X, W = r.X, r.W
+        return r, X, W
+
+    def sample(self, t: float, x_bp: np.ndarray, v_now: np.ndarray | None) -> tuple[np.ndarray, float, int, int]:
+        """(target, solve seconds, QP iterations, status) for the plan that starts at the next sample.
+
+        The command filter moves towards the plan from the next sample on, so the plan starts there:
+        from the state predicted one sample ahead under the command now in force (the ideal-PFL model),
+        with the reference from t + ts on."""
         p = self.sc.p
         start = time.perf_counter()
         if v_now is not None:
@@ -115,28 +158,28 @@ class Planner:
             x_bp = np.asarray(self.ahead(x_bp, w_now, p)).ravel()
         t = t + self.ts
         ref = reference_nodes(self.sc, t + self.dt_node * np.arange(self.K + 1))
-        if self.X is None:  # the first sample: a few iterations from the initial guess, timed as one solve
-            X, W = self.rti.initial_guess(x_bp)
-            for _ in range(4):
-                r = self.rti.step(x_bp, p, ref, X, W, shift=0.0)
-                if not r.success or not np.isfinite(r.w0).all():
-                    break
-                X, W = r.X, r.W
+        if self.X is None:
+            # the first sample: iterate the relaxed problem (no clearance, which a start such as the paper's
+            # vertical plate violates by far) from the paper's own law rolled out, then the full one
+            _, X, W = self._iterate(self.relaxed, x_bp, ref, *self.rollout(x_bp, ref), 0.0, 4)
             shift = 0.0
         else:
             X, W, shift = self.X, self.W, (t - self.plan_t) / self.dt_node
         if self.ipopt is not None:
-            res = self.ipopt.solve(x_bp, p, ref, *self.rti.initial_guess(x_bp)) if self.X is None else \
-                self.ipopt.solve(x_bp, p, ref, X, W)
+            res = self.ipopt.solve(x_bp, p, ref, X, W)
             ok, iters, w0, Xn, Wn = res.success, res.iterations, res.W[:, 0], res.X, res.W
+            status = 0 if ok else 1
         else:
             r = self.rti.step(x_bp, p, ref, X, W, shift=shift)
-            ok, iters, w0, Xn, Wn = r.success, r.qp_iter, r.w0, r.X, r.W
+            ok, iters, w0, Xn, Wn, status = r.success, r.qp_iter, r.w0, r.X, r.W, 0
+            if not (ok and np.isfinite(r.w0).all()):  # the same step without the clearance constraint
+                r = self.relaxed.step(x_bp, p, ref, X, W, shift=shift)
+                ok, iters, w0, Xn, Wn, status = r.success, iters + r.qp_iter, r.w0, r.X, r.W, 4
         elapsed = time.perf_counter() - start
         finite = np.isfinite(w0).all() and np.isfinite(Xn).all() and np.isfinite(Wn).all()
         if ok and finite:
             self.X, self.W, self.plan_t = Xn, Wn, t
-            return self.target(w0), elapsed, iters, 0
+            return self.target(w0), elapsed, iters, status
         status = 1 if finite else 2
         if self.W is not None:  # the last good plan, at the node nearest to now
             node = int(round((t - self.plan_t) / self.dt_node))
@@ -237,6 +280,7 @@ def run(sc: Loaded, progress=None):
             x_now = x0
             c_now = np.concatenate([v0, np.zeros((FILTER_ORDER - 1) * nv)])
             first_command = c_now.copy()
+
         log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t0, took, iters, code, target
         done = j + 1
         if code:

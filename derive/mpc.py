@@ -101,6 +101,8 @@ class MPCSettings:
     w_pos: tuple[float, float, float] = (6.0, 6.0, 20.0)
     w_vel: tuple[float, float, float] = (1.0, 1.0, 2.0)
     w_tilt: float = 10.0
+    w_yaw: float = 1.0
+    """On R_p e1 - e1: the plate's yaw is held at 0 (the terminal cost leaves yaw out: it decouples at hover)."""
     w_W: float = 0.3
     w_rb: float = 30.0
     w_vb: float = 3.0
@@ -301,7 +303,8 @@ def stage_residual(n: int, s: MPCSettings) -> ca.Function:
     """``r(x_bp, w, ref) -> r``: the Gauss-Newton stage residual; the stage cost is |r|^2 / 2.
 
     Entries (each scaled by sqrt(weight)): o_p - o_ref, v_p - v_ref, R_p^T e3 - e3 (tilt, yaw-free),
-    W_p, r_b, v_b, U1 - a_ref, U2, z.
+    R_p e1 - e1 (the plate's first axis to e1: yaw held, with a cost 2 - 2 cos of that axis' angle, whose
+    only minimum is 0), W_p, r_b, v_b, U1 - a_ref, U2, z.
     """
     lay = layouts(n)
     X = lay.x_bp
@@ -312,6 +315,7 @@ def stage_residual(n: int, s: MPCSettings) -> ca.Function:
         sq(np.array(s.w_pos)) * (x[X.slice("o_p")] - ref[0:3]),
         sq(np.array(s.w_vel)) * (x[X.slice("v_p")] - ref[3:6]),
         sq(s.w_tilt) * (R[2, :].T - E3),
+        sq(s.w_yaw) * (R[:, 0] - ca.DM([1, 0, 0])),
         sq(s.w_W) * x[X.slice("W_p")],
         sq(s.w_rb) * x[X.slice("r_b")],
         sq(s.w_vb) * x[X.slice("v_b")],
