@@ -340,7 +340,7 @@ def bench_mpc(ipopt_samples: int = 25) -> None:
     path = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "hold.toml"
     sc = config.load(path)
     t = time.perf_counter()
-    mpc.solver(sc)
+    mpc.Planner(sc)  # builds both RTIs (the OCP and its fallback without the clearance constraint)
     build = time.perf_counter() - t
     t = time.perf_counter()
     traj = simulate.run(sc)
@@ -350,7 +350,8 @@ def bench_mpc(ipopt_samples: int = 25) -> None:
           f"{sc.settings.cable_model} cables; build {build:.2f} s (once per process)")
     print(f"  solve: median {np.median(st):.2f} ms, 99th percentile {np.percentile(st, 99):.2f} ms, "
           f"max {st.max():.2f} ms over {len(st)} samples; QP iterations median {np.median(traj.mpc.iterations):.0f}")
-    print(f"  whole run (warm): {wall:.2f} s wall, of which solves {st.sum() / 1e3:.2f} s; complete: {traj.complete}")
+    print(f"  whole run (warm): {wall:.2f} s wall, of which solves {st.sum() / 1e3:.2f} s and the compiled driver "
+          f"{traj.wall_s:.2f} s ({len(st)} restarts); complete: {traj.complete}")
     # ipopt to convergence on the same OCP, at every k-th sample's state of this run
     from derive import mpc as dm
 
