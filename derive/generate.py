@@ -38,7 +38,8 @@ C_UNITS = {
                     "controller_health", "attitude_errors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
     "slack": ["closed_loop_slack", "slack_dynamics", "slack_impact", "slack_energy"],
-    "mpc": ["closed_loop_mpc_signals", "closed_loop_mpc", "closed_loop_slack_mpc"],
+    "mpc": ["closed_loop_mpc_signals", "closed_loop_mpc", "closed_loop_slack_mpc", "mpc_prediction_step",
+            "mpc_prediction_step_jac", "mpc_tensions", "mpc_path_constraints", "mpc_path_constraints_jac"],
 }
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
@@ -69,6 +70,13 @@ DOCS = {
     "closed_loop_mpc": "closed_loop_mpc_signals on the commanded state [x; v]: xdot = [xdot; vdot], min |mu_i|",
     "closed_loop_slack_mpc": "closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded "
                              "state [x_slack; v]",
+    "mpc_prediction_step": "the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system "
+                           "with U held (docs/transport.md)",
+    "mpc_prediction_step_jac": "A = d x_next/d x_bp, B = d x_next/d U of mpc_prediction_step",
+    "mpc_tensions": "the desired tensions mu_i of the PFL for U, plus lam_null (plate frame) projected on null(A)",
+    "mpc_path_constraints": "per cable |mu_i|, mu_i . e3 - cos_cone |mu_i|; per pair the distance of the quadrotors "
+                            "placed along mu_i",
+    "mpc_path_constraints_jac": "H_x, H_U, H_lam: the Jacobians of mpc_path_constraints",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
@@ -81,6 +89,7 @@ def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every function of the family for n quadrotors."""
     from derive.controller import commanded_functions, controller_functions
     from derive.jacobians import jacobian_functions
+    from derive.mpc import model_functions
     from derive.plant import plant_functions
     from derive.slack import closed_loop_slack, slack_functions
 
@@ -91,6 +100,7 @@ def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     fns.update({name: slack[name] for name in ("slack_dynamics", "slack_impact", "slack_energy")})
     fns["closed_loop_slack"] = closed_loop_slack(slack, control["closed_loop_signals"], n)
     fns.update(commanded_functions(plant, n))
+    fns.update(model_functions(n, plant["ball_plate_blocks"]))
     fns["closed_loop_slack_mpc"] = closed_loop_slack(slack, fns["closed_loop_mpc_signals"], n,
                                                      "closed_loop_slack_mpc")
     in_units = [n for names in C_UNITS.values() for n in names]

@@ -204,9 +204,9 @@ def null_basis(n: int, p_nominal: np.ndarray) -> np.ndarray:
     return Vt[6:].T.copy()
 
 
-def pfl_terms(n: int, x_bp, U, p) -> tuple:
+def pfl_terms(n: int, x_bp, U, p, blocks: ca.Function | None = None) -> tuple:
     """(wrench, rddot) of the ideal PFL: wrench = c + S U on the plate, rddot the ball's acceleration."""
-    M11, M12, M22, N1, N2 = ball_plate_blocks(n)(x_bp, p)
+    M11, M12, M22, N1, N2 = (blocks or ball_plate_blocks(n))(x_bp, p)
     a = _ldl(M11, N1)
     Bm = _ldl(M11, M12)
     wrench = N2 - ca.mtimes(M12.T, a) + ca.mtimes(M22 - ca.mtimes(M12.T, Bm), U)
@@ -214,79 +214,127 @@ def pfl_terms(n: int, x_bp, U, p) -> tuple:
     return wrench, rddot
 
 
+def _model_xdot(n: int, x, U, p, blocks: ca.Function | None = None):
+    X = layouts(n).x_bp
+    _, rddot = pfl_terms(n, x, U, p, blocks)
+    parts = {"o_p": x[X.slice("v_p")], "v_p": U[:3],
+             "R_p": _flat(ca.mtimes(_mat(x[X.slice("R_p")]), hat(x[X.slice("W_p")]))),
+             "W_p": U[3:], "r_b": x[X.slice("v_b")], "v_b": rddot}
+    return ca.vertcat(*[parts[name] for name in X.names])
+
+
+PAIR_EPS2, NORM_EPS2 = 1e-12, 1e-9
+"""m^2 and N^2: the smoothing of the pair distances and of |mu_i| (their Jacobians exist everywhere)."""
+
+
+def model_functions(n: int, blocks: ca.Function) -> dict[str, ca.Function]:
+    """The predictive controller's model functions of the generated family (docs/transport.md), from the
+    derived ``ball_plate_blocks``; ``derive.generate`` writes them into generated/ (C unit ``mpc``).
+
+    * ``mpc_prediction_step(x_bp, U, p, dt) -> x_next``: one RK4 step of dt of the ideal-PFL ball-plate
+      model (ddot o_p = U1, dot W_p = U2, ddot r_b = -M11^{-1}(N1 + M12 U)), U held;
+    * ``mpc_prediction_step_jac(x_bp, U, p, dt) -> A, B``: its Jacobians in x_bp (22 x 22) and U (22 x 6);
+    * ``mpc_tensions(x_bp, U, lam_null, p) -> mu``: the desired tensions of the PFL (``ControllerBuilder.pfl``:
+      minimum norm) plus lam_null (plate frame, 3N) projected on null(A(p)), inertial, 3N;
+    * ``mpc_path_constraints(x_bp, U, lam_null, p, cos_cone) -> h``: per cable |mu_i|, then
+      mu_i . e3 - cos_cone |mu_i| (>= 0 inside the cone), then for each pair i < j the distance of the
+      quadrotors placed at x_i + l_i mu_i / |mu_i| (relative to o_p);
+    * ``mpc_path_constraints_jac(...) -> H_x, H_U, H_lam``: its Jacobians.
+    """
+    lay = layouts(n)
+    X, P = lay.x_bp, lay.p
+    x, U, p = ca.SX.sym("x_bp", X.size), ca.SX.sym("U", 6), ca.SX.sym("p", P.size)
+    lam_null, dt, cc = ca.SX.sym("lam_null", 3 * n), ca.SX.sym("dt"), ca.SX.sym("cos_cone")
+    f = ca.Function("f", [x, U, p], [_model_xdot(n, x, U, p, blocks)])
+    k1 = f(x, U, p)
+    k2 = f(x + dt / 2 * k1, U, p)
+    k3 = f(x + dt / 2 * k2, U, p)
+    k4 = f(x + dt * k3, U, p)
+    x_next = ca.cse(x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+    R = _mat(x[X.slice("R_p")])
+    wrench, _ = pfl_terms(n, x, U, p, blocks)
+    A = allocation_matrix(n, p)
+    AAt = ca.mtimes(A, A.T)
+    lam = ca.mtimes(A.T, _ldl(AAt, ca.vertcat(ca.mtimes(R.T, wrench[:3]), wrench[3:])))
+    lam = lam + lam_null - ca.mtimes(A.T, _ldl(AAt, ca.mtimes(A, lam_null)))
+    mu = ca.vertcat(*[ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in range(n)])
+    norms = [ca.sqrt(ca.sumsqr(mu[3 * i:3 * i + 3]) + NORM_EPS2) for i in range(n)]
+    cone = [mu[3 * i + 2] - cc * norms[i] for i in range(n)]
+    quad = [ca.mtimes(R, p[P.slice(f"x_{i}")]) + p[P.slice(f"l_{i}")] * mu[3 * i:3 * i + 3] / norms[i]
+            for i in range(n)]
+    pairs = [ca.sqrt(ca.sumsqr(quad[i] - quad[j]) + PAIR_EPS2) for i in range(n) for j in range(i + 1, n)]
+    h = ca.cse(ca.vertcat(*norms, *cone, *pairs))
+    ins = [x, U, lam_null, p, cc]
+    names = ["x_bp", "U", "lam_null", "p", "cos_cone"]
+    return {
+        "mpc_prediction_step": ca.Function("mpc_prediction_step", [x, U, p, dt], [x_next],
+                                           ["x_bp", "U", "p", "dt"], ["x_next"]),
+        "mpc_prediction_step_jac": ca.Function("mpc_prediction_step_jac", [x, U, p, dt],
+                                               ca.cse([ca.densify(ca.jacobian(x_next, x)),
+                                                       ca.densify(ca.jacobian(x_next, U))]),
+                                               ["x_bp", "U", "p", "dt"], ["A", "B"]),
+        "mpc_tensions": ca.Function("mpc_tensions", [x, U, lam_null, p], [ca.cse(mu)],
+                                    ["x_bp", "U", "lam_null", "p"], ["mu"]),
+        "mpc_path_constraints": ca.Function("mpc_path_constraints", ins, [h], names, ["h"]),
+        "mpc_path_constraints_jac": ca.Function("mpc_path_constraints_jac", ins,
+                                                ca.cse([ca.densify(ca.jacobian(h, v)) for v in (x, U, lam_null)]),
+                                                names, ["H_x", "H_U", "H_lam"]),
+    }
+
+
+def generated(n: int, name: str) -> ca.Function:
+    """One of ``model_functions``, as the generated family for n holds it (its ``.casadi``, an SX function)."""
+    from cablesus import loader
+    from cablesus.family import family_of
+
+    return loader.load(name, "casadi", family=family_of(n))
+
+
 def prediction_model(n: int) -> ca.Function:
     """``f(x_bp, w, p) -> xdot``: the ideal-PFL model (module doc); z (w[6:]) does not enter it."""
     lay = layouts(n)
     x, w, p = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("w", n_input(n)), ca.SX.sym("p", lay.p.size)
-    X = lay.x_bp
-    U = w[:6]
-    _, rddot = pfl_terms(n, x, U, p)
-    parts = {"o_p": x[X.slice("v_p")], "v_p": U[:3],
-             "R_p": _flat(ca.mtimes(_mat(x[X.slice("R_p")]), hat(x[X.slice("W_p")]))),
-             "W_p": U[3:], "r_b": x[X.slice("v_b")], "v_b": rddot}
-    xdot = ca.vertcat(*[parts[name] for name in X.names])
-    return ca.Function("mpc_model", [x, w, p], [ca.cse(xdot)], ["x_bp", "w", "p"], ["xdot"])
+    return ca.Function("mpc_model", [x, w, p], [ca.cse(_model_xdot(n, x, w[:6], p))], ["x_bp", "w", "p"], ["xdot"])
 
 
 def prediction_step(n: int, dt: float, substeps: int = 1) -> ca.Function:
-    """``F(x_bp, w, p) -> x_next``: ``substeps`` RK4 steps of ``prediction_model`` over dt, w held."""
-    f = prediction_model(n)
+    """``F(x_bp, w, p) -> x_next``: ``substeps`` steps of the generated ``mpc_prediction_step`` over dt."""
+    step = generated(n, "mpc_prediction_step")
     lay = layouts(n)
     x, w, p = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("w", n_input(n)), ca.SX.sym("p", lay.p.size)
-    h = dt / substeps
     xk = x
     for _ in range(substeps):
-        k1 = f(xk, w, p)
-        k2 = f(xk + h / 2 * k1, w, p)
-        k3 = f(xk + h / 2 * k2, w, p)
-        k4 = f(xk + h * k3, w, p)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("mpc_step", [x, w, p], [ca.cse(xk)], ["x_bp", "w", "p"], ["x_next"])
+        xk = step(xk, w[:6], p, dt / substeps)
+    return ca.Function("mpc_step", [x, w, p], [xk], ["x_bp", "w", "p"], ["x_next"])
 
 
 def tensions(n: int, B0: np.ndarray) -> ca.Function:
-    """``mu(x_bp, w, p) -> mu (3N)``: the desired cable forces on the plate (inertial, plate to quadrotor i).
+    """``mu(x_bp, w, p) -> mu (3N)``: the generated ``mpc_tensions`` with lam_null = B0 z (z = w[6:]).
 
-    Identical to ``ControllerBuilder.pfl`` for z = 0 (minimum-norm tensions); z adds ``N_A(p) B0 z``.
+    Identical to ``ControllerBuilder.pfl`` for z = 0 (minimum-norm tensions).
     """
     lay = layouts(n)
     x, w, p = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("w", n_input(n)), ca.SX.sym("p", lay.p.size)
-    R = _mat(x[lay.x_bp.slice("R_p")])
-    wrench, _ = pfl_terms(n, x, w[:6], p)
-    A = allocation_matrix(n, p)
-    AAt = ca.mtimes(A, A.T)
-    lam = ca.mtimes(A.T, _ldl(AAt, ca.vertcat(ca.mtimes(R.T, wrench[:3]), wrench[3:])))
-    if n_internal(n):
-        Bz = ca.mtimes(ca.DM(B0), w[6:])
-        lam = lam + Bz - ca.mtimes(A.T, _ldl(AAt, ca.mtimes(A, Bz)))
-    mu = ca.vertcat(*[ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in range(n)])
-    return ca.Function("mpc_tensions", [x, w, p], [ca.cse(mu)], ["x_bp", "w", "p"], ["mu"])
+    mu = generated(n, "mpc_tensions")(x, w[:6], ca.mtimes(ca.DM(B0), w[6:]), p)
+    return ca.Function("mpc_tensions_of_w", [x, w, p], [mu], ["x_bp", "w", "p"], ["mu"])
 
 
 def tension_constraints(n: int, B0: np.ndarray, settings: MPCSettings) -> tuple[ca.Function, np.ndarray, np.ndarray]:
-    """``h(x_bp, w, p) -> h (2N)`` with bounds (lh, uh): lh <= h <= uh is the path constraint of every node.
+    """``h(x_bp, w, p) -> h`` with bounds (lh, uh): lh <= h <= uh is the path constraint of every node.
 
-    h = [|mu_i| for i] in [tension_min, tension_max], then [mu_i . e3 - cos(theta) |mu_i| for i] >= 0
-    (each mu_i inside the cone of half-angle ``cone_deg`` about e3), then for every pair i < j the distance
-    of the quadrotors placed along the desired tensions, >= ``clearance``.  The norm is smoothed by 1e-9 N^2 so
-    the Jacobian exists everywhere; written in |mu| (not |mu|^2) the constraints are nearly linear in w.
+    The generated ``mpc_path_constraints`` with lam_null = B0 z: |mu_i| in [tension_min, tension_max], each
+    mu_i inside the cone of half-angle ``cone_deg`` about e3, and for every pair the distance of the
+    quadrotors placed along the desired tensions >= ``clearance``.  Written in |mu| (not |mu|^2) the
+    constraints are nearly linear in w.
     """
-    mu_f = tensions(n, B0)
     lay = layouts(n)
     x, w, p = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("w", n_input(n)), ca.SX.sym("p", lay.p.size)
-    mu = mu_f(x, w, p)
-    norms = [ca.sqrt(ca.sumsqr(mu[3 * i:3 * i + 3]) + 1e-9) for i in range(n)]
     cth = float(np.cos(np.radians(settings.cone_deg)))
-    cone = [mu[3 * i + 2] - cth * norms[i] for i in range(n)]
-    # every pair of quadrotors apart: each sits at x_i + l_i mu_i / |mu_i| once its cable is along mu_i
-    R, P = _mat(x[lay.x_bp.slice("R_p")]), lay.p
-    quad = [ca.mtimes(R, p[P.slice(f"x_{i}")]) + p[P.slice(f"l_{i}")] * mu[3 * i:3 * i + 3] / norms[i]
-            for i in range(n)]
-    pairs = [ca.sqrt(ca.sumsqr(quad[i] - quad[j]) + 1e-12) for i in range(n) for j in range(i + 1, n)]
-    h = ca.vertcat(*norms, *cone, *pairs)
-    lh = np.r_[np.full(n, settings.tension_min), np.zeros(n), np.full(len(pairs), settings.clearance)]
-    uh = np.r_[np.full(n, settings.tension_max), np.full(n, np.inf), np.full(len(pairs), np.inf)]
-    return ca.Function("mpc_tension_constraints", [x, w, p], [ca.cse(h)], ["x_bp", "w", "p"], ["h"]), lh, uh
+    h = generated(n, "mpc_path_constraints")(x, w[:6], ca.mtimes(ca.DM(B0), w[6:]), p, cth)
+    pairs = n * (n - 1) // 2
+    lh = np.r_[np.full(n, settings.tension_min), np.zeros(n), np.full(pairs, settings.clearance)]
+    uh = np.r_[np.full(n, settings.tension_max), np.full(n, np.inf), np.full(pairs, np.inf)]
+    return ca.Function("mpc_tension_constraints", [x, w, p], [h], ["x_bp", "w", "p"], ["h"]), lh, uh
 
 
 def input_bounds(n: int, settings: MPCSettings) -> tuple[np.ndarray, np.ndarray]:

@@ -170,3 +170,41 @@ def test_trajectory_file_keys(tmp_path):
     assert m == 15 and data["mpc_solve_time"].shape == (m,) and data["mpc_iterations"].dtype.kind == "i"
     assert data["mpc_status"].dtype.kind == "i" and (data["mpc_status"] == 0).all()
     assert np.allclose(data["mpc_t"], np.arange(m) / 50.0)
+
+
+def _fd(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    cols = [(np.asarray(f(x + h * e)).ravel() - np.asarray(f(x - h * e)).ravel()) / (2 * h) for e in np.eye(x.size)]
+    return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_generated_model_functions(n):
+    """The generated MPC model functions: the tensions are the reference's PFL allocation plus the projected
+    internal part, and the generated Jacobians equal central differences of the generated functions."""
+    import reference as ref
+
+    from derive.mpc import generated
+
+    x, _, p = samples.problem(20 + n, n=n)
+    lay = layouts(n)
+    x_bp = x[:lay.x_bp.size]
+    rng = np.random.default_rng(n)
+    U, lam = rng.normal(size=6), rng.normal(size=3 * n)
+    mu = np.asarray(generated(n, "mpc_tensions")(x_bp, U, lam, p)).reshape(n, 3)
+    F, tau = ref.pfl_wrench(x_bp, p, U[:3], U[3:])
+    R, xa = ref.unpack_x_bp(x_bp).R_p, ref.unpack_p(p).xa
+    lam_null = ref.null_space_projector(xa) @ lam
+    want = ref.allocate_tensions(R, xa, F, tau) + np.array([R @ lam_null[3 * i:3 * i + 3] for i in range(n)])
+    assert np.abs(mu - want).max() <= 1e-10 * (1 + np.abs(want).max())
+    step, jac = generated(n, "mpc_prediction_step"), generated(n, "mpc_prediction_step_jac")
+    A, B = (np.asarray(m) for m in jac(x_bp, U, p, 0.05))
+    assert np.abs(A - _fd(lambda z: step(z, U, p, 0.05), x_bp)).max() <= 1e-6 * (1 + np.abs(A).max())
+    assert np.abs(B - _fd(lambda z: step(x_bp, z, p, 0.05), U)).max() <= 1e-6 * (1 + np.abs(B).max())
+    h, hj = generated(n, "mpc_path_constraints"), generated(n, "mpc_path_constraints_jac")
+    Hx, HU, Hl = (np.asarray(m) for m in hj(x_bp, U, lam, p, 0.7))
+    for got, fn, at in ((Hx, lambda z: h(z, U, lam, p, 0.7), x_bp), (HU, lambda z: h(x_bp, z, lam, p, 0.7), U),
+                        (Hl, lambda z: h(x_bp, U, z, p, 0.7), lam)):
+        assert np.abs(got - _fd(fn, at)).max() <= 1e-6 * (1 + np.abs(got).max())
+    hv = np.asarray(h(x_bp, U, lam, p, 0.7)).ravel()
+    assert np.allclose(hv[:n], np.linalg.norm(mu, axis=1), atol=1e-9)
+    assert hv.size == 2 * n + n * (n - 1) // 2

@@ -12,6 +12,16 @@
  *     closed_loop_mpc_signals on the commanded state [x; v]: xdot = [xdot; vdot], min |mu_i|; 11 instructions
  *   closed_loop_slack_mpc(x[157], p[65], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; v]; 28 instructions
+ *   mpc_prediction_step(x_bp[22], U[6], p[65], dt[1]) -> x_next[22x1]
+ *     the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system with U held (docs/transport.md); 604 instructions
+ *   mpc_prediction_step_jac(x_bp[22], U[6], p[65], dt[1]) -> A[22x22], B[22x6]
+ *     A = d x_next/d x_bp, B = d x_next/d U of mpc_prediction_step; 4247 instructions
+ *   mpc_tensions(x_bp[22], U[6], lam_null[9], p[65]) -> mu[9x1]
+ *     the desired tensions mu_i of the PFL for U, plus lam_null (plate frame) projected on null(A); 976 instructions
+ *   mpc_path_constraints(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> h[9x1]
+ *     per cable |mu_i|, mu_i . e3 - cos_cone |mu_i|; per pair the distance of the quadrotors placed along mu_i; 1111 instructions
+ *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
+ *     H_x, H_U, H_lam: the Jacobians of mpc_path_constraints; 13095 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -89,6 +99,96 @@ int closed_loop_slack_mpc_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
 #define closed_loop_slack_mpc_SZ_RES 16
 #define closed_loop_slack_mpc_SZ_IW 0
 #define closed_loop_slack_mpc_SZ_W 3953
+int mpc_prediction_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int mpc_prediction_step_checkout(void);
+void mpc_prediction_step_release(int mem);
+void mpc_prediction_step_incref(void);
+void mpc_prediction_step_decref(void);
+casadi_int mpc_prediction_step_n_in(void);
+casadi_int mpc_prediction_step_n_out(void);
+casadi_real mpc_prediction_step_default_in(casadi_int i);
+const char* mpc_prediction_step_name_in(casadi_int i);
+const char* mpc_prediction_step_name_out(casadi_int i);
+const casadi_int* mpc_prediction_step_sparsity_in(casadi_int i);
+const casadi_int* mpc_prediction_step_sparsity_out(casadi_int i);
+int mpc_prediction_step_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int mpc_prediction_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define mpc_prediction_step_SZ_ARG 4
+#define mpc_prediction_step_SZ_RES 1
+#define mpc_prediction_step_SZ_IW 0
+#define mpc_prediction_step_SZ_W 0
+int mpc_prediction_step_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int mpc_prediction_step_jac_checkout(void);
+void mpc_prediction_step_jac_release(int mem);
+void mpc_prediction_step_jac_incref(void);
+void mpc_prediction_step_jac_decref(void);
+casadi_int mpc_prediction_step_jac_n_in(void);
+casadi_int mpc_prediction_step_jac_n_out(void);
+casadi_real mpc_prediction_step_jac_default_in(casadi_int i);
+const char* mpc_prediction_step_jac_name_in(casadi_int i);
+const char* mpc_prediction_step_jac_name_out(casadi_int i);
+const casadi_int* mpc_prediction_step_jac_sparsity_in(casadi_int i);
+const casadi_int* mpc_prediction_step_jac_sparsity_out(casadi_int i);
+int mpc_prediction_step_jac_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int mpc_prediction_step_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define mpc_prediction_step_jac_SZ_ARG 4
+#define mpc_prediction_step_jac_SZ_RES 2
+#define mpc_prediction_step_jac_SZ_IW 0
+#define mpc_prediction_step_jac_SZ_W 0
+int mpc_tensions(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int mpc_tensions_checkout(void);
+void mpc_tensions_release(int mem);
+void mpc_tensions_incref(void);
+void mpc_tensions_decref(void);
+casadi_int mpc_tensions_n_in(void);
+casadi_int mpc_tensions_n_out(void);
+casadi_real mpc_tensions_default_in(casadi_int i);
+const char* mpc_tensions_name_in(casadi_int i);
+const char* mpc_tensions_name_out(casadi_int i);
+const casadi_int* mpc_tensions_sparsity_in(casadi_int i);
+const casadi_int* mpc_tensions_sparsity_out(casadi_int i);
+int mpc_tensions_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int mpc_tensions_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define mpc_tensions_SZ_ARG 4
+#define mpc_tensions_SZ_RES 1
+#define mpc_tensions_SZ_IW 0
+#define mpc_tensions_SZ_W 0
+int mpc_path_constraints(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int mpc_path_constraints_checkout(void);
+void mpc_path_constraints_release(int mem);
+void mpc_path_constraints_incref(void);
+void mpc_path_constraints_decref(void);
+casadi_int mpc_path_constraints_n_in(void);
+casadi_int mpc_path_constraints_n_out(void);
+casadi_real mpc_path_constraints_default_in(casadi_int i);
+const char* mpc_path_constraints_name_in(casadi_int i);
+const char* mpc_path_constraints_name_out(casadi_int i);
+const casadi_int* mpc_path_constraints_sparsity_in(casadi_int i);
+const casadi_int* mpc_path_constraints_sparsity_out(casadi_int i);
+int mpc_path_constraints_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int mpc_path_constraints_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define mpc_path_constraints_SZ_ARG 5
+#define mpc_path_constraints_SZ_RES 1
+#define mpc_path_constraints_SZ_IW 0
+#define mpc_path_constraints_SZ_W 0
+int mpc_path_constraints_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int mpc_path_constraints_jac_checkout(void);
+void mpc_path_constraints_jac_release(int mem);
+void mpc_path_constraints_jac_incref(void);
+void mpc_path_constraints_jac_decref(void);
+casadi_int mpc_path_constraints_jac_n_in(void);
+casadi_int mpc_path_constraints_jac_n_out(void);
+casadi_real mpc_path_constraints_jac_default_in(casadi_int i);
+const char* mpc_path_constraints_jac_name_in(casadi_int i);
+const char* mpc_path_constraints_jac_name_out(casadi_int i);
+const casadi_int* mpc_path_constraints_jac_sparsity_in(casadi_int i);
+const casadi_int* mpc_path_constraints_jac_sparsity_out(casadi_int i);
+int mpc_path_constraints_jac_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int mpc_path_constraints_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define mpc_path_constraints_jac_SZ_ARG 5
+#define mpc_path_constraints_jac_SZ_RES 3
+#define mpc_path_constraints_jac_SZ_IW 0
+#define mpc_path_constraints_jac_SZ_W 0
 void cablesus_mpc_casadi_version(int* major, int* minor, int* patch);
 int cablesus_mpc_casadi_int_size(void);
 int cablesus_mpc_casadi_real_size(void);
