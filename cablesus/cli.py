@@ -112,7 +112,8 @@ def _summary(traj, sig, sc, wall: float) -> list[str]:
         err = np.linalg.norm(xs["o_p"] - traj.reference[-1])
         ms = traj.mpc.solve_time * 1e3
         lines.append(f"MPC: final position error {err:.3g} m (reference {np.round(traj.reference[-1], 4).tolist()}); "
-                     f"{len(ms)} solves, median {np.median(ms):.2f} ms, 99th percentile {np.percentile(ms, 99):.2f} ms; "
+                     f"{len(ms)} solves, median {np.median(ms):.2f} ms, "
+                     f"99th percentile {np.percentile(ms, 99):.2f} ms; "
                      f"{int((traj.mpc.status != 0).sum())} failed (fallback)")
     simulated = traj.t[-1]
     lines.append(f"integration ({sc.settings.integrator}): {traj.wall_s:.3f} s wall, real-time factor "

@@ -249,9 +249,7 @@ def run(sc: Loaded, progress=None):
     Returns (t, x, status, stop_t, stop_x, stop_index, stop_value, counts, wall, slack, hybrid events),
     ``x`` the rigid state or x_slack records."""
     from cablesus import hybrid
-    from cablesus.layout import slack_state
-
-    from cablesus.layout import command_size, commanded_state
+    from cablesus.layout import command_size, commanded_state, slack_state
 
     planner = Planner(sc)
     lay, s = sc.layouts, sc.settings

@@ -50,6 +50,7 @@ class Trajectory:
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
     slack: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
+    status: str = "done"  # how the driver ended: "done" or one of cablesus.integrate.STOPS, or "chattering"
     mpc: object | None = None  # cablesus.mpc.MPCRun of a predictive-control run
     reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
@@ -113,6 +114,7 @@ def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
     else:
         stop = stop_message(res, sc.settings, sc.layouts.x)
     return Trajectory(res.t, res.x, res.status == "done", stop or "reached t_final", wall_s=res.wall_s,
+                      status=res.status,
                       n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
 
 
@@ -138,6 +140,7 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
         out = cl.map(len(rows))(res.x[rows].T, sc.p, sc.k, mode)
         tension[rows] = np.asarray(out[1]).T
     traj = Trajectory(res.t, res.x[:, :lay.x.size], res.status == "done", stop or "reached t_final",
+                      status=res.status,
                       wall_s=res.wall_s, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject,
                       slack={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
                              "cable_tension": tension})
@@ -171,6 +174,7 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
         tension = np.asarray(cl.map(len(t))(xc.T, sc.p, sc.k, taut.T, log.target.T, log.omega)[1]).T
         extra = {"cable_taut": taut.astype(bool), "distance": x[:, xl.slice("rho")], "cable_tension": tension}
     traj = Trajectory(t, x[:, :lay.x.size], status == "done", stop or "reached t_final", wall_s=wall,
+                      status=status,
                       n_eval=int(counts[0]), n_accept=int(counts[1]), n_reject=int(counts[2]), slack=extra,
                       mpc=log, reference=sc.control.reference.at(t)[0])
     traj.events = ([Event(e.t, e.kind, e.message) for e in hyb_events if e.kind == "impact"]
@@ -215,14 +219,15 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     wall = time.perf_counter() - t0
     xs, ts = sol.y, sol.t
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
+    status = "done" if sol.status == 0 else "failed"
     if not np.isfinite(xs).all():
         j = int(np.argmin(np.isfinite(xs).all(axis=0)))
-        stop, xs, ts = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j]
+        stop, xs, ts, status = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j], "nonfinite"
     low = np.flatnonzero(_min_mu(xs, sc) < s.min_tension_command) if xs.shape[1] else []
     if len(low):
         j = int(low[0])
-        stop, xs, ts = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j]
-    return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev,
+        stop, xs, ts, status = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j], "singular"
+    return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
                       n_accept=len(ts))
 
 
@@ -230,7 +235,8 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     integrator = integrator or sc.settings.integrator
     if _min_mu(sc.x0[:, None], sc)[0] < sc.settings.min_tension_command:
         # the same for every integrator: keep x0 as the only state
-        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, singular_message(0.0, sc.x0, sc))
+        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, singular_message(0.0, sc.x0, sc),
+                          status="singular")
         traj.events = tension_events(traj, sc)
         return traj
     if integrator in ("lie-dop853", "rkmk4-fixed") and loader.backend() != "compiled":

@@ -46,6 +46,7 @@ batch of states.
 from __future__ import annotations
 
 import copy
+import enum
 import itertools
 import os
 import sys
@@ -275,6 +276,33 @@ def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return ang, np.linalg.norm(xs["r_b"], axis=-1), np.abs(xs["o_p"][..., 2] - z_d)
 
 
+class RunStatus(str, enum.Enum):
+    """A run's classification (the module doc), with its colour in the convergence map."""
+
+    DIVERGED = "diverged"
+    STALLED = "stalled"
+    SINGULAR = "singular"
+    NOT_CONVERGED = "not_converged"
+    SLACK = "slack"
+    CONVERGED = "converged"
+    INVALID = "invalid"
+
+    @property
+    def colour(self) -> str:
+        return {"diverged": "tab:red", "stalled": "tab:brown", "singular": "tab:purple",
+                "not_converged": "tab:orange", "slack": "tab:olive", "converged": "tab:green",
+                "invalid": "tab:gray"}[self.value]
+
+
+def _kind(driver_status: str) -> str:
+    """The failure a driver's stop means ("" for none): the driver's status, never its message."""
+    if driver_status == "done":
+        return ""
+    if driver_status in (RunStatus.SINGULAR, RunStatus.STALLED):
+        return RunStatus(driver_status).value
+    return RunStatus.DIVERGED.value
+
+
 def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str, Any]:
     """Integrate one run with the simulator's driver and summarize it (status, errors, tensions)."""
     from cablesus import integrate, loader, simulate
@@ -296,7 +324,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
     settle = float(res.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
-    kind = {"done": "", "singular": "singular", "stalled": "stalled"}.get(res.status, "diverged")
+    kind = _kind(res.status)
     stop = (simulate.singular_message(res.stop_t, res.stop_x, sc) if res.status == "singular"
             else simulate.stop_message(res, sc.settings, sc.layouts.x))
     return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
@@ -324,7 +352,7 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
         outside |= err > tol["position"]
         pos = float(err[-1])
     reason = traj.stop_reason if not traj.complete else ""
-    kind = "" if traj.complete else next((k for k in ("singular", "stalled") if reason.startswith(k)), "diverged")
+    kind = _kind(traj.status)
     out = {"x": traj.x[-1], "t": float(traj.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
            "min_mu": float("nan"), "settle": float(traj.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0,
            "stop": reason, "kind": kind, "steps": traj.n_accept, "t0": t0, "position_error": pos}
@@ -352,7 +380,7 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -
         try:
             sc, p_plant = _prepare(spec, table[rid])
         except ScenarioError as exc:
-            row.update(status="invalid", message=str(exc))
+            row.update(status=RunStatus.INVALID.value, message=str(exc))
         else:
             todo.append((rid, sc, p_plant))
         rows[rid] = row
@@ -371,13 +399,13 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     converged = ((not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
                  and not pos > tol["position"])
     slack = r["min_T"] < 0
-    if r["kind"] in ("diverged", "stalled", "singular"):
-        status = r["kind"]
+    if r["kind"]:
+        status = RunStatus(r["kind"])
     elif not converged:
-        status = "not_converged"
+        status = RunStatus.NOT_CONVERGED
     else:
-        status = "slack" if slack else "converged"
-    return {"status": status, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
+        status = RunStatus.SLACK if slack else RunStatus.CONVERGED
+    return {"status": status.value, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
             "final_attitude_deg": ang, "final_r_b": rb, "final_height_error": hz,
             "final_vx": float(r["x"][lay.x.slice("v_p")][0]), "final_vy": float(r["x"][lay.x.slice("v_p")][1]),
             "settle_time": r["settle"] if converged else float("nan"),
@@ -443,16 +471,14 @@ def write_plots(folder: Path, results_dir: Path, spec: SweepSpec) -> list[Path]:
     t = pq.read_table(Path(results_dir) / "runs").to_pydict()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    colors = {"converged": "tab:green", "slack": "tab:olive", "not_converged": "tab:orange",
-              "singular": "tab:purple", "diverged": "tab:red", "invalid": "tab:gray"}
     a, b = (spec.plot + ["t_end"])[:2]  # one swept column: plotted against how far each run got
     fig, ax = plt.subplots(figsize=(6, 5))
     status = np.array(t["status"])
-    for st, col in colors.items():
-        sel = status == st
+    for st in RunStatus:  # every status has its colour: none vanishes from the map
+        sel = status == st.value
         if sel.any():
-            ax.scatter(np.array(t[a])[sel], np.array(t[b], dtype=float)[sel], c=col, s=25,
-                       label=f"{st} ({sel.sum()})")
+            ax.scatter(np.array(t[a])[sel], np.array(t[b], dtype=float)[sel], c=st.colour, s=25,
+                       label=f"{st.value} ({sel.sum()})")
     ax.set(xlabel=a, ylabel=b if b != "t_end" else "time reached [s]",
            title="convergence map (region of attraction)")
     ax.legend(fontsize=8, loc="best")

@@ -57,7 +57,7 @@ generation accept; the QP solver is a separate CasADi conic.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cache
 
 import casadi as ca
@@ -405,7 +405,6 @@ def terminal_weight(n: int, s: MPCSettings, p_nominal: np.ndarray) -> np.ndarray
     """
     from scipy.linalg import solve_discrete_are
 
-    X = layouts(n).x_bp
     xi = ca.SX.sym("xi", 15)
     th = ca.vertcat(xi[6], xi[7], 0)
     x = ca.vertcat(xi[0:3], xi[3:6], _flat(ca.SX.eye(3) + hat(th)), xi[8:11], xi[11:13], xi[13:15])
@@ -547,7 +546,7 @@ def tangent_maps(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
     X = layouts(n).x_bp
     nt = X.tangent_size
     xb, xs, d = ca.SX.sym("x_bar", X.size), ca.SX.sym("x", X.size), ca.SX.sym("d", nt)
-    plus, minus, Eb = [], [], []
+    plus, minus = [], []
     off = 0
     for f in X:
         sl = X.slice(f.name)

@@ -19,9 +19,9 @@ import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts
 from derive import loads
+from derive.so3 import state_rates
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure
-from derive.so3 import state_rates
 from derive.to_casadi import SympyToSX, ldl_solve
 
 

@@ -34,10 +34,10 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts, slack_state
+from derive import so3
 from derive.mechanics import MechanicalSystem
 from derive.model import Accelerations, Kinematics, actuator_work, coordinates, energies, load_work, state_rates
 from derive.symbolic import E3, Symbols, hat, jacobian, vector_symbols
-from derive import so3
 from derive.to_casadi import SympyToSX
 
 

@@ -118,3 +118,11 @@ def test_the_singular_case_has_a_vanishing_desired_tension():
     mu = np.asarray(loader.load("controller")(sc.x0, sc.p, sc.k)[2]).reshape(3, 3)
     norms = np.linalg.norm(mu, axis=1)
     assert norms[0] < 1e-3 < 1.0 < norms[1:].min(), norms
+
+
+def test_every_status_has_its_own_colour():
+    """The convergence map draws every status (a stalled run used to vanish from it)."""
+    colours = [s.colour for s in sweep.RunStatus]
+    assert len(set(colours)) == len(colours)
+    documented = set(re.findall(r"^- ``(\w+)``", sweep.__doc__, re.M))
+    assert documented <= {s.value for s in sweep.RunStatus}

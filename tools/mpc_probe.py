@@ -131,8 +131,9 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
         "init_s": t_init, "samples": len(times), "median_ms": float(np.median(ms)),
         "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()), "qp_iter_med": float(np.median(iters)),
         "qp_iter_max": int(max(iters)), "qp_fail": fails, "max_viol": viol, "mu_min": mu_min, "mu_max": mu_max,
-        "cone_max_deg": cone_max, "bad_mu_samples": bad_samples, "last_bad_t": last_bad, "rb_max_after_1s": max((float(np.linalg.norm(xx[lay.slice("r_b")]))
-                                                          for tt, xx in log if tt >= 1.0), default=np.nan),
+        "cone_max_deg": cone_max, "bad_mu_samples": bad_samples, "last_bad_t": last_bad,
+        "rb_max_after_1s": max((float(np.linalg.norm(xx[lay.slice("r_b")])) for tt, xx in log if tt >= 1.0),
+                               default=np.nan),
         "rb_max": rb_max, "final_rb": float(np.linalg.norm(x[lay.slice("r_b")])), "final_tilt_deg": tilt_deg(x, n),
         "final_pos_err": float(np.linalg.norm(x[lay.slice("o_p")] - ref_f[0:3])),
         "final_speed": float(np.linalg.norm(x[lay.slice("v_p")])), "t_end": tf, "log": log, "rti": rti,
@@ -226,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     if "hold4" in runs:
         results.append(closed_loop("hold N=4", 4, paper_initial(4), zero, args.t_hold, s, args.init))
     cols = ["run", "qp", "samples", "median_ms", "p99_ms", "max_ms", "qp_iter_med", "qp_iter_max", "qp_fail",
-            "max_viol", "mu_min", "mu_max", "cone_max_deg", "bad_mu_samples", "last_bad_t", "rb_max", "rb_max_after_1s", "final_rb",
+            "max_viol", "mu_min", "mu_max", "cone_max_deg", "bad_mu_samples", "last_bad_t", "rb_max", "rb_max_after_1s",
+            "final_rb",
             "final_tilt_deg", "final_pos_err", "final_speed", "build_s", "init_s"]
     print("\nclosed loop (plant = ideal-PFL model, RK4 1 ms; MPC at 50 Hz, command held)")
     for r in results:
