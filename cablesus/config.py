@@ -1,6 +1,6 @@
 """Scenario files: TOML in, validated vectors out, one clear line per mistake.
 
-The keys follow shared/interface.md.  Any key left out takes its default, and
+The keys follow docs/interface.md.  Any key left out takes its default, and
 the default scenario is the paper's simulation (``cablesus config`` prints
 it).  Every check raises ``ScenarioError`` naming the key and the reason.
 Tolerances are stated where they apply:

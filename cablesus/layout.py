@@ -4,8 +4,8 @@ Every vector that crosses the boundary of a generated function -- the state
 ``x``, the input ``u``, the parameters ``p`` and the gains ``k`` -- is described
 here once, as an ordered list of named fields.  ``derive/`` builds its symbols
 from these layouts, the runtime packs and unpacks with them, the tests index
-with them and ``docs/interface.md`` is printed from them, so none of those can
-drift from ``shared/interface.md`` without this module changing.
+with them and the contract, ``docs/interface.md``, is printed from them, so none of
+those can drift from it without this module changing.
 
 Matrices are flattened row by row (NumPy's default ``reshape``), which is the
 contract's convention for every rotation matrix and inertia.  Quadrotor ``i``

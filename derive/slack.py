@@ -1,4 +1,4 @@
-"""Cables that can go slack (issue 11): the plant with a radial coordinate per cable.
+"""Cables that can go slack: the plant with a radial coordinate per cable.
 
 Quadrotor i sits at its attachment point plus rho_i q_i, with rho_i a free
 Euclidean coordinate and q_i on S^2 as before.  The cable is the unilateral
@@ -21,8 +21,8 @@ T, U and the virtual work by ``derive.mechanics``, as for the rigid model.
   internal, so momentum and angular momentum are conserved, and the kinetic
   energy cannot grow (an inelastic impact).
 
-This module only derives; docs/slack.md (with the integration) is the next
-step, and the rigid model's functions are untouched.
+This module only derives; cablesus/hybrid.py runs the modes, events and
+impacts (docs/slack.md).
 """
 
 from __future__ import annotations
