@@ -64,6 +64,7 @@ import casadi as ca
 import numpy as np
 
 from cablesus.layout import layouts
+from derive.so3 import flat, hat, mat
 
 E3 = ca.DM([0, 0, 1])
 
@@ -134,19 +135,6 @@ converges in 13; in closed loop 2-3 iterations (median), at most ~18."""
 
 
 # ----------------------------------------------------------------------------- model pieces
-def hat(v):
-    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
-
-
-def _mat(v):
-    """3x3 from its row-major flattening."""
-    return ca.reshape(v, 3, 3).T
-
-
-def _flat(M):
-    return ca.reshape(M.T, 9, 1)
-
-
 def _ldl(A, b):
     from derive.to_casadi import ldl_solve
 
@@ -218,7 +206,7 @@ def _model_xdot(n: int, x, U, p, blocks: ca.Function | None = None):
     X = layouts(n).x_bp
     _, rddot = pfl_terms(n, x, U, p, blocks)
     parts = {"o_p": x[X.slice("v_p")], "v_p": U[:3],
-             "R_p": _flat(ca.mtimes(_mat(x[X.slice("R_p")]), hat(x[X.slice("W_p")]))),
+             "R_p": flat(ca.mtimes(mat(x[X.slice("R_p")]), hat(x[X.slice("W_p")]))),
              "W_p": U[3:], "r_b": x[X.slice("v_b")], "v_b": rddot}
     return ca.vertcat(*[parts[name] for name in X.names])
 
@@ -251,7 +239,7 @@ def model_functions(n: int, blocks: ca.Function) -> dict[str, ca.Function]:
     k3 = f(x + dt / 2 * k2, U, p)
     k4 = f(x + dt * k3, U, p)
     x_next = ca.cse(x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
-    R = _mat(x[X.slice("R_p")])
+    R = mat(x[X.slice("R_p")])
     wrench, _ = pfl_terms(n, x, U, p, blocks)
     A = allocation_matrix(n, p)
     AAt = ca.mtimes(A, A.T)
@@ -357,7 +345,7 @@ def stage_residual(n: int, s: MPCSettings) -> ca.Function:
     lay = layouts(n)
     X = lay.x_bp
     x, w, ref = ca.SX.sym("x_bp", X.size), ca.SX.sym("w", n_input(n)), ca.SX.sym("ref", REF_SIZE)
-    R = _mat(x[X.slice("R_p")])
+    R = mat(x[X.slice("R_p")])
     sq = np.sqrt
     r = ca.vertcat(
         sq(np.array(s.w_pos)) * (x[X.slice("o_p")] - ref[0:3]),
@@ -383,7 +371,7 @@ def terminal_error(n: int) -> ca.Function:
     """
     X = layouts(n).x_bp
     x, ref = ca.SX.sym("x_bp", X.size), ca.SX.sym("ref", REF_SIZE)
-    R = _mat(x[X.slice("R_p")])
+    R = mat(x[X.slice("R_p")])
     e = ca.vertcat(ca.mtimes(R.T, x[X.slice("o_p")] - ref[0:3]), ca.mtimes(R.T, x[X.slice("v_p")] - ref[3:6]),
                    R[2, 1], -R[2, 0], x[X.slice("W_p")], x[X.slice("r_b")], x[X.slice("v_b")])
     return ca.Function("mpc_terminal_error", [x, ref], [e], ["x_bp", "ref"], ["e"])
@@ -407,7 +395,7 @@ def terminal_weight(n: int, s: MPCSettings, p_nominal: np.ndarray) -> np.ndarray
 
     xi = ca.SX.sym("xi", 15)
     th = ca.vertcat(xi[6], xi[7], 0)
-    x = ca.vertcat(xi[0:3], xi[3:6], _flat(ca.SX.eye(3) + hat(th)), xi[8:11], xi[11:13], xi[13:15])
+    x = ca.vertcat(xi[0:3], xi[3:6], flat(ca.SX.eye(3) + hat(th)), xi[8:11], xi[11:13], xi[13:15])
     w = ca.SX.sym("w", n_input(n))
     p = ca.DM(p_nominal)
     F = prediction_step(n, s.dt_node, s.substeps)
@@ -490,8 +478,8 @@ def default_parameters(n: int) -> np.ndarray:
 
 def _reorthonormalize(Rflat):
     """One Newton step of the polar projection, R <- R (3 I - R^T R) / 2: the plan's R_p stays on SO(3)."""
-    R = _mat(Rflat)
-    return _flat(ca.mtimes(R, 3 * ca.DM.eye(3) - ca.mtimes(R.T, R)) / 2)
+    R = mat(Rflat)
+    return flat(ca.mtimes(R, 3 * ca.DM.eye(3) - ca.mtimes(R.T, R)) / 2)
 
 
 def _shift(M, s, last_hold: bool):
@@ -551,12 +539,12 @@ def tangent_maps(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
     for f in X:
         sl = X.slice(f.name)
         if f.kind == "rotation":
-            Rb, R = _mat(xb[sl]), _mat(xs[sl])
+            Rb, R = mat(xb[sl]), mat(xs[sl])
             dth = d[off:off + 3]
             th = ca.sqrt(ca.sumsqr(dth) + 1e-24)
             K_ = hat(dth)
             expm = ca.SX.eye(3) + ca.sin(th) / th * K_ + (1 - ca.cos(th)) / th ** 2 * ca.mtimes(K_, K_)
-            plus.append(_flat(ca.mtimes(Rb, expm)))
+            plus.append(flat(ca.mtimes(Rb, expm)))
             S = ca.mtimes(Rb.T, R)
             minus.append(ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]) / 2)
             off += 3
@@ -574,7 +562,7 @@ def tangent_maps(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
     for f in X:
         sl = X.slice(f.name)
         if f.kind == "rotation":
-            lin.append(_flat(ca.mtimes(_mat(xb[sl]), hat(d[off:off + 3]))))
+            lin.append(flat(ca.mtimes(mat(xb[sl]), hat(d[off:off + 3]))))
             off += 3
         else:
             lin.append(d[off:off + f.size])
