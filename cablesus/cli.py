@@ -157,12 +157,12 @@ def _simulate(args: argparse.Namespace) -> int:
         gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
         pool.shutdown(wait=False)
     if args.out:
-        atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc.toml()))
+        atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc))
     if args.html:
         from cablesus.outputs import run_arrays
         from cablesus.view import write_html
 
-        write_html(Path(args.html), run_arrays(traj, sig, sc.toml()))
+        write_html(Path(args.html), run_arrays(traj, sig, sc))
     if args.csv:
         atomic_write_bytes(Path(args.csv), csv_bytes(traj, sig))
     if args.plots:

@@ -111,8 +111,10 @@ def render() -> str:
             "", f"Trajectory files (`cablesus simulate --out`) hold, for n records: `t` (n), `x` (n x {sizes['nx']}), "
             f"`u` (n x {sizes['nu']}), `tension` (n x {n3}, the desired mu_i), `thrust` (n x {n3}), `cable_tension` "
             f"(n x {sizes['n']}, actual), `e_R`, `e_W` (n x {n3}), `min_quad_distance` (n), `scenario` (the TOML it "
-            "ran), `complete`, `stop_reason` and `events`; with `cable_model = \"slack\"` also `cable_taut` and "
-            f"`distance` (n x {sizes['n']}).", ""]
+            f"ran), `p` ({sizes['np']}) and `k` ({sizes['nk']}) it ran with, `complete`, `stop_reason` and `events`; "
+            "with `cable_model = \"slack\"` also `cable_taut` and "
+            f"`distance` (n x {sizes['n']}); with `[controller] kind = \"mpc\"` also `reference` (n x 3), `mpc_t`, "
+            "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md).", ""]
     out += ["## Using them from C", "", C_EXAMPLE.format(**sizes), "", "## From plain CasADi (Python)", "",
             PY_EXAMPLE.format(**sizes), "", "## From MATLAB with CasADi", "", MATLAB_EXAMPLE.format(**sizes), ""]
     return "\n".join(out)

@@ -32,11 +32,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def run_arrays(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> dict[str, np.ndarray]:
+def run_arrays(traj, sig: dict[str, np.ndarray], sc) -> dict[str, np.ndarray]:
     """A run as the trajectory file's arrays (docs/interface.md): what npz files and the viewer hold."""
     return dict(
         t=traj.t, x=traj.x, u=sig["u"], tension=sig["tension"], thrust=sig["thrust"],
-        cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(scenario_toml),
+        cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(sc.toml()),
+        p=sc.p, k=sc.k,  # what the run used, so that a reader (the viewer) need not validate the scenario again
         min_quad_distance=sig["min_quad_distance"],
         **({"cable_taut": traj.slack["cable_taut"], "distance": traj.slack["distance"]} if traj.slack else {}),
         complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
@@ -46,9 +47,9 @@ def run_arrays(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> dict[str
            if traj.mpc is not None else {}))
 
 
-def npz_bytes(traj, sig: dict[str, np.ndarray], scenario_toml: str) -> bytes:
+def npz_bytes(traj, sig: dict[str, np.ndarray], sc) -> bytes:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **run_arrays(traj, sig, scenario_toml))
+    np.savez_compressed(buf, **run_arrays(traj, sig, sc))
     return buf.getvalue()
 
 

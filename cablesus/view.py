@@ -34,18 +34,22 @@ def _intervals(t: np.ndarray, mask: np.ndarray, kind: str) -> list[dict]:
 def page_data(run: dict) -> dict:
     """Everything the page draws, from a trajectory file's arrays."""
     t, x = np.asarray(run["t"]), np.asarray(run["x"])
-    sc = config.from_document(config.tomllib.loads(str(run["scenario"])))
+    if "p" in run and "k" in run:  # the run's own vectors
+        p, k = np.asarray(run["p"], float), np.asarray(run["k"], float)
+    else:  # a file written before they were stored: validate its scenario again
+        sc = config.from_document(config.tomllib.loads(str(run["scenario"])))
+        p, k = sc.p, sc.k
     lay = for_state(x.shape[1])
-    xs, ps = lay.x.unpack(x), lay.p.unpack(sc.p)
+    xs, ps = lay.x.unpack(x), lay.p.unpack(p)
     slack = None
     if "cable_taut" in run:
         slack = {"cable_taut": np.asarray(run["cable_taut"]), "distance": np.asarray(run["distance"])}
-    quads = quad_positions(x, sc.p, slack)
+    quads = quad_positions(x, p, slack)
     mu = np.asarray(run["tension"]).reshape(len(t), lay.n, 3)
     q_d = mu / np.maximum(np.linalg.norm(mu, axis=2, keepdims=True), 1e-300)
     R = xs["R_p"]
     att = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-    z_d = float(sc.k[lay.k.slice("z_d")][0])
+    z_d = float(k[lay.k.slice("z_d")][0])
     T = np.asarray(run["cable_tension"])
     events = (_intervals(t, ~slack["cable_taut"], "slack") if slack is not None
               else _intervals(t, T < 0, "slack"))

@@ -217,3 +217,17 @@ def test_adaptive_divergence_is_reported_as_non_finite():
     sc = config.from_document({"initial": {"W_p": [300.0, 300.0, 300.0]}, "simulation": {"t_final": 0.3}})
     traj = simulate.run(sc)
     assert not traj.complete and "diverged" in traj.stop_reason
+
+
+def test_the_viewer_reads_p_and_k_from_the_file(tmp_path):
+    """A trajectory file holds the p and k it ran with; the viewer takes them from there, and a file
+    written before (no p, k) gives the same page through its scenario."""
+    from cablesus.outputs import run_arrays
+    from cablesus.view import page_data
+
+    sc = config.load(None, t_final=0.05)
+    traj = simulate.run(sc)
+    run = run_arrays(traj, simulate.signals(traj, sc), sc)
+    assert np.array_equal(run["p"], sc.p) and np.array_equal(run["k"], sc.k)
+    old = {key: val for key, val in run.items() if key not in ("p", "k")}
+    assert page_data(run) == page_data(old)
