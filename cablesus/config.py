@@ -37,7 +37,8 @@ from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts
 UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
 ROT_TOL = 1e-6
-INTEGRATORS = ("lie-dop853", "rkmk4-fixed", "dop853")
+COMPILED_INTEGRATORS = ("lie-dop853", "rkmk4-fixed")  # the compiled driver's (cablesus.integrate)
+INTEGRATORS = (*COMPILED_INTEGRATORS, "dop853")          # and SciPy's DOP853, the reference
 CABLE_MODELS = ("rigid", "slack")
 
 
@@ -479,6 +480,10 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
     p, k = lay.p.pack(pv), lay.k.pack(kv)
     x0, commanded, cables = _initial_state(doc["initial"], lay)
     control = _control(tables, x0, float(kv["z_d"]), lay)
+    if control.kind == "mpc" and settings.integrator not in COMPILED_INTEGRATORS:
+        raise ScenarioError("simulation.integrator", "the predictive controller runs in the compiled driver (its "
+                                                     f"command filter is a state there): one of "
+                                                     f"{', '.join(COMPILED_INTEGRATORS)}, got {settings.integrator!r}")
     doc.update(copy.deepcopy(tables))
     loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n), control,
                     (tuple(cables), tuple(commanded)))

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cablesus import integrate, loader
-from cablesus.config import Loaded, Settings
+from cablesus.config import COMPILED_INTEGRATORS, Loaded, Settings
 from cablesus.layout import DIRECTION, ROTATION, VectorLayout, for_state
 
 
@@ -239,7 +239,7 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
                           status="singular")
         traj.events = tension_events(traj, sc)
         return traj
-    if integrator in ("lie-dop853", "rkmk4-fixed") and loader.backend() != "compiled":
+    if integrator in COMPILED_INTEGRATORS and loader.backend() != "compiled":
         warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
         integrator = "dop853"
     if sc.control.kind == "mpc":
@@ -251,7 +251,7 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
         traj = _slack(sc, progress=progress)
         traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc), key=lambda e: e.t)
         return traj
-    if integrator in ("lie-dop853", "rkmk4-fixed"):
+    if integrator in COMPILED_INTEGRATORS:
         traj = _compiled(sc, integrator, progress=progress)
     elif integrator == "dop853":
         traj = _dop853(sc, progress=progress)

@@ -308,12 +308,13 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     from cablesus import integrate, loader, simulate
 
     t0 = time.perf_counter()
-    if sc.settings.cable_model == "slack" or sc.control.kind == "mpc":
+    if (sc.settings.cable_model == "slack" or sc.control.kind == "mpc"
+            or sc.settings.integrator not in config.COMPILED_INTEGRATORS):
         return _run_one_simulated(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
     args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
-    res = integrate.integrate(name, args, sc.x0, sc.layouts.x, method_name="lie-dop853", family=sc.family,
+    res = integrate.integrate(name, args, sc.x0, sc.layouts.x, method_name=sc.settings.integrator, family=sc.family,
                               **sc.settings.driver())
     f = loader.load(name, family=sc.family).map(len(res.t))
     out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
@@ -338,7 +339,8 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
     from cablesus import simulate
 
     if not np.array_equal(p_plant, sc.p):
-        what = "the slack cable model" if sc.settings.cable_model == "slack" else "the predictive controller"
+        what = ("the slack cable model" if sc.settings.cable_model == "slack" else "the predictive controller"
+                if sc.control.kind == "mpc" else f"simulation.integrator = {sc.settings.integrator!r}")
         raise ScenarioError("sweep.mismatch", f"{what} takes no model mismatch yet")
     traj = simulate.run(sc)
     T = traj.slack["cable_tension"] if traj.slack is not None else simulate.signals(traj, sc)["cable_tension"]

@@ -80,6 +80,8 @@ BAD = {
     "mpc cone": (MPC + "[mpc]\ncone = 95.0\n", "mpc.cone", "< 90"),
     "mpc solver": (MPC + "[mpc]\nsolver = \"qp\"\n", "mpc.solver", "must be one of"),
     "mpc nodes": (MPC + "[mpc]\nnodes = 2.5\n", "mpc.nodes", "integer"),
+    "mpc with SciPy's integrator": (MPC + "[simulation]\nintegrator = \"dop853\"\n", "simulation.integrator",
+                                    "compiled driver"),
     "mpc short horizon": (MPC + "[mpc]\nhorizon = 0.01\n", "mpc.horizon", "two samples"),
     "reference position": (MPC + "[reference]\nposition = [1.0, 2.0]\n", "reference.position", "shape"),
     "reference both": (MPC + "[reference]\nposition = [0.0, 0.0, 0.0]\n[[reference.waypoint]]\nt = 0.0\n"

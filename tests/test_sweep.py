@@ -191,3 +191,14 @@ def test_sweep_file_that_is_a_folder(tmp_path, capsys):
     code = cli.main(["sweep", str(tmp_path), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "is a folder" in err
+
+
+def test_a_sweep_runs_with_its_scenarios_integrator(tmp_path):
+    """The base scenario's integrator is the sweep's: rkmk4-fixed takes exactly t_final / dt steps."""
+    _file(tmp_path, '[simulation]\nintegrator = "rkmk4-fixed"\ndt = 1e-3\n', "fixed.toml")
+    text = ('scenario = "fixed.toml"\n[sweep]\nmethod = "grid"\nt_final = 0.05\n[[sweep.vary]]\n'
+            'key = "initial.r_b[0]"\nvalues = [0.5]\n')
+    spec = sweep.load_spec(_file(tmp_path, text))
+    sweep.run_sweep(spec, tmp_path / "out", progress=False, threads=1)
+    (row,) = _rows(tmp_path / "out").values()
+    assert row["steps"] == 50, row
