@@ -154,7 +154,7 @@ def test_an_infeasible_plan_falls_back_and_is_reported():
     assert len(failures) == int((traj.mpc.status != 0).sum())
 
 
-def test_trajectory_file_keys(tmp_path):
+def test_trajectory_file_keys_and_plots(tmp_path):
     from cablesus import cli
 
     path = tmp_path / "hold.toml"
@@ -162,7 +162,9 @@ def test_trajectory_file_keys(tmp_path):
 
     path.write_text(tomlkit.dumps(_doc(t_final=0.3)))
     out = tmp_path / "run.npz"
-    assert cli.main(["simulate", str(path), "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["simulate", str(path), "--out", str(out), "--plots", str(tmp_path / "plots"), "--quiet"]) == 0
+    for name in ("plate_position_tracking", "mpc_solve_time", "cable_tensions"):
+        assert (tmp_path / "plots" / f"{name}.png").stat().st_size > 10_000, name
     data = np.load(out)
     n = len(data["t"])
     assert data["reference"].shape == (n, 3)
