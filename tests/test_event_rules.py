@@ -1,0 +1,59 @@
+"""The hybrid run's rules and the events' figures, each checked where a small bug would hide.
+
+Kinds of check: *property* (the located guard root is a root, to the location's tolerance) and
+*contract* (the slack model releases the most negative tension first; the clearance event reports the
+interval's smallest distance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cablesus import config, hybrid, integrate, simulate
+from cablesus.layout import slack_state
+
+
+def test_the_located_event_is_a_root_of_its_guard():
+    """The paper's scenario with real cables: the first event's guard is 0 at the located state, to what
+    EVENT_TOL = 1e-10 s allows (a bisection stopped at 1e-6 s leaves |guard| near 1e-4)."""
+    sc = config.from_document({"simulation": {"cable_model": "slack", "t_final": 0.2}})
+    n, xl = sc.n, slack_state(sc.n)
+    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(n)])
+    taut = np.ones(n)
+    taut, _ = hybrid.settle(x0, taut, sc.p, sc.k, sc.family)
+    res = integrate.integrate("closed_loop_slack", [None, sc.p, sc.k, taut], x0, xl, method_name="lie-dop853",
+                              family=sc.family, **sc.settings.driver())
+    assert res.status == "event"
+    cl = hybrid._fns(sc.family)[0]  # noqa: SLF001 (the run's own closed loop)
+    guard = np.asarray(cl(res.stop_x, sc.p, sc.k, taut)[2]).ravel()
+    rate = np.asarray(cl(res.stop_x, sc.p, sc.k, taut)[0]).ravel()
+    assert abs(guard[res.stop_index]) <= 1e-7, guard[res.stop_index]
+    assert np.isfinite(rate).all()
+
+
+class _FakeLoop:
+    """Tensions that depend on the mode: releasing cable 1 (the most negative) lets cable 0 pull again."""
+
+    def __call__(self, x, p, k, taut, *extra):
+        taut = np.asarray(taut, float)
+        T = np.array([-1.0, -3.0, 2.0]) if taut[1] else np.array([0.5, 0.0, 2.0])
+        return None, T * taut
+
+
+def test_the_slack_model_releases_the_most_negative_tension_first(monkeypatch):
+    monkeypatch.setattr(hybrid, "_fns", lambda family, function="closed_loop_slack": (_FakeLoop(), None, None))
+    taut, released = hybrid.settle(np.zeros(1), np.ones(3), None, None, None)
+    assert released == [1] and taut.tolist() == [1.0, 0.0, 1.0]
+
+
+def test_the_clearance_event_reports_the_smallest_distance(monkeypatch):
+    sc = config.load(None)
+    t = np.linspace(0.0, 1.0, 11)
+    d = np.array([0.9, 0.45, 0.3, 0.2, 0.35, 0.6, 0.7, 0.4, 0.41, 0.8, 0.9])
+    pair = np.tile([0, 1], (len(t), 1))
+    monkeypatch.setattr(simulate, "min_quad_distance", lambda x, p, slack=None: (d, pair))
+    traj = simulate.Trajectory(t, np.zeros((len(t), sc.layouts.x.size)), True, "")
+    events = simulate.clearance_events(traj, sc)
+    assert len(events) == 2
+    assert "down to 0.200 m" in events[0].message and "t = 0.300 s" in events[0].message
+    assert "down to 0.400 m" in events[1].message
