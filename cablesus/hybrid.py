@@ -154,7 +154,7 @@ def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = "lie-do
             hit = [int(j) for j in np.flatnonzero(taut)]
             events.append(HybridEvent(t, "impact", hit, (
                 f"cable {i} snapped taut at t = {t:.6g} s: impact on cables {hit}, impulses "
-                f"{np.round(lam[hit], 4).tolist()} N s, kinetic energy lost {loss:.4g} J"), loss))
+                f"{np.round(lam[hit], 4).tolist()} N s, kinetic energy lost {loss:.4g} J of {T_before:.4g} J"), loss))
         taut, released = settle(x, taut, p, k, family, function, extra)
         for j in released:
             events.append(HybridEvent(t, "slack", [j], f"cable {j} went slack at t = {t:.6g} s"))

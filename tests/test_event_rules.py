@@ -57,3 +57,14 @@ def test_the_clearance_event_reports_the_smallest_distance(monkeypatch):
     assert len(events) == 2
     assert "down to 0.200 m" in events[0].message and "t = 0.300 s" in events[0].message
     assert "down to 0.400 m" in events[1].message
+
+
+def test_the_family_key_follows_the_derivation(monkeypatch):
+    """An edited derivation (another sources hash) must key a new family for N != 3, never reuse a stale one."""
+    from cablesus import family
+    from derive import sources
+
+    before = family._key(4)  # noqa: SLF001
+    assert family._key(4) == before and family._key(5) != before  # noqa: SLF001
+    monkeypatch.setattr(sources, "sources_hash", lambda: "an edited derivation")
+    assert family._key(4) != before  # noqa: SLF001

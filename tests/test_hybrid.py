@@ -48,8 +48,11 @@ def test_paper_scenario_with_real_cables_reports_its_events(paper_slack):
     kinds = [e.kind for e in traj.events]
     assert "slack" in kinds and "impact" in kinds
     assert all("kinetic energy lost" in e.message for e in traj.events if e.kind == "impact")
-    losses = [float(e.message.rsplit("lost ", 1)[1].split()[0]) for e in traj.events if e.kind == "impact"]
-    assert min(losses) >= -1e-12  # inelastic: never a gain
+    impacts = [e.message.rsplit("lost ", 1)[1].split() for e in traj.events if e.kind == "impact"]
+    for lost, _, _, before, _ in impacts:  # "<lost> J of <before> J"
+        # inelastic: never a gain, beyond the rounding of the energies involved (a near-zero impact loses
+        # +-3e-11 J from one build to another: a fixed -1e-12 J bound sat inside that noise)
+        assert float(lost) >= -1e-10 * float(before), (lost, before)
     assert traj.complete or traj.stop_reason.startswith(("diverged", "singular", "chattering"))
 
 
