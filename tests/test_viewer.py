@@ -104,6 +104,11 @@ def test_seek_shows_the_recorded_pose(paper, browser, t):
     got, want = page.evaluate("window.cablesusViewer.pose()"), _expected_pose(run, j)
     for key in ("plate", "plate_R", "ball", "quads"):
         assert np.allclose(np.asarray(got[key]), want[key], rtol=1e-5, atol=2e-6), key
+    # and what is drawn: the scene's own objects (float32 in three.js)
+    drawn = page.evaluate("window.cablesusViewer.drawn()")
+    for key in ("plate", "plate_R", "ball", "quads"):
+        assert np.allclose(np.asarray(drawn[key]), want[key], rtol=1e-5, atol=1e-5), key
+    assert np.allclose(np.asarray(drawn["cable_ends"]), want["quads"], rtol=1e-5, atol=1e-5)
     assert errors == []
     page.close()
 
@@ -118,6 +123,9 @@ def test_any_n_and_slack_cables(tmp_path, browser):
     page.evaluate(f"window.cablesusViewer.seek({float(run['t'][j])})")
     got, want = page.evaluate("window.cablesusViewer.pose()"), _expected_pose(run, j)
     assert len(got["quads"]) == 4 and np.allclose(got["quads"], want["quads"], rtol=1e-5, atol=2e-6)
+    drawn = page.evaluate("window.cablesusViewer.drawn()")  # slack cables drawn at their real distance
+    assert np.allclose(drawn["quads"], want["quads"], rtol=1e-5, atol=1e-5)
+    assert np.allclose(drawn["cable_ends"], want["quads"], rtol=1e-5, atol=1e-5)
     kinds = page.evaluate("window.cablesusViewer.events.map(e => e.kind)")
     assert "slack" in kinds and errors == []
     page.close()

@@ -224,6 +224,14 @@
     t_final: D.t[F - 1],
     seek(t) { simT = t; show(nearest(t)); return D.t[frame]; },
     pose() { return pose(frame); },
+    drawn() {  // the same, read back from the scene's own objects: what the picture shows
+      const at = (m) => [m.elements[12], m.elements[13], m.elements[14]];
+      const rot = (m) => { const e = m.elements; return [e[0], e[4], e[8], e[1], e[5], e[9], e[2], e[6], e[10]]; };
+      const end = (l) => { const a = l.geometry.attributes.position; return [a.getX(1), a.getY(1), a.getZ(1)]; };
+      return { t: D.t[frame], plate: at(plate.matrix), plate_R: rot(plate.matrix),
+               ball: [ball.position.x, ball.position.y, ball.position.z], quads: quads.map((q) => at(q.matrix)),
+               cable_ends: cables.map((c, i) => end(c.visible ? c : slackCables[i])) };
+    },
     events: D.events,
     reference() {  // the reference path as drawn (null without one): read back from the scene itself
       const r = scene.getObjectByName("reference");
