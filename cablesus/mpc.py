@@ -30,6 +30,7 @@ import numpy as np
 from cablesus import integrate
 from cablesus.config import Loaded
 
+FIRST_ITERATIONS = 15  # RTI iterations of each problem at the first sample (no plan to warm-start from)
 CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
 FILTER_ORDER = 5  # derive.controller.FILTER_ORDER: the generated closed loop's command filter (its manifest shows it)
 
@@ -161,7 +162,8 @@ class Planner:
         if self.X is None:
             # the first sample: iterate the relaxed problem (no clearance, which a start such as the paper's
             # vertical plate violates by far) from the paper's own law rolled out, then the full one
-            _, X, W = self._iterate(self.relaxed, x_bp, ref, *self.rollout(x_bp, ref), 0.0, 4)
+            _, X, W = self._iterate(self.relaxed, x_bp, ref, *self.rollout(x_bp, ref), 0.0, FIRST_ITERATIONS)
+            _, X, W = self._iterate(self.rti, x_bp, ref, X, W, 0.0, FIRST_ITERATIONS)
             shift = 0.0
         else:
             X, W, shift = self.X, self.W, (t - self.plan_t) / self.dt_node
