@@ -32,7 +32,6 @@ from cablesus.config import Loaded
 
 FIRST_ITERATIONS = 15  # RTI iterations of each problem at the first sample (no plan to warm-start from)
 CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
-FILTER_ORDER = 5  # derive.controller.FILTER_ORDER: the generated closed loop's command filter (its manifest shows it)
 
 STATUS = {0: "solved", 1: "the QP solver did not converge: the last plan, shifted, is applied",
           2: "the QP solver returned a non-finite step: the last plan, shifted, is applied",
@@ -49,11 +48,21 @@ class MPCRun:
     solve_time: np.ndarray     # wall seconds per solve
     iterations: np.ndarray     # QP iterations per solve
     status: np.ndarray         # STATUS codes
-    command: np.ndarray        # (m, 6 + 3N): the plan's command v at each sample (the target of the hold)
+    command: np.ndarray        # (m, 6 + 3N): the plan's command v at each sample (the filter's target)
     events: list[tuple[float, str]] = field(default_factory=list)
-    filter: np.ndarray | None = None   # (n, 3 (6 + 3N)): the command filter's state [v; v'; v''] at each record
+    filter: np.ndarray | None = None   # (n, order (6 + 3N)): the command filter's state [v; v'; ...] per record
     target: np.ndarray | None = None   # (n, 6 + 3N): the target it was moving to there
     omega: float = 0.0                 # the filter's bandwidth (rad/s)
+
+
+def filter_order(sc: Loaded) -> int:
+    """The order of the generated closed loop's command filter (derive.controller.FILTER_ORDER), read off
+    the size of its state: x = [x; v; v'; ...]."""
+    from cablesus import loader
+    from cablesus.layout import command_size
+
+    size = loader.load("closed_loop_mpc_signals", family=sc.family).size1_in("c")
+    return size // command_size(sc.n)
 
 
 def solver_settings(sc: Loaded):
@@ -202,13 +211,13 @@ def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.n
     from cablesus import loader
     from cablesus.layout import command_size
 
-    lay, n, nv = sc.layouts, sc.n, command_size(sc.n)
+    lay, n, nv, order = sc.layouts, sc.n, command_size(sc.n), filter_order(sc)
     signals = loader.load("closed_loop_mpc_signals", family=sc.family)
     omega = sc.control.mpc.command_bandwidth
 
     def evaluate(x_: np.ndarray, v: np.ndarray) -> dict:
         """The signals with the filter at [v; 0...] (v may carry the first derivative too)."""
-        c = np.concatenate([v, np.zeros(FILTER_ORDER * nv - v.size)])
+        c = np.concatenate([v, np.zeros(order * nv - v.size)])
         return {k: np.asarray(val).ravel() for k, val in
                 signals.call({"x": x_, "p": sc.p, "k": sc.k, "c": c, "target": v[:nv], "omega": omega}).items()}
 
@@ -246,10 +255,11 @@ def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.n
 
 
 def run(sc: Loaded, progress=None):
-    """The closed loop under the predictive controller: (integrate-style result pieces, MPCRun).
+    """The closed loop under the predictive controller.
 
-    Returns (t, x, status, stop_t, stop_x, stop_index, stop_value, counts, wall, slack, hybrid events),
-    ``x`` the rigid state or x_slack records."""
+    Returns ((t, x, status, (stop_t, stop_x, stop_index, stop_value), counts, wall, taut, hybrid events),
+    MPCRun): ``x`` the rigid state's or x_slack's records, ``taut`` the slack model's mode at each record
+    (None for rigid links), ``counts`` the driver's evaluations, accepted and rejected steps."""
     from cablesus import hybrid
     from cablesus.layout import command_size, commanded_state, slack_state
 
@@ -257,7 +267,8 @@ def run(sc: Loaded, progress=None):
     lay, s = sc.layouts, sc.settings
     slack = s.cable_model == "slack"
     base = slack_state(sc.n) if slack else lay.x
-    xl = commanded_state(base, sc.n, FILTER_ORDER)
+    order = filter_order(sc)
+    xl = commanded_state(base, sc.n, order)
     x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)]) if slack else sc.x0.copy()
     taut, nv, omega = None, command_size(sc.n), sc.control.mpc.command_bandwidth
     c_now = None
@@ -278,7 +289,7 @@ def run(sc: Loaded, progress=None):
             x0 = np.concatenate([x_rigid, x0[lay.x.size:]])
             xs[0] = x0[None, :]
             x_now = x0
-            c_now = np.concatenate([v0, np.zeros((FILTER_ORDER - 1) * nv)])
+            c_now = np.concatenate([v0, np.zeros((order - 1) * nv)])
             first_command = c_now.copy()
 
         log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t0, took, iters, code, target
