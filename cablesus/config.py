@@ -262,14 +262,15 @@ CONTROL_TABLES = ("controller", "reference", "mpc")
 class MPCOptions:
     """``[mpc]``: the predictive controller's settings (docs/transport.md), each declared once."""
 
-    rate: float = _setting(50.0, "positive", "Hz", "samples per second; the command is held between them")
+    rate: float = _setting(50.0, "positive", "Hz", "samples per second; between them the command filter moves "
+                                                  "the command to the plan's")
     tension_min: float = _setting(0.5, "positive", "N", "smallest desired |mu_i| on every predicted node")
     tension_max: float = _setting(30.0, "positive", "N", "largest desired |mu_i| on every predicted node")
     cone: float = _setting(45.0, "positive", "deg", "half-angle about e3 of the cone every mu_i stays in")
     horizon: float = _setting(1.2, "positive", "s", "prediction horizon")
     nodes: int = _setting(24, "count", "", "OCP intervals over the horizon")
-    command_bandwidth: float = _setting(60.0, "positive", "rad/s", "triple pole of the filter that takes the "
-                                                                   "command to each plan's value, smoothly")
+    command_bandwidth: float = _setting(60.0, "positive", "rad/s", "the pole (of order 5) of the filter that "
+                                                                   "takes the command to each plan's value, smoothly")
     solver: str = _setting("rti", ("rti", "ipopt"), "", "one real-time iteration per sample (HPIPM), or "
                                                         "ipopt to convergence (the baseline)")
 

@@ -64,7 +64,7 @@ def _layout_table(layout) -> list[str]:
     for f in layout:
         s = layout.slice(f.name)
         shape = "x".join(map(str, f.shape))
-        row = f"| {s.start}:{s.stop} | `{f.name}` | {shape} | {f.unit or '-'} | {f.doc} |"
+        row = f"| {s.start}:{s.stop} | `{f.name}` | {shape} | {f.unit or '-'} | {_cell(f.doc)} |"
         if declared:
             default = str(_plain(f.default)).replace(" ", "")
             row += f" `{f.key}` | `{default}` | {f.rule} |"
@@ -72,8 +72,47 @@ def _layout_table(layout) -> list[str]:
     return rows
 
 
+def _cell(text: str) -> str:
+    """Text for a Markdown table cell: its pipes escaped (|mu_i| would end the cell)."""
+    return text.replace("|", "\\|")
+
+
 def _plain(value):
     return [_plain(v) for v in value] if isinstance(value, (tuple, list)) else value
+
+
+def _settings_table(cls, where: str) -> list[str]:
+    """The rows of a declared settings table (cablesus.config): key, default, unit, rule, meaning."""
+    from dataclasses import fields
+
+    rows = ["| key | default | unit | rule | meaning |", "|---|---|---|---|---|"]
+    for f in fields(cls):
+        rule = f.metadata["rule"]
+        rule = "one of " + ", ".join(f"`{r}`" for r in rule) if isinstance(rule, tuple) else rule
+        rows.append(f"| `{where}.{f.name}` | `{f.default}` | {f.metadata['unit'] or '-'} | {rule} | "
+                    f"{_cell(f.metadata['doc'])} |")
+    return rows
+
+
+def _scenario_section() -> list[str]:
+    """Scenario files: the keys beyond the parameters' and gains' (their keys are in the tables above)."""
+    from cablesus import config
+
+    return ["## Scenario files", "",
+            "A scenario is a TOML file; `cablesus config` prints the default one (the paper's simulation) and "
+            "any key left out takes its default. The physical parameters and the gains are set by the keys in "
+            "the `p` and `k` tables above. Initial conditions go under `[initial]`, with the names of the state "
+            "table (`R_i = \"commanded\"` and `q_i = \"commanded\"` start quadrotor i and cable i along the "
+            "controller's commands; `distance` is the slack model's rho_i(0), `\"taut\"` or one per cable).", "",
+            "### `[simulation]`", ""] + _settings_table(config.Settings, "simulation") + [
+            "", "### The controller", "",
+            f"`[controller] kind` is one of {', '.join(f'`{c}`' for c in config.CONTROLLERS)}: the paper's "
+            "partial feedback linearization (the default), or the predictive controller (docs/transport.md). "
+            "Only `mpc` takes `[reference]` and `[mpc]`.", "",
+            "`[reference] position = [x, y, z]` is a point for the plate's centre of mass to hold (default: "
+            "o_p(0)'s x-y at `gains.z_d`); or `[[reference.waypoint]]` tables, each with `t` and `position`, "
+            "joined by minimum-jerk segments, held before the first and after the last.", ""] + \
+        _settings_table(config.MPCOptions, "mpc") + [""]
 
 
 def render() -> str:
@@ -115,6 +154,7 @@ def render() -> str:
             "with `cable_model = \"slack\"` also `cable_taut` and "
             f"`distance` (n x {sizes['n']}); with `[controller] kind = \"mpc\"` also `reference` (n x 3), `mpc_t`, "
             "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md).", ""]
+    out += _scenario_section()
     out += ["## Using them from C", "", C_EXAMPLE.format(**sizes), "", "## From plain CasADi (Python)", "",
             PY_EXAMPLE.format(**sizes), "", "## From MATLAB with CasADi", "", MATLAB_EXAMPLE.format(**sizes), ""]
     return "\n".join(out)
