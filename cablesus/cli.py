@@ -344,19 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = ap.parse_args(argv)
         return args.func(args)
-    except UsageError as exc:
-        print(f"cablesus: error: {exc}", file=sys.stderr)
-        return 2
-    except config.ScenarioError as exc:
-        print(f"cablesus: error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:  # raised by output writers for bad options
-        print(f"cablesus: error: {exc}", file=sys.stderr)
-        return 2
-    except loader.LoaderError as exc:
-        print(f"cablesus: error: {exc}", file=sys.stderr)
-        return 2
-    except _family_error() as exc:
+    # one line and exit 2 for every refusal: bad usage, a bad scenario (ScenarioError is a ValueError),
+    # a bad output option (ValueError), a generated family or library that cannot be had
+    except (UsageError, ValueError, loader.LoaderError, _family_error()) as exc:
         print(f"cablesus: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # e.g. the disk filled up while writing an output
