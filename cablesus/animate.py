@@ -37,6 +37,9 @@ class Scene:
         self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
         self.cables = lay.x.of_kind(DIRECTION)
         self.slack = slack  # the slack-cable model: a slack cable is drawn dashed, at its distance
+        from cablesus.simulate import quad_positions
+
+        self.quad_pos = quad_positions(x, p, slack)  # (n, N, 3): the simulator's, at each state
         self.fig = plt.figure(figsize=(6, 6), dpi=DPI)
         ax = self.ax = self.fig.add_subplot(projection="3d")
         ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
@@ -67,9 +70,7 @@ class Scene:
         self._set(self.plane, rect(max(a, abs(rb[0])), max(b, abs(rb[1]))) if off > 0 else np.full((1, 3), np.nan))
         self._set(self.ball, o + R @ np.array([*rb, 0.0]))
         for i, (line, quad, axis) in enumerate(zip(self.lines, self.quads, self.axes)):
-            att = o + R @ ps[f"x_{i}"]
-            dist = ps[f"l_{i}"][0] if self.slack is None else self.slack["distance"][n, i]
-            q = att + dist * xs[f"q_{i}"][n]
+            att, q = o + R @ ps[f"x_{i}"], self.quad_pos[n, i]
             self._set(line, np.stack([att, q]))
             line.set_linestyle("-" if self.slack is None or self.slack["cable_taut"][n, i] else ":")
             self._set(quad, q)

@@ -164,19 +164,6 @@ def _record_matches(lib: Path, c_hash: str) -> bool:
     return data.get("c_source_sha256") == c_hash and data.get("lib_sha256") == _sha256(lib)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def library_path(src: Path, flags: tuple[str, ...], cc: str | None = None) -> Path:
     """Where the library built from ``src`` with ``flags`` lives in the cache."""
     cc = cc or _compiler() or "gcc"
@@ -209,7 +196,9 @@ def _build(src: Path, flags: tuple[str, ...], cc: str) -> Path:
         finally:
             Path(tmp).unlink(missing_ok=True)
         record = {"c_source_sha256": c_hash, "lib_sha256": _sha256(lib), "cc": cc, "cflags": list(flags)}
-        _atomic_write(lib.with_suffix(".json"), json.dumps(record, indent=1).encode())
+        from cablesus.outputs import atomic_write_bytes  # the one atomic writer (in the private cache folder)
+
+        atomic_write_bytes(lib.with_suffix(".json"), json.dumps(record, indent=1).encode())
     return lib
 
 
