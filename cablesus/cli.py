@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cablesus import config, loader
+from cablesus.layout import rotation_angle_deg
 
 
 class UsageError(Exception):
@@ -93,8 +94,7 @@ def _summary(traj, sig, sc, wall: float) -> list[str]:
     if len(traj.t) == 0:
         return ["no state recorded"]
     xs = sc.layouts.x.unpack(traj.x[-1])
-    ang = np.degrees(np.arccos(np.clip((np.trace(xs["R_p"]) - 1) / 2, -1, 1)))
-    z_d = float(sc.k[sc.layouts.k.slice("z_d")][0])
+    ang, z_d = float(rotation_angle_deg(xs["R_p"])), sc.z_d
     lines.append(f"{'complete' if traj.complete else 'PARTIAL'}: {traj.stop_reason}; "
                  f"t = {traj.t[-1]:.4g} s of {sc.settings.t_final:g} s")
     lines.append(f"final: plate attitude error {ang:.3g} deg, |r_b| {np.linalg.norm(xs['r_b']):.3g} m, "

@@ -387,6 +387,11 @@ class Loaded:
         return self.layouts.n
 
     @property
+    def z_d(self) -> float:
+        """The plate's target height (gains.z_d)."""
+        return float(self.k[self.layouts.k.slice("z_d")][0])
+
+    @property
     def family(self):
         """The generated family for this N, as the loader takes it (None: generated/, N = 3)."""
         from cablesus.family import family_of

@@ -178,6 +178,12 @@ class VectorLayout:
         return out
 
 
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """The angle of rotation(s) R (shape (..., 3, 3)) from the identity, in degrees: a plate's attitude error."""
+    R = np.asarray(R)
+    return np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+
+
 def _quad_state(i: int) -> list[Field]:
     return [
         Field(f"q_{i}", (3,), "1", f"unit vector along cable {i}, attachment point to quadrotor {i}",

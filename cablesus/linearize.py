@@ -45,7 +45,7 @@ class Linearization:
 def hover_state(sc: Loaded) -> np.ndarray:
     X = sc.layouts.x
     vals = {f.name: np.eye(3) if f.kind == ROTATION else np.zeros(f.shape) for f in X}
-    vals["o_p"] = np.array([0.0, 0.0, float(sc.k[sc.layouts.k.slice("z_d")][0])])
+    vals["o_p"] = np.array([0.0, 0.0, sc.z_d])
     for f in X.of_kind(DIRECTION):
         vals[f.name] = np.array([0.0, 0.0, 1.0])
     x = X.pack(vals)

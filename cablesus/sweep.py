@@ -59,7 +59,7 @@ import numpy as np
 
 from cablesus import config
 from cablesus.config import ScenarioError
-from cablesus.layout import for_state
+from cablesus.layout import for_state, rotation_angle_deg
 
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01, "position": 0.05}
 SWEEP_KEYS = {"scenario", "sweep"}
@@ -272,7 +272,7 @@ def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
     """Attitude error [deg], |r_b|, height error of states (one row each)."""
     xs = for_state(x.shape[-1]).x.unpack(x)
     R = xs["R_p"]
-    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    ang = rotation_angle_deg(R)
     return ang, np.linalg.norm(xs["r_b"], axis=-1), np.abs(xs["o_p"][..., 2] - z_d)
 
 
@@ -320,7 +320,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
                           [res.x.T, *args[1:]])))
     T, min_mu = np.asarray(out["cable_tension"]), np.asarray(out["min_mu"]).ravel()
-    x_end, z_d = res.x[-1], float(sc.k[sc.layouts.k.slice("z_d")][0])
+    x_end, z_d = res.x[-1], sc.z_d
     ang, rb, hz = _errors(res.x, z_d)
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
@@ -344,7 +344,7 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
         raise ScenarioError("sweep.mismatch", f"{what} takes no model mismatch yet")
     traj = simulate.run(sc)
     T = traj.slack["cable_tension"] if traj.slack is not None else simulate.signals(traj, sc)["cable_tension"]
-    z_d = float(sc.k[sc.layouts.k.slice("z_d")][0])
+    z_d = sc.z_d
     ang, rb, hz = _errors(traj.x, z_d)
     tol = spec.tolerances
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])

@@ -17,7 +17,7 @@ import numpy as np
 
 from cablesus import config
 from cablesus.animate import PLATE_HALF
-from cablesus.layout import for_state
+from cablesus.layout import for_state, rotation_angle_deg
 from cablesus.outputs import atomic_write_bytes
 from cablesus.simulate import quad_positions, runs
 
@@ -48,7 +48,7 @@ def page_data(run: dict) -> dict:
     mu = np.asarray(run["tension"]).reshape(len(t), lay.n, 3)
     q_d = mu / np.maximum(np.linalg.norm(mu, axis=2, keepdims=True), 1e-300)
     R = xs["R_p"]
-    att = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    att = rotation_angle_deg(R)
     z_d = float(k[lay.k.slice("z_d")][0])
     T = np.asarray(run["cable_tension"])
     events = (_intervals(t, ~slack["cable_taut"], "slack") if slack is not None
