@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus import config, loader
-from cablesus.layout import rotation_angle_deg
+from cablesus import artifacts, config, loader
 
 
 class UsageError(Exception):
@@ -28,7 +27,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _info(args: argparse.Namespace) -> int:
-    man = loader.manifest()
+    man = artifacts.manifest()
     print(f"generated/ from derivation sources {man['sources_sha256'][:16]}… "
           f"(CasADi {man['tools']['casadi']}, SymPy {man['tools']['sympy']})")
     for name, fn in man["functions"].items():
@@ -87,40 +86,6 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise config.ScenarioError("--plots", f"{args.plots} exists and is not a folder")
 
 
-def _summary(traj, sig, sc, wall: float) -> list[str]:
-    from cablesus.simulate import constraint_drift
-
-    lines = []
-    if len(traj.t) == 0:
-        return ["no state recorded"]
-    xs = sc.layouts.x.unpack(traj.x[-1])
-    ang, z_d = float(rotation_angle_deg(xs["R_p"])), sc.z_d
-    lines.append(f"{'complete' if traj.complete else 'PARTIAL'}: {traj.stop_reason}; "
-                 f"t = {traj.t[-1]:.4g} s of {sc.settings.t_final:g} s")
-    lines.append(f"final: plate attitude error {ang:.3g} deg, |r_b| {np.linalg.norm(xs['r_b']):.3g} m, "
-                 f"height error {xs['o_p'][2] - z_d:.3g} m, horizontal velocity "
-                 f"({xs['v_p'][0]:.4g}, {xs['v_p'][1]:.4g}) m/s")
-    T = sig["cable_tension"]
-    j, i = np.unravel_index(np.argmin(T), T.shape)
-    lines.append(f"worst constraint drift {constraint_drift(traj.x):.2e}; min cable tension "
-                 f"{T[j, i]:.4g} N (cable {i}, t = {traj.t[j]:.3f} s)")
-    d = sig["min_quad_distance"]
-    jd = int(np.argmin(d))
-    lines.append(f"{sc.n} quadrotors; closest two {d[jd]:.3f} m apart (t = {traj.t[jd]:.3f} s; "
-                 f"simulation.clearance = {sc.settings.clearance:g} m)")
-    if traj.mpc is not None:
-        err = np.linalg.norm(xs["o_p"] - traj.reference[-1])
-        ms = traj.mpc.solve_time * 1e3
-        lines.append(f"MPC: final position error {err:.3g} m (reference {np.round(traj.reference[-1], 4).tolist()}); "
-                     f"{len(ms)} solves, median {np.median(ms):.2f} ms, "
-                     f"99th percentile {np.percentile(ms, 99):.2f} ms; "
-                     f"{int((traj.mpc.status != 0).sum())} failed (fallback)")
-    simulated = traj.t[-1]
-    lines.append(f"integration ({sc.settings.integrator}): {traj.wall_s:.3f} s wall, real-time factor "
-                 f"{simulated / traj.wall_s if traj.wall_s > 0 else float('inf'):.3g}; whole run {wall:.2f} s")
-    return lines
-
-
 def _simulate(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     _check_paths(args)
@@ -177,7 +142,9 @@ def _simulate(args: argparse.Namespace) -> int:
         animate(Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
     for e in traj.events:
         print(f"event: {e.message}")
-    for line in _summary(traj, sig, sc, time.perf_counter() - t_start):
+    from cablesus.report import run_summary
+
+    for line in run_summary(traj, sig, sc, time.perf_counter() - t_start):
         print(line)
     written = [str(v) for v in (args.out, args.csv, args.plots, args.animate, args.html) if v]
     if written:
@@ -189,33 +156,18 @@ def _linearize(args: argparse.Namespace) -> int:
     if args.out is not None and Path(args.out).suffix != ".npz":
         raise config.ScenarioError("--out", f"{args.out}: the file must end in .npz")
     sc = config.load(args.scenario)
-    from cablesus.linearize import linearize
+    from cablesus import linearize
     from cablesus.outputs import atomic_write_bytes
 
-    lin = linearize(sc)
-    scale = np.abs(lin.eig).max()
-    marginal = np.abs(lin.eig) <= 1e-9 * scale
-    z_d = float(sc.k[sc.layouts.k.slice('z_d')][0])
-    print(f"hover equilibrium of {args.scenario or 'the default scenario'}: plate level at z_d = {z_d:g} m, "
-          f"ball centred, cables along the equilibrium tensions (|closed_loop(x)| = {lin.residual:.1e})")
-    print(f"open loop: A {lin.A.shape[0]}x{lin.A.shape[1]}, B {lin.B.shape[0]}x{lin.B.shape[1]} "
-          f"(embedding coordinates); closed loop on the {lin.T.shape[1]}-dimensional tangent space:")
-    for lam in lin.eig:
-        print(f"  {lam.real:+.6g}" + (f" {lam.imag:+.6g}j" if abs(lam.imag) > 1e-12 * scale else ""))
-    print(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= 1e-9 max|lambda|): the plate's x-y position "
-          f"and velocity, which the controller leaves free; all others have Re < 0"
-          if (lin.eig[~marginal].real < 0).all() else "WARNING: an eigenvalue off the marginal set has Re >= 0")
+    lin = linearize.linearize(sc)
+    for line in linearize.report(lin, sc, args.scenario or "the default scenario"):
+        print(line)
     if args.matrices:
         with np.printoptions(precision=6, linewidth=200, threshold=10**6, suppress=True):
             for name, M in (("A", lin.A), ("B", lin.B), ("A_cl", lin.A_cl)):
                 print(f"{name} =\n{M}")
     if args.out:
-        import io
-
-        buf = io.BytesIO()
-        np.savez(buf, x=lin.x, u=lin.u, A=lin.A, B=lin.B, A_cl=lin.A_cl, T=lin.T, eig=lin.eig,
-                 scenario=np.array(sc.toml()))
-        atomic_write_bytes(Path(args.out), buf.getvalue())
+        atomic_write_bytes(Path(args.out), linearize.npz_bytes(lin, sc))
         print(f"wrote {args.out}")
     return 0
 
@@ -233,67 +185,39 @@ def _sweep(args: argparse.Namespace) -> int:
         raise config.ScenarioError("--threads", f"must be >= 1, got {args.threads}")
     info = sweep.run_sweep(spec, out, scheduler=args.scheduler, local_workers=args.local_workers or 0,
                            progress=not args.quiet, threads=args.threads)
-    import pyarrow.parquet as pq
-
-    t = pq.read_table(out / "runs").to_pydict()
+    t = sweep.read_results(out)
     counts = {s: t["status"].count(s) for s in sorted(set(t["status"]))}
     print(f"{info['runs']} runs ({info['new']} new, {info['runs'] - info['new']} resumed from {out / 'runs'}) "
           f"in {info['wall_s']:.2f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     if args.plots:
-        sweep.write_plots(Path(args.plots), out, spec)
+        from cablesus.plots import write_sweep_plots
+
+        write_sweep_plots(Path(args.plots), t, spec.plot)
         print(f"wrote {args.plots}")
     return 0
 
 
 def _view(args: argparse.Namespace) -> int:
-    from cablesus.view import write_html
+    from cablesus.view import read_run, write_html
 
     run = Path(args.run)
-    if not run.is_file():
-        raise UsageError(f"{run}: no such trajectory file")
     out = Path(args.out) if args.out else run.with_suffix(".html")
     if out.is_dir():
         raise UsageError(f"--out: {out} is a folder, not a file")
-    try:
-        with np.load(run) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"{run}: not a trajectory file ({' '.join(str(exc).split())[:80]})") from None
-    missing = [k for k in ("t", "x", "tension", "thrust", "cable_tension", "scenario") if k not in arrays]
-    if missing:
-        raise UsageError(f"{run}: not a cablesus trajectory file (missing {', '.join(missing)})")
-    write_html(out, arrays)
+    write_html(out, read_run(run))
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
     return 0
 
 
-def _is_family(folder: Path) -> bool:
-    import json
-
-    try:
-        return json.loads((folder / "manifest.json").read_text()).get("generated_by") is not None
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
 def _generate(args: argparse.Namespace) -> int:
-    from cablesus.layout import MIN_QUADROTORS
-
-    if args.quadrotors < MIN_QUADROTORS:
-        raise UsageError(f"--quadrotors: the model needs at least {MIN_QUADROTORS} quadrotors, got {args.quadrotors}")
     try:
         from derive import generate
     except ImportError:
         raise UsageError("generate needs SymPy: pip install 'cablesus[derive]'") from None
     out = Path(args.out or f"generated_n{args.quadrotors}")
-    if out.resolve() == loader.generated_dir().resolve():
-        raise UsageError(f"--out: {out} is the package's generated/; rebuild it with make regenerate")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: {out} exists and is not a folder")
-    # the target is replaced whole: only an empty folder or an earlier family may be
-    if out.is_dir() and any(out.iterdir()) and not _is_family(out):
-        raise UsageError(f"--out: {out} is a non-empty folder that holds no generated family; "
-                         "it would be replaced, so choose a new or empty folder")
+    problem = generate.target_problem(out, args.quadrotors, artifacts.generated_dir(), regenerating=False)
+    if problem:
+        raise UsageError(problem)
     t0 = time.perf_counter()
     manifest = generate.regenerate(out, args.quadrotors)
     count = {name: info["n_instructions"] for name, info in manifest["functions"].items()}

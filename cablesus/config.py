@@ -124,18 +124,18 @@ def default_toml() -> str:
     return head + tomlkit.dumps(default_document())
 
 
-def _suggest(key: str, allowed) -> str:
+def suggestion(key: str, allowed) -> str:
     near = difflib.get_close_matches(key, list(allowed), n=1)
     return f" (did you mean {near[0]!r}?)" if near else ""
 
 
-def _check_keys(section: dict, allowed, where: str) -> None:
+def check_keys(section: dict, allowed, where: str) -> None:
     for key in section:
         if key not in allowed:
-            raise ScenarioError(f"{where}{key}", "unknown key" + _suggest(key, allowed))
+            raise ScenarioError(f"{where}{key}", "unknown key" + suggestion(key, allowed))
 
 
-def _number(value: Any, key: str, positive: bool = False, allow_inf: bool = False) -> float:
+def read_number(value: Any, key: str, positive: bool = False, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
     try:
@@ -161,7 +161,7 @@ def _array(value: Any, shape: tuple[int, ...], key: str) -> np.ndarray:
         raise ScenarioError(key, f"must be an array of shape {shape}, got {got}")
     out = np.empty(shape)
     for idx in np.ndindex(*shape):
-        out[idx] = _number(arr[idx], key)
+        out[idx] = read_number(arr[idx], key)
     return out
 
 
@@ -242,14 +242,14 @@ def _read_table(cls, section: dict[str, Any], where: str) -> dict[str, Any]:
         if isinstance(rule, tuple):
             if value not in rule:
                 raise ScenarioError(key, f"must be one of {', '.join(rule)}, got {value!r}"
-                                    + _suggest(str(value), rule))
+                                    + suggestion(str(value), rule))
             values[f.name] = value
         elif rule == "count":
             if isinstance(value, bool) or not isinstance(value, int) or value < 2:
                 raise ScenarioError(key, f"must be an integer >= 2, got {value!r}")
             values[f.name] = value
         else:
-            values[f.name] = _number(value, key, positive=True, allow_inf=rule == "positive_or_inf")
+            values[f.name] = read_number(value, key, positive=True, allow_inf=rule == "positive_or_inf")
     return values
 
 
@@ -276,7 +276,7 @@ class MPCOptions:
 
     @classmethod
     def from_section(cls, sec: dict[str, Any]) -> MPCOptions:
-        _check_keys(sec, {f.name for f in fields(cls)}, "mpc.")
+        check_keys(sec, {f.name for f in fields(cls)}, "mpc.")
         m = cls(**_read_table(cls, {**{f.name: f.default for f in fields(cls)}, **sec}, "mpc"))
         if m.tension_min >= m.tension_max:
             raise ScenarioError("mpc.tension_min", f"must be < mpc.tension_max = {m.tension_max:g} N, "
@@ -330,11 +330,11 @@ def _control(tables: dict[str, Any], x0: np.ndarray, z_d: float, lay: Layouts) -
     ctrl = tables.get("controller", {})
     if not isinstance(ctrl, dict):
         raise ScenarioError("controller", "must be a table")
-    _check_keys(ctrl, {"kind"}, "controller.")
+    check_keys(ctrl, {"kind"}, "controller.")
     kind = ctrl.get("kind", "pfl")
     if kind not in CONTROLLERS:
         raise ScenarioError("controller.kind", f"must be one of {', '.join(CONTROLLERS)}, got {kind!r}"
-                            + _suggest(str(kind), CONTROLLERS))
+                            + suggestion(str(kind), CONTROLLERS))
     for name in ("reference", "mpc"):
         if name in tables and not isinstance(tables[name], dict):
             raise ScenarioError(name, "must be a table")
@@ -343,7 +343,7 @@ def _control(tables: dict[str, Any], x0: np.ndarray, z_d: float, lay: Layouts) -
     if kind == "pfl":
         return Control()
     ref = tables.get("reference", {})
-    _check_keys(ref, {"position", "waypoint"}, "reference.")
+    check_keys(ref, {"position", "waypoint"}, "reference.")
     if "position" in ref and "waypoint" in ref:
         raise ScenarioError("reference", "give a position or waypoints, not both")
     if "waypoint" in ref:
@@ -352,11 +352,11 @@ def _control(tables: dict[str, Any], x0: np.ndarray, z_d: float, lay: Layouts) -
             raise ScenarioError("reference.waypoint", "must be one or more [[reference.waypoint]] tables")
         ts, ps = [], []
         for j, w in enumerate(wps):
-            _check_keys(w, {"t", "position"}, f"reference.waypoint[{j}].")
+            check_keys(w, {"t", "position"}, f"reference.waypoint[{j}].")
             for need in ("t", "position"):
                 if need not in w:
                     raise ScenarioError(f"reference.waypoint[{j}].{need}", "is missing")
-            ts.append(_number(w["t"], f"reference.waypoint[{j}].t"))
+            ts.append(read_number(w["t"], f"reference.waypoint[{j}].t"))
             if ts[-1] < 0 or j and ts[-1] <= ts[-2]:
                 raise ScenarioError(f"reference.waypoint[{j}].t", f"must be >= 0 and after the waypoint before it, "
                                                                  f"got {ts[-1]:g}")
@@ -404,7 +404,7 @@ class Loaded:
 
 def _merge(base: dict, override: dict, where: str = "") -> dict:
     out = copy.deepcopy(base)
-    _check_keys(override, base, where)
+    check_keys(override, base, where)
     for key, val in override.items():
         if key == "quadrotor":
             if not isinstance(val, list):
@@ -457,7 +457,7 @@ def declared_value(doc: dict[str, Any], f: Field) -> Any:
     value, key = _get(doc, f.key), f.key
     if f.rule == "inertia":
         return _inertia(value, key)
-    arr = _number(value, key) if f.size == 1 else _array(value, f.shape, key)
+    arr = read_number(value, key) if f.size == 1 else _array(value, f.shape, key)
     if f.rule == "positive" and np.any(arr <= 0):
         raise ScenarioError(key, f"must be > 0, got {value!r}")
     if f.rule == "nonnegative" and np.any(arr < 0):

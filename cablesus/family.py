@@ -19,7 +19,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from cablesus import loader
+from cablesus import artifacts, build
 from cablesus.layout import N_QUAD, layouts
 
 
@@ -50,13 +50,13 @@ def family_dir(n: int, derive: bool = True, progress: bool = True) -> Path:
     """The folder of the family for ``n`` quadrotors, deriving it on first use (``derive=False``: don't)."""
     layouts(n)  # refuses n < 3
     if n == N_QUAD:
-        return loader.generated_dir()
+        return artifacts.generated_dir()
     try:
         key = _key(n)
     except ImportError:
         raise FamilyError(f"the family for N = {n} needs the derivation sources (derive/), which are not "
                           "installed: pip install 'cablesus[derive]'") from None
-    root = loader.private_dir(loader.cache_root() / "families")
+    root = build.private_dir(build.cache_root() / "families")
     target = root / key
     if (target / "manifest.json").is_file():
         return target

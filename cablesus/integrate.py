@@ -39,7 +39,7 @@ from functools import cache
 
 import numpy as np
 
-from cablesus import loader, tableau
+from cablesus import artifacts, loader, tableau
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, VectorLayout
 
 DT_MIN = 1e-9
@@ -199,7 +199,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     guard) give the event, located to EVENT_TOL on the dense output, and the records run up to it.
     """
     m = method(method_name)
-    info = loader.manifest(family)["functions"][function]
+    info = artifacts.manifest(family)["functions"][function]
     in_names = [a["name"] for a in info["inputs"]]
     out_names = [a["name"] for a in info["outputs"]]
     x_arg = in_names.index("x")

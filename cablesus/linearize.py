@@ -103,3 +103,34 @@ def linearize(sc: Loaded) -> Linearization:
     T = tangent_basis(x)
     eig = np.linalg.eigvals(T.T @ A_cl @ T)
     return Linearization(x, u, residual, A, B, A_cl, T, eig[np.lexsort((eig.imag, eig.real))])
+
+
+MARGINAL = 1e-9
+"""An eigenvalue with |lambda| <= MARGINAL max|lambda| is marginal (the free x-y position and velocity)."""
+
+
+def report(lin: Linearization, sc: Loaded, name: str) -> list[str]:
+    """What ``cablesus linearize`` prints: the equilibrium, the sizes, every closed-loop eigenvalue, the verdict."""
+    scale = np.abs(lin.eig).max()
+    marginal = np.abs(lin.eig) <= MARGINAL * scale
+    lines = [f"hover equilibrium of {name}: plate level at z_d = {sc.z_d:g} m, "
+             f"ball centred, cables along the equilibrium tensions (|closed_loop(x)| = {lin.residual:.1e})",
+             f"open loop: A {lin.A.shape[0]}x{lin.A.shape[1]}, B {lin.B.shape[0]}x{lin.B.shape[1]} "
+             f"(embedding coordinates); closed loop on the {lin.T.shape[1]}-dimensional tangent space:"]
+    lines += [f"  {lam.real:+.6g}" + (f" {lam.imag:+.6g}j" if abs(lam.imag) > 1e-12 * scale else "")
+              for lam in lin.eig]
+    lines.append(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= {MARGINAL:g} max|lambda|): the plate's "
+                 f"x-y position and velocity, which the controller leaves free; all others have Re < 0"
+                 if (lin.eig[~marginal].real < 0).all() else
+                 "WARNING: an eigenvalue off the marginal set has Re >= 0")
+    return lines
+
+
+def npz_bytes(lin: Linearization, sc: Loaded) -> bytes:
+    """The ``.npz`` of ``cablesus linearize --out``: x, u, A, B, A_cl, T, eig and the scenario as TOML."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, x=lin.x, u=lin.u, A=lin.A, B=lin.B, A_cl=lin.A_cl, T=lin.T, eig=lin.eig,
+             scenario=np.array(sc.toml()))
+    return buf.getvalue()

@@ -1,8 +1,10 @@
-"""The paper's six figures, plus cable tensions and quadrotor attitude errors (PNG)."""
+"""The paper's six figures, plus cable tensions and quadrotor attitude errors; a sweep's convergence map and
+histograms (PNG)."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -127,3 +129,42 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.legend(loc="best", fontsize=8)
         _save(fig, folder, "mpc_solve_time", written)
     return written
+
+
+def write_sweep_plots(folder: Path, results: dict[str, list[Any]], plot: list[str]) -> list[Path]:
+    """A sweep's convergence map over its ``plot`` columns (one or two), and histograms of its settle times and
+    minimum tensions; ``results``: its rows column by column (cablesus.sweep.read_results)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cablesus.sweep import RunStatus
+
+    t = results
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    a, b = (plot + ["t_end"])[:2]  # one swept column: plotted against how far each run got
+    fig, ax = plt.subplots(figsize=(6, 5))
+    status = np.array(t["status"])
+    for st in RunStatus:  # every status has its colour: none vanishes from the map
+        sel = status == st.value
+        if sel.any():
+            ax.scatter(np.array(t[a])[sel], np.array(t[b], dtype=float)[sel], c=st.colour, s=25,
+                       label=f"{st.value} ({sel.sum()})")
+    ax.set(xlabel=a, ylabel=b if b != "t_end" else "time reached [s]",
+           title="convergence map (region of attraction)")
+    ax.legend(fontsize=8, loc="best")
+    ax.grid(True, alpha=0.3)
+    paths: list[Path] = []
+    _save(fig, folder, "convergence_map", paths)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    settle = np.array([v for v in t["settle_time"] if v is not None and np.isfinite(v)])
+    axes[0].hist(settle, bins=20, color="tab:blue")
+    axes[0].set(xlabel="settle time [s]", ylabel="runs", title=f"settle time ({len(settle)} converged)")
+    tmin = np.array([v for v in t["min_tension"] if v is not None and np.isfinite(v)])
+    axes[1].hist(tmin, bins=20, color="tab:gray")
+    axes[1].axvline(0, color="k", lw=0.8)
+    axes[1].set(xlabel="min actual cable tension [N]", ylabel="runs", title="minimum tension (< 0: slack)")
+    _save(fig, folder, "histograms", paths)
+    return paths

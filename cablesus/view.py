@@ -106,6 +106,30 @@ body {{ margin: 0; font: 13px sans-serif; background: #fff; }}
 """
 
 
+REQUIRED = ("t", "x", "tension", "thrust", "cable_tension", "scenario")
+"""The arrays of a trajectory file that the page cannot do without."""
+
+
+class RunFileError(ValueError):
+    """A file that is not a trajectory ``cablesus simulate --out`` wrote: one line."""
+
+
+def read_run(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a trajectory file, refused in one line if it is missing, unreadable or not ours."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunFileError(f"{path}: no such trajectory file")
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise RunFileError(f"{path}: not a trajectory file ({' '.join(str(exc).split())[:80]})") from None
+    missing = [k for k in REQUIRED if k not in arrays]
+    if missing:
+        raise RunFileError(f"{path}: not a cablesus trajectory file (missing {', '.join(missing)})")
+    return arrays
+
+
 def write_html(path: Path, run: dict) -> Path:
     """Write the viewer page for a run (the arrays of a trajectory file) to ``path``, atomically."""
     data = page_data(run)

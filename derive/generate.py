@@ -24,11 +24,12 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import N_QUAD, layouts, slack_state
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, layouts, slack_state
 from derive import toolchain
 from derive.sources import ROOT, SOURCES, sources_hash  # noqa: F401 (re-exported)
 
 DEFAULT_OUT = ROOT / "generated"
+GENERATED_BY = "python -m derive.generate"  # the mark in a family's manifest, by which a folder is known as one
 C_NAME = "cablesus_generated"
 # One C file per unit, compiled separately (in parallel, and only the units a
 # command needs): the plant is small, the closed loop holds the heavy body.
@@ -184,7 +185,7 @@ def write_all(out_dir: Path, n: int = N_QUAD) -> dict:
     (out_dir / "__init__.py").write_text(
         '"""Generated model artifacts of cablesus -- generated, do not edit (make regenerate)."""\n')
     manifest = {
-        "generated_by": "python -m derive.generate",
+        "generated_by": GENERATED_BY,
         "do_not_edit": True,
         "tools": {"casadi": ca.__version__, "sympy": sp.__version__,
                   "python": ".".join(map(str, sys.version_info[:2]))},
@@ -221,6 +222,41 @@ def regenerate(target: Path, n: int = N_QUAD) -> dict:
     return manifest
 
 
+def is_family(folder: Path) -> bool:
+    """Whether ``folder`` holds a family that this module wrote (its manifest carries the mark)."""
+    try:
+        return json.loads((Path(folder) / "manifest.json").read_text()).get("generated_by") == GENERATED_BY
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def target_problem(out: Path, n: int, generated: Path, regenerating: bool) -> str | None:
+    """Why the family for ``n`` quadrotors may not be written to ``out`` (one line naming the option), or None.
+
+    ``generated`` is the package's generated/ (the paper's N = 3), which only ``make regenerate``
+    (``regenerating``) rewrites.  The target is replaced whole, so any other folder must be new, empty
+    or an earlier family.
+    """
+    if isinstance(n, int) and n < MIN_QUADROTORS:
+        return f"--quadrotors: the model needs at least {MIN_QUADROTORS} quadrotors, got {n}"
+    try:
+        layouts(n)
+    except ValueError as exc:
+        return f"--quadrotors: {exc}"
+    if out.resolve() == generated.resolve():
+        if not regenerating:
+            return f"--out: {out} is the package's generated/; rebuild it with make regenerate"
+        if n != N_QUAD:
+            return f"--quadrotors: generated/ holds the paper's N = {N_QUAD}; write N = {n} elsewhere with --out DIR"
+        return None
+    if out.exists() and not out.is_dir():
+        return f"--out: {out} exists and is not a folder"
+    if out.is_dir() and any(out.iterdir()) and not is_family(out):
+        return (f"--out: {out} is a non-empty folder that holds no generated family; "
+                "it would be replaced, so choose a new or empty folder")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="target folder (default: generated/)")
@@ -234,14 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     if refusal and not args.toolchain_change:
         print(refusal, file=sys.stderr)
         return 2
-    if args.quadrotors != N_QUAD and args.out.resolve() == DEFAULT_OUT.resolve():
-        print(f"--quadrotors: generated/ holds the paper's N = {N_QUAD}; write N = {args.quadrotors} "
-              "elsewhere with --out DIR", file=sys.stderr)
-        return 2
-    try:
-        layouts(args.quadrotors)
-    except ValueError as exc:
-        print(f"--quadrotors: {exc}", file=sys.stderr)
+    problem = target_problem(args.out, args.quadrotors, DEFAULT_OUT, regenerating=True)
+    if problem:
+        print(problem, file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     manifest = regenerate(args.out, args.quadrotors)

@@ -5,8 +5,8 @@ instructions).  The closed loop's symbolic Jacobian would be ~800k
 instructions, so ``closed_loop_jac`` is built column by column instead: the
 forward-mode derivative of ``closed_loop`` (one directional derivative,
 ~114k instructions) mapped over the 76 unit seeds.  Both are exact AD.
-They are shipped serialized; the C file carries only the interface's
-functions, which keeps its first-use compile to about a minute.
+They are shipped serialized: the C units carry only the functions that the
+runtime calls compiled, which keeps their first-use (quick) build short.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Two systems are built from the same kinematics:
 
-* the full system -- plate, ball, three cables and three quadrotors -- on
-  SO(3) x R^3 x R^2 x (S^2 x SO(3))^3, driven by the thrust vectors
+* the full system -- plate, ball, N cables and N quadrotors (the paper's N = 3) -- on
+  SO(3) x R^3 x R^2 x (S^2 x SO(3))^N, driven by the thrust vectors
   u_i = f_i R_i e3 and the moments M_i;
 * the ball-plate subsystem, driven by the cable forces mu_i acting at the
   attachment points (the paper's decoupled system (16)-(18)).

@@ -22,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from cablesus import loader
+from cablesus import artifacts, build, loader
 from tests import reference as ref
 from tests import samples
 
@@ -60,13 +60,13 @@ def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of:
     cc = shutil.which("gcc")
     if cc is None:
         return {}
-    flags = flags or loader.LEVELS["optimized"]
-    srcs = [str(loader.generated_dir() / info["source"]) for info in loader.units().values()]
+    flags = flags or build.LEVELS["optimized"]
+    srcs = [str(artifacts.generated_dir() / info["source"]) for info in artifacts.units().values()]
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(tmp) / "bench"
         subprocess.run([cc, *flags, "-std=c99", *[f"-D{d}" for d in defines],
-                        f"-I{loader.generated_dir() / 'c'}", str(CBENCH), *srcs, "-lm", "-o", str(exe)], check=True)
+                        f"-I{artifacts.generated_dir() / 'c'}", str(CBENCH), *srcs, "-lm", "-o", str(exe)], check=True)
         for name in names:
             sets = [np.concatenate([np.ravel(a) for a in args_of[name](*pr)]) for pr in problems]
             text = f"{len(sets)}\n" + "\n".join(" ".join(repr(float(v)) for v in s) for s in sets)
@@ -81,17 +81,17 @@ def bench_levels() -> None:
     rng = np.random.default_rng(0)
     problems = [(*samples.problem(s), _gains(rng)) for s in range(16)]
     args_of = {"closed_loop_signals": lambda x, u, p, k: (x, p, k)}
-    src = loader.generated_dir() / loader.units()["closed_loop"]["source"]
+    src = artifacts.generated_dir() / artifacts.units()["closed_loop"]["source"]
     print("\nclosed_loop_signals by optimization level (compile of its unit alone; C-loop cost):")
     for flags in (("-O0",), ("-O1",), ("-O2",), ("-O2", "-march=native"), ("-O3", "-march=native"),
-                  loader.LEVELS["optimized"], ("-O3", *loader.LEVELS["optimized"][1:])):
+                  build.LEVELS["optimized"], ("-O3", *build.LEVELS["optimized"][1:])):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             subprocess.run(["gcc", *flags, "-fPIC", "-shared", "-std=c99", str(src), "-o", f"{tmp}/u.so", "-lm"],
                            check=True)
             compile_s = time.perf_counter() - t0
         ns = c_loop_ns(["closed_loop_signals"], problems, args_of, n_eval=20000, flags=flags)
-        used = [lvl for lvl, f in loader.LEVELS.items() if f == flags]
+        used = [lvl for lvl, f in build.LEVELS.items() if f == flags]
         print(f"  {' '.join(flags):22s} compile {compile_s:5.1f} s, {ns['closed_loop_signals'] / 1000:6.2f} µs"
               + (f"   <- the loader's '{used[0]}' level" if used else ""))
 
@@ -100,7 +100,7 @@ def bench_plant(n: int) -> None:
     rng = np.random.default_rng(0)
     problems = [(*samples.problem(s), _gains(rng)) for s in range(64)]
     cols = [np.tile(np.stack([pr[j] for pr in problems], axis=1), (1, n // 64 + 1))[:, :n] for j in range(4)]
-    man = loader.manifest()["functions"]
+    man = artifacts.manifest()["functions"]
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; batch of {n} evaluations")
     args_of = {"full_dynamics": lambda x, u, p, k: (x, u, p), "cable_tension": lambda x, u, p, k: (x, u, p),
                "energy": lambda x, u, p, k: (x, p), "ball_plate_blocks": lambda x, u, p, k: (x[:22], p),
@@ -234,7 +234,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
         print(f"  whole `cablesus simulate` (20 s simulated), {label}: {time.perf_counter() - t0:.2f} s "
               f"(exit {proc.returncode})")
         if cache:  # let its background optimized build finish, so it does not slow what follows
-            subprocess.run([sys.executable, "-m", "cablesus.loader"], env={**env, "CABLESUS_BUILD": "optimized"},
+            subprocess.run([sys.executable, "-m", "cablesus.build"], env={**env, "CABLESUS_BUILD": "optimized"},
                            capture_output=True)
             shutil.rmtree(cache, ignore_errors=True)
     with tempfile.TemporaryDirectory() as tmp:

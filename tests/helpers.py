@@ -1,5 +1,6 @@
 """Helpers shared by several test modules (kept here, so that no test module imports another).
 
+* ``ROOT``, ``GENERATED``, ``EXAMPLES``: the repository's folders;
 * ``gains``: random controller gains, packed by the layout (the controller, N-generic and sweep tests);
 * the N-generic helpers of the reference's self-checks: random rotations, SPD matrices and unit vectors,
   the inertial accelerations of every body, the momentum balance and the supplied power, written against
@@ -9,10 +10,17 @@ NumPy and tests/reference.py (and cablesus.layout for ``gains``).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import reference as ref
 
 from cablesus.layout import K
+
+ROOT = Path(__file__).resolve().parent.parent
+"""The repository."""
+GENERATED = ROOT / "generated"
+EXAMPLES = ROOT / "examples" / "scenarios"
 
 E3 = np.array([0.0, 0.0, 1.0])
 E_MAT = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])

@@ -18,13 +18,11 @@ import numpy as np
 import pytest
 import reference as ref
 import samples
+from helpers import EXAMPLES
 
-from cablesus import cli, config, linearize, loader, simulate
+from cablesus import artifacts, cli, config, linearize, loader, simulate
 from cablesus.family import family_dir
 from cablesus.layout import layouts
-
-ROOT = Path(__file__).resolve().parent.parent
-EXAMPLES = ROOT / "examples" / "scenarios"
 
 
 def _gains(rng, k_int=0.0):
@@ -195,6 +193,52 @@ def test_generate_command_writes_the_family_and_refuses_two(tmp_path, capsys):
         assert (out / rel).read_bytes() == (fam / rel).read_bytes(), rel  # first use derives the same bytes
 
 
+def _family_folder(path: Path) -> Path:
+    path.mkdir()
+    (path / "manifest.json").write_text('{"generated_by": "python -m derive.generate"}')
+    return path
+
+
+def _file(path: Path) -> Path:
+    path.write_text("x")
+    return path
+
+
+def _stranger(path: Path) -> Path:
+    (path / "notes").mkdir(parents=True)
+    return path
+
+
+GENERATED_DIR = object()  # stands for the package's generated/
+TARGETS = {  # name: (n, make the target, regenerating, the refusal's start or None)
+    "two quadrotors": (2, None, False, "--quadrotors: the model needs at least 3 quadrotors, got 2"),
+    "a file": (4, _file, False, "--out: "),
+    "a folder of other things": (4, _stranger, False, "--out: "),
+    "generated/ from the CLI": (3, GENERATED_DIR, False, "--out: "),
+    "N = 4 into generated/": (4, GENERATED_DIR, True, "--quadrotors: generated/ holds the paper's N = 3"),
+    "generated/ by make regenerate": (3, GENERATED_DIR, True, None),
+    "a new folder": (4, None, False, None),
+    "an empty folder": (4, lambda path: path.mkdir() or path, False, None),
+    "an earlier family": (5, _family_folder, False, None),
+}
+
+
+@pytest.mark.parametrize("name", TARGETS)
+def test_generate_target_rules(name, tmp_path):
+    """derive.generate.target_problem, which both `cablesus generate` and `python -m derive.generate` apply."""
+    from derive.generate import target_problem
+
+    n, make, regenerating, refusal = TARGETS[name]
+    out = artifacts.generated_dir() if make is GENERATED_DIR else tmp_path / "target"
+    if callable(make):
+        make(out)
+    problem = target_problem(out, n, artifacts.generated_dir(), regenerating)
+    if refusal is None:
+        assert problem is None
+    else:
+        assert problem is not None and problem.startswith(refusal) and "\n" not in problem, problem
+
+
 def test_outputs_plots_animation_and_sweep_take_any_n(tmp_path):
     """Every consumer of a trajectory reads N from it: npz, CSV, plots, GIF and a sweep at N = 4."""
     from cablesus import sweep
@@ -224,4 +268,4 @@ def test_generate_refuses_to_replace_a_folder_that_is_not_a_family(tmp_path, cap
     assert cli.main(["generate", "--quadrotors", "4", "--out", str(victim)]) == 2
     assert "non-empty folder" in capsys.readouterr().err
     assert (victim / "important" / "thesis.txt").read_text() == "keep me"
-    assert cli.main(["generate", "--out", str(loader.generated_dir())]) == 2
+    assert cli.main(["generate", "--out", str(artifacts.generated_dir())]) == 2

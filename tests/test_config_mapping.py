@@ -1,4 +1,4 @@
-"""Contract: every scenario and sweep key lands in exactly its entries of p, k and x0 (shared/interface.md)."""
+"""Contract: every scenario and sweep key lands in exactly its entries of p, k and x0 (docs/interface.md)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from cablesus.layout import K, P, X
 
 N = 3  # the contract's sizes below are written out for N = 3
 
-# -- the offsets of shared/interface.md, by hand (not from cablesus.layout) -------------------
+# -- the offsets of docs/interface.md, by hand (not from cablesus.layout) -------------------
 
 P_SIZE, K_SIZE, X_SIZE = 17 + 16 * N, 13, 22 + 18 * N
 GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int"]

@@ -15,11 +15,10 @@ from __future__ import annotations
 import itertools
 import os
 import re
-from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 EXTENSIONS = (".py", ".md", ".toml", ".c", ".h", ".json", ".casadi", ".js", ".txt", ".cfg", ".png", ".npz",
               ".csv", ".gif", ".mp4", ".html", ".parquet", ".so", ".ini", ".yml", ".yaml")

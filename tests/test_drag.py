@@ -116,7 +116,7 @@ def test_a_mismatch_sweep_hides_the_drag_from_the_controller(tmp_path):
                     '[[sweep.mismatch]]\nkey = "wind[0]"\nvalues = [0.0, 5.0]\n'
                     '[[sweep.mismatch]]\nkey = "plate.drag[0]"\nvalues = [0.2]\n')
     spec = sweep.load_spec(path)
-    sc, p_plant = sweep._prepare(spec, np.array([5.0, 0.2]))  # noqa: SLF001 (the runner's own entry)
+    sc, p_plant = sweep.prepare(spec, np.array([5.0, 0.2]))
     P = layouts(3).p
     assert sc.p[P.slice("wind")].tolist() == [0.0, 0.0, 0.0]
     assert p_plant[P.slice("wind")].tolist() == [5.0, 0.0, 0.0] and p_plant[P.slice("drag_p")][0] == 0.2

@@ -1,4 +1,4 @@
-"""Regression and contract: generated/ is fresh, complete and matches the public contract; the loader is safe."""
+"""Regression and contract: generated/ is fresh, complete and matches the public contract."""
 
 from __future__ import annotations
 
@@ -11,14 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import GENERATED, ROOT
 
 from cablesus import loader
 from cablesus.layout import X_BP, K, P, U, X
 
-ROOT = Path(__file__).resolve().parent.parent
-GENERATED = ROOT / "generated"
-
-CONTRACT = {  # shared/interface.md, the functions table
+CONTRACT = {  # docs/interface.md, the functions table
     "full_dynamics": (["x", "u", "p"], [76, 12, 65], ["xdot"], [(76, 1)]),
     "ball_plate_blocks": (["x_bp", "p"], [22, 65], ["M11", "M12", "M22", "N1", "N2"],
                           [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
@@ -90,7 +88,7 @@ def test_c_files_carry_the_banner():
 
 
 def test_layout_matches_contract():
-    """Offsets of shared/interface.md, written out independently of the layout module."""
+    """Offsets of docs/interface.md, written out independently of the layout module."""
     assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 65, 13, 22)
     expect_x = {"o_p": 0, "v_p": 3, "R_p": 6, "W_p": 15, "r_b": 18, "v_b": 20}
     for i in range(3):
@@ -118,122 +116,3 @@ def test_layout_pack_unpack_roundtrip():
         X.pack({k: v for k, v in parts.items() if k != "o_p"})
     batch = rng.normal(size=(4, X.size))
     assert X.unpack(batch)["R_0"].shape == (4, 3, 3)
-
-
-# -- the loader ----------------------------------------------------------------------
-# A real compile of the generated C takes most of a minute, so the cache logic is
-# exercised with a stand-in compiler that copies the library the default cache
-# already holds (built once per machine by the first load) and logs each call.
-
-@pytest.fixture(autouse=True)
-def _one_level(monkeypatch):
-    # one build level in the foreground: the tiered default would start background builds
-    monkeypatch.setenv("CABLESUS_BUILD", "quick")
-
-
-@pytest.fixture(scope="module")
-def fake_cc(tmp_path_factory):
-    real = loader.unit_library("plant")
-    assert real is not None, "these tests need a C compiler"
-    folder = tmp_path_factory.mktemp("fakecc")
-    log = folder / "calls.log"
-    script = folder / "cc"
-    script.write_text(f"""#!{sys.executable}
-import shutil, sys, time
-out = sys.argv[sys.argv.index("-o") + 1]
-with open({str(log)!r}, "a") as fh:
-    fh.write(out + "\\n")
-time.sleep(0.5)  # widen the window for racing builders
-shutil.copyfile({str(real)!r}, out)
-""")
-    script.chmod(0o755)
-    return script, log
-
-
-def _calls(log: Path) -> int:
-    return len(log.read_text().splitlines()) if log.exists() else 0
-
-
-def test_compiled_library_is_cached_and_verified(tmp_path, monkeypatch, fake_cc):
-    cc, log = fake_cc
-    monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv("CC", str(cc))
-    before = _calls(log)
-    lib = loader.unit_library("plant")
-    assert lib is not None and lib.is_file() and _calls(log) == before + 1
-    assert (lib.parent.stat().st_mode & 0o777) == 0o700
-    assert loader.unit_library("plant") == lib and _calls(log) == before + 1  # cached: no rebuild
-    good = lib.read_bytes()
-    lib.write_bytes(good[:-16] + b"\0" * 16)  # tampered: the record no longer matches
-    assert loader.unit_library("plant", build=False) is None
-    assert loader.unit_library("plant") == lib and lib.read_bytes() == good and _calls(log) == before + 2
-    record = json.loads(lib.with_suffix(".json").read_text())
-    assert record["c_source_sha256"] == loader.units()["plant"]["sha256"]
-
-
-def test_tiered_build_prefers_a_verified_optimized_library(tmp_path, monkeypatch, fake_cc):
-    cc, log = fake_cc
-    monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv("CC", str(cc))
-    monkeypatch.setenv("CABLESUS_BUILD", "optimized")
-    opt = loader.unit_library("plant")
-    assert "-march=native" in json.loads(opt.with_suffix(".json").read_text())["cflags"]
-    monkeypatch.setenv("CABLESUS_BUILD", "tiered")
-    assert loader.unit_library("plant") == opt  # found verified: used, nothing built
-    monkeypatch.setenv("CABLESUS_BUILD", "quick")
-    quick = loader.unit_library("plant")
-    assert quick != opt and "-O0" in json.loads(quick.with_suffix(".json").read_text())["cflags"]
-    monkeypatch.setenv("CABLESUS_BUILD", "fast")
-    with pytest.raises(loader.LoaderError, match="CABLESUS_BUILD must be one of"):
-        loader.unit_library("plant")
-
-
-def test_loader_refuses_a_shared_cache_folder(tmp_path, monkeypatch):
-    cache = tmp_path / "cache"
-    monkeypatch.setenv("CABLESUS_CACHE_DIR", str(cache))
-    src = loader.generated_dir() / loader.units()["plant"]["source"]
-    folder = loader.library_path(src, (*loader.LEVELS["quick"], *loader.COMMON_FLAGS)).parent
-    folder.mkdir(parents=True)
-    folder.chmod(0o777)
-    with pytest.raises(loader.LoaderError, match="writable by others"):
-        loader.unit_library("plant")
-
-
-_SNIPPET = """
-import warnings, numpy as np
-warnings.simplefilter("always")
-from cablesus import loader
-f = loader.load("full_dynamics")
-print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(65)))[3, 0]))
-"""
-
-
-def _run(env_extra: dict) -> subprocess.CompletedProcess:
-    env = {**os.environ, **env_extra}
-    return subprocess.run([sys.executable, "-c", _SNIPPET], env=env, capture_output=True, text=True,
-                          timeout=300)
-
-
-def test_concurrent_first_builds(tmp_path, fake_cc):
-    """Three processes start on an empty cache at once: one builds, all load the same library."""
-    cc, log = fake_cc
-    before = _calls(log)
-    env = {**os.environ, "CABLESUS_CACHE_DIR": str(tmp_path / "cache"), "CC": str(cc), "CABLESUS_BUILD": "quick"}
-    procs = [subprocess.Popen([sys.executable, "-c", _SNIPPET], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(3)]
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert all(p.returncode == 0 for p in procs), outs
-    assert all(o.startswith("compiled") for o, _ in outs)
-    assert len({o.split()[1] for o, _ in outs}) == 1
-    assert _calls(log) == before + 1
-
-
-def test_fallback_without_compiler(tmp_path):
-    proc = _run({"CABLESUS_CACHE_DIR": str(tmp_path / "cache"), "CC": "/nonexistent/cc"})
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith("casadi")
-    warning_lines = [line for line in proc.stderr.splitlines() if "cablesus:" in line]
-    assert len(warning_lines) == 1 and "no C compiler" in warning_lines[0]
-    compiled = _run({})
-    assert compiled.stdout.startswith("compiled")
-    assert compiled.stdout.split()[1] == proc.stdout.split()[1]

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cablesus import config, integrate, loader, simulate
+from cablesus import build, config, integrate, loader, simulate
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, K, X
 
 
@@ -154,7 +154,7 @@ def test_spec_mirror_matches_the_c_struct(tmp_path):
 
     names = [name for name, _ in integrate._Spec._fields_]
     prog = tmp_path / "offsets.c"
-    prog.write_text(f'#include <stddef.h>\n#include <stdio.h>\n#include "{loader.DRIVER_SOURCE}"\n'
+    prog.write_text(f'#include <stddef.h>\n#include <stdio.h>\n#include "{build.DRIVER_SOURCE}"\n'
                     "int main(void) {\n"
                     + "".join(f'  printf("%zu\\n", offsetof(lrk_spec, {n}));\n' for n in names)
                     + '  printf("%zu\\n", sizeof(lrk_spec));\n  return 0;\n}\n')
@@ -173,7 +173,7 @@ def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
 
     code = ("import numpy as np, sys; from cablesus import config, simulate, loader;"
             "tr = simulate.run(config.load(None, t_final=1.0));"
-            "print(loader.unit_library('closed_loop')); np.save(sys.argv[1], tr.x)")
+            "print(build.unit_library('closed_loop')); np.save(sys.argv[1], tr.x)")
     paths = {}
     for level in ("quick", "optimized"):  # the optimized build may take ~35 s the first time
         paths[level] = tmp_path / f"{level}.npy"

@@ -8,7 +8,7 @@ import pytest
 import reference as ref
 import samples
 
-from cablesus import loader
+from cablesus import artifacts, loader
 from cablesus.layout import N_QUAD, P, U, X
 
 N_RANDOM = 200
@@ -21,7 +21,7 @@ def rel_err(a, b) -> float:
 
 @pytest.fixture(scope="module", params=["compiled", "casadi"])
 def fns(request):
-    return {name: loader.load(name, request.param) for name in loader.function_names()}
+    return {name: loader.load(name, request.param) for name in artifacts.function_names()}
 
 
 def _problems():

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomllib
+from helpers import ROOT
 
 from cablesus import cli, config, simulate
 from cablesus.layout import X
 
-ROOT = Path(__file__).resolve().parent.parent
 T_CHECK = 10.0  # covers the whole violent transient of the paper's scenario (docs/scenario.md)
 
 
@@ -176,8 +176,8 @@ def test_installed_package_runs_from_another_folder(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     py = venv / "bin" / "python"
-    where = subprocess.run([str(py), "-c", "import cablesus, cablesus.loader as l; print(cablesus.__file__);"
-                            "print(l.generated_dir())"], cwd=elsewhere, env=env, capture_output=True, text=True)
+    where = subprocess.run([str(py), "-c", "import cablesus, cablesus.artifacts as a; print(cablesus.__file__);"
+                            "print(a.generated_dir())"], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert where.returncode == 0, where.stderr
     assert all(str(venv) in line for line in where.stdout.split()), where.stdout
     run = subprocess.run([str(py), "-m", "cablesus.cli", "simulate", "--t-final", "0.2", "--quiet", "--out",

@@ -15,11 +15,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import GENERATED, ROOT
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 
-from cablesus import loader
-from cablesus import toolchain as runtime
+from cablesus import artifacts, loader, serialized
 from derive import toolchain
 
 try:
@@ -27,8 +27,6 @@ try:
 except ImportError:  # Python 3.10
     import tomli as tomllib
 
-ROOT = Path(__file__).resolve().parent.parent
-GENERATED = ROOT / "generated"
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 EXTRAS = ("derive", "test", "dev", "sweep")  # what the Makefile installs
 
@@ -147,6 +145,32 @@ def test_freshness_problem_is_a_toolchain_message():
     assert "manifest.json records sympy 1.15.0 (pinned 1.14.0)" in msg
 
 
+def test_casadi_trial_check_compares_every_function(tmp_path):
+    """The trial's in-venv check, run here: the pinned CasADi equals itself, and a changed value is reported."""
+    from tools import casadi_trial
+
+    first = tmp_path / "first.json"
+    casadi_trial._check(GENERATED, None, None, first)  # noqa: SLF001 - the entry point the venvs run by path
+    report = json.loads(first.read_text())
+    names = json.loads((GENERATED / "manifest.json").read_text())["functions"]
+    assert set(report["load"]) == set(names) and set(report["load"].values()) == {"ok"}
+    values = report.pop("values")
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps(values))
+    again = tmp_path / "again.json"
+    casadi_trial._check(GENERATED, None, ref, again)  # noqa: SLF001
+    assert set(json.loads(again.read_text())["load"].values()) == {"ok"}
+    key = "load:energy"
+    values[key][0] = (np.asarray(values[key][0]) + 1e-6).tolist()
+    ref.write_text(json.dumps(values))
+    casadi_trial._check(GENERATED, None, ref, again)  # noqa: SLF001
+    load = json.loads(again.read_text())["load"]
+    assert load["energy"].startswith("differs by") and sum(v != "ok" for v in load.values()) == 1
+    row = {"casadi": "3.8.2", "numpy": np.__version__, "load": load, "external": {}}
+    assert casadi_trial.table_row(row, "3.8.2").startswith("| 3.8.2 | no, ")
+    assert "energy: differs by" in casadi_trial.summary_line(row)
+
+
 def test_freshness_test_says_the_toolchain_differs():
     """tests/test_generated.py::test_generated_is_fresh under another SymPy: not "stale"."""
     code = ("import sympy, sys, pytest; sympy.__version__ = '1.99.0'; "
@@ -182,9 +206,9 @@ def _written_by_newer_casadi(path: Path, name: str) -> None:
 
 
 @pytest.fixture
-def newer_generated(tmp_path, monkeypatch):
+def newer_generated(tmp_path, monkeypatch, private_cache):
     """A copy of generated/ whose manifest says a newer CasADi wrote it, with two files that this one can't read."""
-    src = loader.generated_dir()
+    src = artifacts.generated_dir()
     gen = tmp_path / "generated"
     shutil.copytree(src, gen, ignore=shutil.ignore_patterns("__pycache__"))
     manifest = json.loads((gen / "manifest.json").read_text())
@@ -193,17 +217,10 @@ def newer_generated(tmp_path, monkeypatch):
     serialized_only = next(n for n, f in manifest["functions"].items() if not f.get("in_c", True))
     for name in ("full_dynamics", serialized_only):
         _written_by_newer_casadi(gen / manifest["functions"][name]["file"], name)
-    monkeypatch.setenv("CABLESUS_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv("CABLESUS_BUILD", "quick")  # no background optimized build from a test
-    monkeypatch.setattr(loader, "generated_dir", lambda: gen)
-
-    def clear():
-        for fn in (loader._manifest, loader._load, loader._backend):
-            fn.cache_clear()
-
-    clear()
+    monkeypatch.setattr(artifacts, "generated_dir", lambda: gen)
+    loader.clear_caches()
     yield gen, serialized_only
-    clear()
+    loader.clear_caches()
 
 
 def test_loader_names_both_versions_and_falls_back_to_the_c(newer_generated):
@@ -240,9 +257,9 @@ def test_damaged_file_under_the_pinned_casadi(tmp_path):
     path.write_bytes(b"not a casadi file")
     manifest = {"tools": {"casadi": ca.__version__}, "functions": {"energy": {"in_c": True}}}
     with pytest.raises(loader.LoaderError, match="the file is damaged.*no C compiler found"):
-        runtime.load_serialized("energy", path, manifest, lambda: None, loader.LoaderError)
-    assert runtime.compare(manifest) is None
-    assert runtime.compare({"tools": {"casadi": "3.7.2"}}) == \
+        serialized.load_serialized("energy", path, manifest, lambda: None, loader.LoaderError)
+    assert serialized.compare(manifest) is None
+    assert serialized.compare({"tools": {"casadi": "3.7.2"}}) == \
         f"generated/ was written by CasADi 3.7.2; CasADi {ca.__version__} is installed"
 
 

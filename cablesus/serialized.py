@@ -1,4 +1,4 @@
-"""The installed CasADi against the one that wrote ``generated/`` (docs/toolchain.md).
+"""Loading a serialized `.casadi` function that the installed CasADi cannot read (docs/toolchain.md).
 
 CasADi reads the serialization formats of its own and older releases only:
 a ``.casadi`` file written by 3.8.2 (format 9) fails to load in 3.8.0 (formats

@@ -1,0 +1,32 @@
+"""A run's classification: the statuses the package doc lists, each with its colour in the convergence map."""
+
+from __future__ import annotations
+
+import enum
+
+
+class RunStatus(str, enum.Enum):
+    """A run's classification (the doc of cablesus.sweep), with its colour in the convergence map."""
+
+    DIVERGED = "diverged"
+    STALLED = "stalled"
+    SINGULAR = "singular"
+    NOT_CONVERGED = "not_converged"
+    SLACK = "slack"
+    CONVERGED = "converged"
+    INVALID = "invalid"
+
+    @property
+    def colour(self) -> str:
+        return {"diverged": "tab:red", "stalled": "tab:brown", "singular": "tab:purple",
+                "not_converged": "tab:orange", "slack": "tab:olive", "converged": "tab:green",
+                "invalid": "tab:gray"}[self.value]
+
+
+def failure_kind(driver_status: str) -> str:
+    """The failure a driver's stop means ("" for none): the driver's status, never its message."""
+    if driver_status == "done":
+        return ""
+    if driver_status in (RunStatus.SINGULAR, RunStatus.STALLED):
+        return RunStatus(driver_status).value
+    return RunStatus.DIVERGED.value
