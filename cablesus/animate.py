@@ -27,7 +27,7 @@ DPI = 100
 class Scene:
     """One figure with every artist of the animation; ``show(n)`` moves them to frame n."""
 
-    def __init__(self, t: np.ndarray, x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> None:
+    def __init__(self, t: np.ndarray, x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> None:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -35,11 +35,11 @@ class Scene:
 
         lay = for_state(x.shape[1])
         self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
-        self.cables = lay.x.of_kind(DIRECTION)
-        self.slack = slack  # the slack-cable model: a slack cable is drawn dashed, at its distance
+        self.directions = lay.x.of_kind(DIRECTION)
+        self.state = cables  # a slack-cable run's cable state: a slack cable is drawn dashed, at its distance
         from cablesus.simulate import quad_positions
 
-        self.quad_pos = quad_positions(x, p, slack)  # (n, N, 3): the simulator's, at each state
+        self.quad_pos = quad_positions(x, p, cables)  # (n, N, 3): the simulator's, at each state
         self.fig = plt.figure(figsize=(6, 6), dpi=DPI)
         ax = self.ax = self.fig.add_subplot(projection="3d")
         ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
@@ -47,9 +47,9 @@ class Scene:
         self.plate, = ax.plot([], [], [], color="tab:gray")
         self.plane, = ax.plot([], [], [], color="tab:gray", ls="--", lw=0.8)
         self.ball, = ax.plot([], [], [], "o", color="tab:red", ms=6)
-        self.lines = [ax.plot([], [], [], color="k", lw=1)[0] for _ in self.cables]
-        self.quads = [ax.plot([], [], [], "o", color="tab:blue", ms=5)[0] for _ in self.cables]
-        self.axes = [ax.plot([], [], [], color="tab:blue", lw=2)[0] for _ in self.cables]
+        self.lines = [ax.plot([], [], [], color="k", lw=1)[0] for _ in self.directions]
+        self.quads = [ax.plot([], [], [], "o", color="tab:blue", ms=5)[0] for _ in self.directions]
+        self.axes = [ax.plot([], [], [], color="tab:blue", lw=2)[0] for _ in self.directions]
         self.title = ax.set_title("")
 
     @staticmethod
@@ -72,7 +72,7 @@ class Scene:
         for i, (line, quad, axis) in enumerate(zip(self.lines, self.quads, self.axes)):
             att, q = o + R @ ps[f"x_{i}"], self.quad_pos[n, i]
             self._set(line, np.stack([att, q]))
-            line.set_linestyle("-" if self.slack is None or self.slack["cable_taut"][n, i] else ":")
+            line.set_linestyle("-" if self.state is None or self.state["cable_taut"][n, i] else ":")
             self._set(quad, q)
             self._set(axis, np.stack([q, q + 0.3 * xs[f"R_{i}"][n][:, 2]]))
         self.ax.set(xlim=(o[0] - SPAN, o[0] + SPAN), ylim=(o[1] - SPAN, o[1] + SPAN),
@@ -86,11 +86,11 @@ class Scene:
         return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def _render_gif_frames(t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: list[int], slack=None) -> list:
+def _render_gif_frames(t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: list[int], cables=None) -> list:
     """Worker: the given frames as palette images (Pillow's fast octree, no dithering)."""
     from PIL import Image
 
-    scene = Scene(t, x, p, slack)
+    scene = Scene(t, x, p, cables)
     return [Image.fromarray(scene.rgb(n)).quantize(256, method=Image.Quantize.FASTOCTREE,
                                                    dither=Image.Dither.NONE) for n in frames]
 
@@ -100,7 +100,7 @@ def frame_indices(n_states: int, frames: int) -> np.ndarray:
 
 
 def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int = 120, fps: int = 20,
-            workers: int | None = None, slack: dict | None = None) -> Path:
+            workers: int | None = None, cables: dict | None = None) -> Path:
     path = Path(path)
     if path.suffix not in (".gif", ".mp4"):
         raise ValueError(f"--animate: {path.name}: the file must end in .gif or .mp4")
@@ -113,13 +113,13 @@ def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int
             workers = max(1, min(workers or os.cpu_count() or 1, 4, len(idx)))
             shares = [idx[j::workers] for j in range(workers)]
             if workers == 1:
-                parts = [_render_gif_frames(t, x, p, idx, slack)]
+                parts = [_render_gif_frames(t, x, p, idx, cables)]
             else:
                 from concurrent.futures import ProcessPoolExecutor
                 from multiprocessing import get_context
 
                 with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-                    parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s, slack) for s in shares])))
+                    parts = list(pool.map(_render_gif_frames, *zip(*[(t, x, p, s, cables) for s in shares])))
             images = [None] * len(idx)
             for j, part in enumerate(parts):
                 images[j::workers] = part
@@ -127,7 +127,7 @@ def animate(path: Path, t: np.ndarray, x: np.ndarray, p: np.ndarray, frames: int
         else:
             from matplotlib import animation
 
-            scene = Scene(t, x, p, slack)
+            scene = Scene(t, x, p, cables)
             writer = animation.FFMpegWriter(fps=fps)
             with writer.saving(scene.fig, str(out), DPI):
                 for n in idx:

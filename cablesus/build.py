@@ -45,6 +45,7 @@ LEVELS: dict[str, tuple[str, ...]] = {"quick": ("-O0",), "optimized": ("-O2", "-
 COMMON_FLAGS = ("-fPIC", "-shared", "-std=c99")
 BUILD_MODES = ("tiered", "quick", "optimized")
 DRIVER_SOURCE = Path(__file__).resolve().parent / "csrc" / "lie_rk.c"
+DRIVER_HEADERS = (DRIVER_SOURCE.with_name("lie_rk_spec.h"),)  # generated from cablesus.integrate's contract
 DRIVER_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 
 
@@ -110,16 +111,32 @@ def verified(lib: Path, c_hash: str) -> bool:
     return data.get("c_source_sha256") == c_hash and data.get("lib_sha256") == artifacts.sha256(lib)
 
 
-def library_path(src: Path, flags: tuple[str, ...], cc: str | None = None) -> Path:
-    """Where the library built from ``src`` with ``flags`` lives in the cache."""
+def inputs_hash(src: Path, headers: tuple[Path, ...] = ()) -> str:
+    """The hash of what a library is built from: the C source, and the headers it includes from beside it.
+
+    A source alone is its own hash (what the manifest records for a generated unit).
+    """
+    if not headers:
+        return artifacts.source_sha256(src)
+    h = hashlib.sha256()
+    for path in (src, *headers):
+        h.update(f"{path.name}\0{artifacts.source_sha256(path)}\0".encode())
+    return h.hexdigest()
+
+
+def library_path(src: Path, flags: tuple[str, ...], cc: str | None = None, headers: tuple[Path, ...] = ()) -> Path:
+    """Where the library built from ``src`` (and ``headers``) with ``flags`` lives in the cache."""
     cc = cc or compiler() or "gcc"
-    return cache_root() / _build_key(artifacts.source_sha256(src), cc, flags) / f"lib{src.stem}.so"
+    return cache_root() / _build_key(inputs_hash(src, headers), cc, flags) / f"lib{src.stem}.so"
 
 
-def build_library(src: Path, flags: tuple[str, ...], cc: str) -> Path:
-    """The verified library of ``src``, compiling it under the folder's lock if needed."""
-    c_hash = artifacts.source_sha256(src)
-    lib = library_path(src, flags, cc)
+def build_library(src: Path, flags: tuple[str, ...], cc: str, headers: tuple[Path, ...] = ()) -> Path:
+    """The verified library of ``src``, compiling it under the folder's lock if needed.
+
+    ``headers`` are the files ``src`` includes: a change to any of them is a change to the library.
+    """
+    c_hash = inputs_hash(src, headers)
+    lib = library_path(src, flags, cc, headers)
     folder = private_dir(lib.parent)
     if verified(lib, c_hash):
         return lib
@@ -207,7 +224,7 @@ def driver_library() -> Path:
     cc = compiler()
     if cc is None:
         raise LoaderError("no C compiler found (set CC); the compiled integrator needs one")
-    return build_library(DRIVER_SOURCE, DRIVER_FLAGS, cc)
+    return build_library(DRIVER_SOURCE, DRIVER_FLAGS, cc, DRIVER_HEADERS)
 
 
 def levels_status(unit: str) -> dict[str, dict]:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus import artifacts, config, loader
+from cablesus import artifacts, config, integrators, loader
 
 
 class UsageError(Exception):
@@ -119,7 +119,7 @@ def _simulate(args: argparse.Namespace) -> int:
         from cablesus.animate import animate
 
         pool = ThreadPoolExecutor(1)
-        gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
+        gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p, cables=traj.cables)
         pool.shutdown(wait=False)
     if args.out:
         atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc))
@@ -139,7 +139,7 @@ def _simulate(args: argparse.Namespace) -> int:
     elif args.animate:
         from cablesus.animate import animate
 
-        animate(Path(args.animate), traj.t, traj.x, sc.p, slack=traj.slack)
+        animate(Path(args.animate), traj.t, traj.x, sc.p, cables=traj.cables)
     for e in traj.events:
         print(f"event: {e.message}")
     from cablesus.report import run_summary
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--plots", help="folder for the PNG figures")
     sim.add_argument("--animate", help="animation file (.gif, or .mp4 with ffmpeg)")
     sim.add_argument("--html", help="interactive 3-D viewer, one self-contained HTML file (docs/viewer.md)")
-    sim.add_argument("--integrator", choices=config.INTEGRATORS, help="override simulation.integrator")
+    sim.add_argument("--integrator", choices=integrators.ALL, help="override simulation.integrator")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=_simulate)
     try:

@@ -31,14 +31,13 @@ else:  # pragma: no cover
     import tomli as tomllib
 import tomlkit
 
+from cablesus import integrators
 from cablesus import scenario as paper
-from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts, target_height
 
 UNIT_TOL = 1e-3
 ORTHO_TOL = 1e-6
 ROT_TOL = 1e-6
-COMPILED_INTEGRATORS = ("lie-dop853", "rkmk4-fixed")  # the compiled driver's (cablesus.integrate)
-INTEGRATORS = (*COMPILED_INTEGRATORS, "dop853")          # and SciPy's DOP853, the reference
 CABLE_MODELS = ("rigid", "slack")
 
 
@@ -192,7 +191,7 @@ class Settings:
     one-line errors, the command-line overrides and the driver's keywords all come from these fields."""
 
     t_final: float = _setting(20.0, "positive", "s", "simulated time")
-    integrator: str = _setting("lie-dop853", INTEGRATORS, "", "integration method (docs/integration.md)",
+    integrator: str = _setting(integrators.DEFAULT, integrators.ALL, "", "integration method (docs/integration.md)",
                                driver=False)
     rtol: float = _setting(1e-8, "positive", "", "relative error tolerance per step")
     atol: float = _setting(1e-8, "positive", "", "absolute error tolerance per step")
@@ -224,9 +223,10 @@ class Settings:
         if s.t_final / s.record_dt > 1e7:
             raise ScenarioError("simulation.record_dt", f"{s.record_dt:g} s would record "
                                                         f"{s.t_final / s.record_dt:.3g} states; at most 1e7")
-        if s.cable_model == "slack" and s.integrator != "lie-dop853":
-            raise ScenarioError("simulation.integrator", "the slack cable model needs lie-dop853 (its events "
-                                                         f"are located on the dense output), got {s.integrator!r}")
+        if s.cable_model == "slack" and s.integrator != integrators.LIE_DOP853:
+            raise ScenarioError("simulation.integrator",
+                                f"the slack cable model needs {integrators.LIE_DOP853} (its events are located "
+                                f"on the dense output), got {s.integrator!r}")
         return s
 
     def driver(self) -> dict[str, float]:
@@ -389,7 +389,7 @@ class Loaded:
     @property
     def z_d(self) -> float:
         """The plate's target height (gains.z_d)."""
-        return float(self.k[self.layouts.k.slice("z_d")][0])
+        return target_height(self.k)
 
     @property
     def family(self):
@@ -486,10 +486,10 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
     p, k = lay.p.pack(pv), lay.k.pack(kv)
     x0, commanded, cables = _initial_state(doc["initial"], lay)
     control = _control(tables, x0, float(kv["z_d"]), lay)
-    if control.kind == "mpc" and settings.integrator not in COMPILED_INTEGRATORS:
+    if control.kind == "mpc" and settings.integrator not in integrators.COMPILED:
         raise ScenarioError("simulation.integrator", "the predictive controller runs in the compiled driver (its "
                                                      f"command filter is a state there): one of "
-                                                     f"{', '.join(COMPILED_INTEGRATORS)}, got {settings.integrator!r}")
+                                                     f"{', '.join(integrators.COMPILED)}, got {settings.integrator!r}")
     doc.update(copy.deepcopy(tables))
     loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n), control,
                     (tuple(cables), tuple(commanded)))

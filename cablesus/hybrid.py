@@ -16,7 +16,10 @@ event is resolved and the next mode chosen:
 
 Chattering (impacts that converge in time) is caught by a documented rule:
 more than ``CHATTER_EVENTS`` events within ``CHATTER_WINDOW`` seconds stop the
-run with one line, so it can never stall.
+run with one line.  Behind it, the driver's stall budget spans the events: each
+restart goes on with the stall window the last segment ended with (not a fresh
+one, which a pile-up of events would never fill), so a run whose events pile up
+faster than the rule can see still ends, "stalled", with its data.
 """
 
 from __future__ import annotations
@@ -26,17 +29,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cablesus import integrate, loader
+from cablesus import integrate, integrators, loader
+from cablesus.driver_contract import Status
+from cablesus.events import EventKind
 from cablesus.layout import slack_state
 
 CHATTER_EVENTS, CHATTER_WINDOW = 50, 1e-3
+CHATTERING = "chattering"  # the run's status when the chattering rule stops it (not a driver status)
 AT_LENGTH = 1e-9  # m: a cable this close to its length is a candidate in an impact
 
 
 @dataclass
 class HybridEvent:
     t: float
-    kind: str          # "slack" (a cable went slack), "impact" (cables snapped taut)
+    kind: EventKind    # RELEASE (a taut cable went slack) or IMPACT (slack cables snapped taut)
     cables: list[int]
     message: str
     energy_loss: float = 0.0
@@ -47,7 +53,7 @@ class HybridRun:
     t: np.ndarray
     x: np.ndarray                 # x_slack records
     taut: np.ndarray              # (n, N) the mode at each record
-    status: str
+    status: str                   # a driver Status, or CHATTERING
     stop_t: float
     stop_x: np.ndarray | None
     stop_index: int
@@ -105,7 +111,7 @@ def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, n
     return x, np.zeros(lay.n), np.zeros(lay.n)
 
 
-def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = "lie-dop853",
+def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = integrators.DEFAULT,
         progress=None, t0: float = 0.0, taut0: np.ndarray | None = None, function: str = "closed_loop_slack",
         extra: tuple = (), layout=None) -> HybridRun:
     """Integrate the slack-cable closed loop from x0 (an x_slack) at t0 through its events, to t_final.
@@ -126,38 +132,39 @@ def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = "lie-do
     x, t = x0.copy(), t0
     ts, xs, modes, events = [np.array([t0])], [x0[None, :]], [taut[None, :]], []
     counts = np.zeros(3, dtype=np.int64)
-    wall, recent = 0.0, []
+    wall, recent, window = 0.0, [], None
     while True:
         res = integrate.integrate(function, [None, p, k, taut, *extra], x, layout, method_name=method,
-                                  family=family, t0=t, progress=progress, **settings)
+                                  family=family, t0=t, progress=progress, stall_window=window, **settings)
+        window = res.stall_window
         counts += (res.n_eval, res.n_accept, res.n_reject)
         wall += res.wall_s
         ts.append(res.t[1:])
         xs.append(res.x[1:])
         modes.append(np.repeat(taut[None, :], len(res.t) - 1, axis=0))
-        if res.status != "event":
+        if res.status is not Status.EVENT:
             return HybridRun(np.concatenate(ts), np.vstack(xs), np.vstack(modes), res.status, res.stop_t,
                              res.stop_x, res.stop_index, res.stop_value, events, *counts.tolist(), wall)
         t, x, i = res.stop_t, res.stop_x, res.stop_index
         recent = [s for s in recent if s > t - CHATTER_WINDOW] + [t]
         if len(recent) > CHATTER_EVENTS:
-            return HybridRun(np.concatenate(ts), np.vstack(xs), np.vstack(modes), "chattering", t, x, i,
+            return HybridRun(np.concatenate(ts), np.vstack(xs), np.vstack(modes), CHATTERING, t, x, i,
                              float(len(recent)), events, *counts.tolist(), wall)
         if taut[i]:  # its tension turned negative: it goes slack
             taut = taut.copy()
             taut[i] = 0.0
-            events.append(HybridEvent(t, "slack", [i], f"cable {i} went slack at t = {t:.6g} s"))
+            events.append(HybridEvent(t, EventKind.RELEASE, [i], f"cable {i} went slack at t = {t:.6g} s"))
         else:  # it reached its length while growing: an inelastic impact
             T_before = float(energy(x[:xl.size], p)[0])
             x, taut, lam = impact(x, p, family, lay, xl)
             loss = T_before - float(energy(x[:xl.size], p)[0])
             hit = [int(j) for j in np.flatnonzero(taut)]
-            events.append(HybridEvent(t, "impact", hit, (
+            events.append(HybridEvent(t, EventKind.IMPACT, hit, (
                 f"cable {i} snapped taut at t = {t:.6g} s: impact on cables {hit}, impulses "
                 f"{np.round(lam[hit], 4).tolist()} N s, kinetic energy lost {loss:.4g} J of {T_before:.4g} J"), loss))
         taut, released = settle(x, taut, p, k, family, function, extra)
         for j in released:
-            events.append(HybridEvent(t, "slack", [j], f"cable {j} went slack at t = {t:.6g} s"))
+            events.append(HybridEvent(t, EventKind.RELEASE, [j], f"cable {j} went slack at t = {t:.6g} s"))
         ts.append(np.array([t]))
         xs.append(x[None, :])
         modes.append(taut[None, :])

@@ -25,7 +25,11 @@ singular command (min |mu_i| from the FSAL evaluation, so free), a step
 below ``DT_MIN``, a state beyond the divergence bounds (``max_speed`` on
 every m/s field, ``max_rate`` on every rad/s field), and a stall: a window of
 ``STALL_WINDOW`` attempts that advances t by less than
-``STALL_WINDOW / max_steps_per_second``.
+``STALL_WINDOW / max_steps_per_second`` (a run restarted at an event goes on
+with the window it ended with: :class:`StallWindow`).
+
+The C <-> Python contract (``lrk_spec``, the statuses, the segment kinds, the
+session API) is declared once, in ``cablesus.driver_contract``.
 """
 
 from __future__ import annotations
@@ -39,8 +43,10 @@ from functools import cache
 
 import numpy as np
 
-from cablesus import artifacts, loader, tableau
-from cablesus.layout import DIRECTION, ROTATION, VECTOR, VectorLayout
+from cablesus import artifacts, integrators, loader, tableau
+from cablesus import driver_contract as contract
+from cablesus.driver_contract import KIND_CODE, RUNNING, STOPS, Spec, Status
+from cablesus.layout import VectorLayout
 
 DT_MIN = 1e-9
 """A step below this (s) is a collapse: the run stops."""
@@ -51,38 +57,8 @@ SLICE = 4000
 SAFETY, FAC_MIN, FAC_MAX, BETA = 0.9, 0.333, 6.0, 0.04
 """Hairer's step-size controller: safety factor, bounds on h_new/h, Lund's PI exponent beta."""
 
-_KIND_CODE = {VECTOR: 0, ROTATION: 1, DIRECTION: 2}
-STOPS = {1: "done", 2: "nonfinite", 3: "singular", 4: "collapse", 5: "stalled", 6: "bound", 7: "failed",
-         8: "event"}
 EVENT_TOL = 1e-10
 """An event (a guard of a hybrid model turning negative) is located to this, in s."""
-
-_P = ctypes.c_void_p
-_DP, _IP = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-
-
-class _Spec(ctypes.Structure):
-    """Mirror of ``lrk_spec`` in lie_rk.c, field by field."""
-
-    _fields_ = [
-        ("eval", _P), ("work", _P), ("checkout", _P), ("release", _P),
-        ("n_in", ctypes.c_int), ("n_out", ctypes.c_int), ("x_arg", ctypes.c_int), ("xdot_out", ctypes.c_int),
-        ("minmu_out", ctypes.c_int),
-        ("fixed_args", ctypes.POINTER(_DP)),
-        ("nx", ctypes.c_int), ("nt", ctypes.c_int), ("nseg", ctypes.c_int),
-        ("seg_kind", _IP), ("seg_x", _IP), ("seg_t", _IP), ("seg_n", _IP), ("seg_rate", _IP),
-        ("stages", ctypes.c_int), ("A", _DP), ("B", _DP), ("C", _DP),
-        ("adaptive", ctypes.c_int), ("E3", _DP), ("E5", _DP),
-        ("n_extra", ctypes.c_int), ("A_extra", _DP), ("D", _DP), ("n_dense", ctypes.c_int),
-        ("err_exponent", ctypes.c_double),
-        ("rtol", ctypes.c_double), ("atol", ctypes.c_double), ("h_init", ctypes.c_double),
-        ("h_max", ctypes.c_double), ("h_min", ctypes.c_double), ("t_final", ctypes.c_double),
-        ("safety", ctypes.c_double), ("fac_min", ctypes.c_double), ("fac_max", ctypes.c_double),
-        ("beta", ctypes.c_double), ("min_mu", ctypes.c_double), ("bound", _DP),
-        ("stall_window", ctypes.c_long), ("stall_min_dt", ctypes.c_double),
-        ("guard_out", ctypes.c_int), ("n_guard", ctypes.c_int), ("event_tol", ctypes.c_double),
-    ]
-
 
 @dataclass(frozen=True)
 class Method:
@@ -102,12 +78,12 @@ class Method:
 
 @cache
 def method(name: str) -> Method:
-    """``lie-dop853`` (SciPy's DOP853 coefficients, cablesus.tableau) or ``rkmk4-fixed`` (classical RK4)."""
-    if name == "lie-dop853":
+    """LIE_DOP853 (SciPy's DOP853 coefficients, cablesus.tableau) or RKMK4_FIXED (classical RK4)."""
+    if name == integrators.LIE_DOP853:
         A, B, C, E3, E5, A_extra, D = (np.array(getattr(tableau, key), dtype=np.float64)
                                        for key in ("A", "B", "C", "E3", "E5", "A_EXTRA", "D"))
         return Method(name, A, B, C, True, E3, E5, A_extra, D, tableau.ERROR_ESTIMATOR_ORDER)
-    if name == "rkmk4-fixed":
+    if name == integrators.RKMK4_FIXED:
         A = np.zeros((4, 4))
         A[1, 0], A[2, 1], A[3, 2] = 0.5, 0.5, 1.0
         return Method(name, A, np.array([1, 2, 2, 1]) / 6, np.array([0, 0.5, 0.5, 1.0]), False)
@@ -120,7 +96,7 @@ def segments(layout: VectorLayout) -> np.ndarray:
     for f in layout:
         sl = layout.slice(f.name)
         rate = layout.slice(f.rate).start if f.rate else -1
-        rows.append((_KIND_CODE[f.kind], sl.start, t, f.size, rate))
+        rows.append((KIND_CODE[f.kind], sl.start, t, f.size, rate))
         t += f.tangent_size
     return np.array(rows, dtype=np.intc).reshape(-1, 5)
 
@@ -136,11 +112,22 @@ def bounds(layout: VectorLayout, max_speed: float, max_rate: float) -> np.ndarra
     return out
 
 
+@dataclass(frozen=True)
+class StallWindow:
+    """The stall budget's window in progress: its attempts so far, and the time it began.
+
+    A run restarted at an event (cablesus.hybrid) goes on with the window it ended with, so that events
+    piling up still stall: each restart would otherwise open a fresh window, and never fill it."""
+
+    attempts: int
+    t_start: float
+
+
 @dataclass
 class Result:
     t: np.ndarray           # recorded times
     x: np.ndarray           # recorded states, one row each
-    status: str             # "done" or a stop in STOPS
+    status: Status          # DONE or another stop (a str enum: compares equal to its name)
     stop_t: float           # where the stop was met (nan if done)
     stop_x: np.ndarray | None  # the offending state of a singular/bound stop
     stop_index: int         # the x entry of a bound stop
@@ -149,29 +136,20 @@ class Result:
     n_accept: int
     n_reject: int
     wall_s: float
+    stall_window: StallWindow | None = None  # the window in progress at the end (None: not a driver run)
 
 
 def _driver() -> ctypes.CDLL:
-    lib = loader.driver()
-    if not getattr(lib, "_cablesus_typed", False):
-        lib.lrk_new.restype = _P
-        lib.lrk_new.argtypes = [ctypes.POINTER(_Spec), ctypes.c_double, _DP]
-        lib.lrk_free.argtypes = [_P]
-        lib.lrk_advance.restype = ctypes.c_int
-        lib.lrk_advance.argtypes = [_P, ctypes.c_double, ctypes.c_long, _DP, ctypes.c_long,
-                                    ctypes.POINTER(ctypes.c_long), _DP, _DP]
-        for name in ("lrk_t_now", "lrk_stop_t", "lrk_stop_value", "lrk_h_now"):
-            getattr(lib, name).restype = ctypes.c_double
-            getattr(lib, name).argtypes = [_P]
-        for name in ("lrk_x_now", "lrk_x_stop"):
-            getattr(lib, name).restype = _DP
-            getattr(lib, name).argtypes = [_P]
-        for name in ("lrk_stop_index", "lrk_status"):
-            getattr(lib, name).restype = ctypes.c_int
-            getattr(lib, name).argtypes = [_P]
-        lib.lrk_counts.argtypes = [_P, ctypes.POINTER(ctypes.c_long)]
-        lib._cablesus_typed = True
-    return lib
+    return contract.declare(loader.driver())
+
+
+def _stall_window(lib: ctypes.CDLL, session: int) -> StallWindow:
+    attempts, t_start = ctypes.c_long(0), ctypes.c_double(0.0)
+    lib.lrk_stall_window(session, ctypes.byref(attempts), ctypes.byref(t_start))
+    return StallWindow(attempts.value, t_start.value)
+
+
+_DP = ctypes.POINTER(ctypes.c_double)
 
 
 def _ptr(a: np.ndarray):
@@ -189,7 +167,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
               method_name: str, t_final: float, record_dt: float, rtol: float, atol: float, dt: float,
               dt_max: float, min_tension_command: float, max_speed: float, max_rate: float,
               max_steps_per_second: float, progress: Callable[[float], None] | None = None,
-              family=None, t0: float = 0.0) -> Result:
+              family=None, t0: float = 0.0, stall_window: StallWindow | None = None) -> Result:
     """Integrate ``function``'s ``xdot`` from x0 at t = 0 to t_final (see the module doc).
 
     ``args`` are the generated function's inputs in order, with ``None`` in the
@@ -197,6 +175,8 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     (cablesus.family; None: generated/).  A function with a ``guard`` output (a hybrid model's mode)
     ends with status "event" where a guard turns negative: ``stop_t``, ``stop_x`` and ``stop_index`` (the
     guard) give the event, located to EVENT_TOL on the dense output, and the records run up to it.
+    ``stall_window`` (a previous run's ``Result.stall_window``) continues that run's stall window; None opens
+    a fresh one at t0.
     """
     m = method(method_name)
     info = artifacts.manifest(family)["functions"][function]
@@ -229,13 +209,14 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     keep += col
     s = m.A.shape[0]
     nk = s + 1 + (0 if m.A_extra is None else m.A_extra.shape[0])
-    spec = _Spec()
+    spec = Spec()
     spec.eval, spec.work, spec.checkout, spec.release = sym["eval"], sym["work"], sym["checkout"], sym["release"]
     spec.n_in, spec.n_out, spec.x_arg = len(in_names), len(out_names), x_arg
     spec.xdot_out, spec.minmu_out = out_names.index("xdot"), out_names.index("min_mu")
     spec.fixed_args = fixed
     spec.nx, spec.nt, spec.nseg = layout.size, layout.tangent_size, len(seg)
-    spec.seg_kind, spec.seg_x, spec.seg_t, spec.seg_n, spec.seg_rate = (c.ctypes.data_as(_IP) for c in col)
+    int_ptr = ctypes.POINTER(ctypes.c_int)
+    spec.seg_kind, spec.seg_x, spec.seg_t, spec.seg_n, spec.seg_rate = (c.ctypes.data_as(int_ptr) for c in col)
     spec.stages = s
     spec.A, spec.B, spec.C = _ptr(arr(m.A)), _ptr(arr(m.B)), _ptr(arr(m.C))
     spec.adaptive = int(m.adaptive)
@@ -255,6 +236,8 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     spec.bound = _ptr(arr(bounds(layout, max_speed, max_rate)))
     spec.stall_window = STALL_WINDOW if m.adaptive else 0  # a fixed step cannot stall
     spec.stall_min_dt = STALL_WINDOW / max_steps_per_second
+    window = stall_window or StallWindow(0, t0)
+    spec.stall_attempts0, spec.stall_t0 = window.attempts, window.t_start
     spec.guard_out = out_names.index("guard") if "guard" in out_names else -1
     spec.n_guard = info["outputs"][spec.guard_out]["shape"][0] if spec.guard_out >= 0 else 0
     spec.event_tol = EVENT_TOL
@@ -273,7 +256,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
         raise MemoryError("the integrator could not allocate its work arrays")
     try:
         status = lib.lrk_status(S)
-        while status == 0:
+        while status == RUNNING:
             status = lib.lrk_advance(S, t_final, SLICE, _ptr(rec_t), len(rec_t), ctypes.byref(nxt),
                                      _ptr(rec_x), _ptr(rec_tout))
             if progress is not None:
@@ -285,16 +268,18 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
         t_rec = np.concatenate([[t0], rec_tout[:n]])
         x_rec = np.vstack([x0[None, :], rec_x[:n]])
         t_now = lib.lrk_t_now(S)
-        if STOPS[status] != "done" and t_now > t_rec[-1]:  # keep the last good state too
+        status = STOPS[status]  # the code, as its Status
+        if status is not Status.DONE and t_now > t_rec[-1]:  # keep the last good state too
             t_rec = np.append(t_rec, t_now)
             x_rec = np.vstack([x_rec, np.ctypeslib.as_array(lib.lrk_x_now(S), (layout.size,)).copy()])
         stop_x = None
-        if STOPS[status] in ("singular", "bound", "event"):
+        if status in (Status.SINGULAR, Status.BOUND, Status.EVENT):
             stop_x = np.ctypeslib.as_array(lib.lrk_x_stop(S), (layout.size,)).copy()
         keepers = np.concatenate([np.diff(t_rec) > 0, [True]]) if len(t_rec) > 1 else np.ones(1, bool)
         keepers[0] = True
-        return Result(t_rec[keepers], x_rec[keepers], STOPS[status],
-                      math.nan if STOPS[status] == "done" else lib.lrk_stop_t(S), stop_x,
-                      lib.lrk_stop_index(S), lib.lrk_stop_value(S), counts[0], counts[1], counts[2], wall)
+        return Result(t_rec[keepers], x_rec[keepers], status,
+                      math.nan if status is Status.DONE else lib.lrk_stop_t(S), stop_x,
+                      lib.lrk_stop_index(S), lib.lrk_stop_value(S), counts[0], counts[1], counts[2], wall,
+                      _stall_window(lib, S))
     finally:
         lib.lrk_free(S)

@@ -29,6 +29,7 @@ import numpy as np
 
 from cablesus import integrate
 from cablesus.config import Loaded
+from cablesus.driver_contract import Status
 
 FIRST_ITERATIONS = 15  # RTI iterations of each problem at the first sample (no plan to warm-start from)
 CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
@@ -278,7 +279,7 @@ def run(sc: Loaded, progress=None):
     log = MPCRun(np.zeros(m), np.zeros(m), np.zeros(m, int), np.zeros(m, int), np.zeros((m, 6 + 3 * sc.n)))
     counts, wall, events = np.zeros(3, np.int64), 0.0, []
     driver = s.driver()
-    status, stop = "done", (math.nan, None, -1, math.nan)
+    status, stop = Status.DONE, (math.nan, None, -1, math.nan)
     done = 0
     for j in range(m):
         t0, t1 = j / sc.control.mpc.rate, min((j + 1) / sc.control.mpc.rate, s.t_final)
@@ -317,7 +318,7 @@ def run(sc: Loaded, progress=None):
         targets.append(np.repeat(target[None, :], len(res.t) - 1, axis=0))
         x = res.x[-1]
         c_now = x[base.size:]
-        if res.status != "done":
+        if res.status != Status.DONE:
             status, stop = res.status, (res.stop_t, res.stop_x, res.stop_index, res.stop_value)
             break
     for name in ("t", "solve_time", "iterations", "status", "command"):

@@ -39,7 +39,7 @@ def run_arrays(traj, sig: dict[str, np.ndarray], sc) -> dict[str, np.ndarray]:
         cable_tension=sig["cable_tension"], e_R=sig["e_R"], e_W=sig["e_W"], scenario=np.array(sc.toml()),
         p=sc.p, k=sc.k,  # what the run used, so that a reader (the viewer) need not validate the scenario again
         min_quad_distance=sig["min_quad_distance"],
-        **({"cable_taut": traj.slack["cable_taut"], "distance": traj.slack["distance"]} if traj.slack else {}),
+        **({"cable_taut": traj.cables["cable_taut"], "distance": traj.cables["distance"]} if traj.cables else {}),
         complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
         events=np.array([e.message for e in traj.events], dtype=str),
         **({"reference": traj.reference, "mpc_t": traj.mpc.t, "mpc_solve_time": traj.mpc.solve_time,

@@ -82,7 +82,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.plot(t, np.linalg.norm(sig["tension"][:, 3 * i:3 * i + 3], axis=1), "--", color=line.get_color(),
                 label=f"|μ_{i}| desired")
     ax.axhline(0, color="k", lw=0.8)
-    title = "cable tensions (negative: a real cable would be slack)"
+    title = "cable tensions (negative: the rigid cable pushes; a real one would go slack)"
     if "cable_taut" in sig:  # the slack-cable model: shade each cable's slack phases
         title = "cable tensions (slack-cable model; shaded: slack)"
         from cablesus.simulate import runs
@@ -165,6 +165,7 @@ def write_sweep_plots(folder: Path, results: dict[str, list[Any]], plot: list[st
     tmin = np.array([v for v in t["min_tension"] if v is not None and np.isfinite(v)])
     axes[1].hist(tmin, bins=20, color="tab:gray")
     axes[1].axvline(0, color="k", lw=0.8)
-    axes[1].set(xlabel="min actual cable tension [N]", ylabel="runs", title="minimum tension (< 0: slack)")
+    axes[1].set(xlabel="min actual cable tension [N]", ylabel="runs",
+                title="minimum tension (< 0: a rigid cable pushed)")
     _save(fig, folder, "histograms", paths)
     return paths

@@ -26,16 +26,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cablesus import integrate, loader
-from cablesus.config import COMPILED_INTEGRATORS, Loaded, Settings
+from cablesus import integrate, integrators, loader
+from cablesus.config import Loaded, Settings
+from cablesus.driver_contract import Status
+from cablesus.events import Event, EventKind
 from cablesus.layout import DIRECTION, ROTATION, VectorLayout, for_state
-
-
-@dataclass
-class Event:
-    t: float
-    kind: str
-    message: str
 
 
 @dataclass
@@ -49,8 +44,8 @@ class Trajectory:
     n_eval: int = 0       # closed-loop evaluations
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
-    slack: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
-    status: str = "done"  # how the driver ended: "done" or one of cablesus.integrate.STOPS, or "chattering"
+    cables: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
+    status: str = Status.DONE  # how the run ended: a driver Status (DONE among them), or hybrid.CHATTERING
     mpc: object | None = None  # cablesus.mpc.MPCRun of a predictive-control run
     reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
@@ -66,39 +61,41 @@ def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
 
 def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout) -> str:
     """One line for each way the driver stops (the singular case needs the model: see singular_message)."""
-    if res.status == "nonfinite":
+    if res.status == Status.NONFINITE:
         return f"diverged: non-finite state at t = {res.stop_t:.6g} s"
-    if res.status == "collapse":
+    if res.status == Status.COLLAPSE:
         return f"diverged: step size collapsed below {integrate.DT_MIN:g} s at t = {res.stop_t:.6g} s"
-    if res.status == "stalled":
+    if res.status == Status.STALLED:
         return (f"stalled at t = {res.stop_t:.6g} s: {integrate.STALL_WINDOW} attempts advanced t by less "
                 f"than {integrate.STALL_WINDOW / s.max_steps_per_second:.3g} s "
                 f"(simulation.max_steps_per_second = {s.max_steps_per_second:g})")
-    if res.status == "bound":
+    if res.status == Status.BOUND:
         name = layout.entry_names()[res.stop_index]
         fld = next(f for f in layout if layout.slice(f.name).start <= res.stop_index < layout.slice(f.name).stop)
         key, lim = ("simulation.max_speed", s.max_speed) if fld.unit == "m/s" else ("simulation.max_rate",
                                                                                     s.max_rate)
         return (f"diverged at t = {res.stop_t:.6g} s: {name} = {res.stop_value:.3g} {fld.unit} is beyond "
                 f"{key} = {lim:g}")
-    if res.status == "failed":
+    if res.status == Status.FAILED:
         return f"the generated function failed to evaluate at t = {res.stop_t:.6g} s"
     return ""
 
 
-def quad_positions(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> np.ndarray:
-    """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i (rho_i = l_i unless slack data says
-    otherwise): shape (len(x), N, 3)."""
+def quad_positions(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> np.ndarray:
+    """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i: shape (len(x), N, 3).
+
+    rho_i = l_i, unless ``cables`` (a slack-cable run's ``Trajectory.cables``) gives each cable's distance.
+    """
     lay = for_state(x.shape[-1])
     xs, ps = lay.x.unpack(x), lay.p.unpack(p)
-    dist = [slack["distance"][:, i, None] if slack is not None else ps[f"l_{i}"][0] for i in lay.quadrotors()]
+    dist = [cables["distance"][:, i, None] if cables is not None else ps[f"l_{i}"][0] for i in lay.quadrotors()]
     return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + dist[i] * xs[f"q_{i}"]
                      for i in lay.quadrotors()], axis=1)
 
 
-def min_quad_distance(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def min_quad_distance(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """At each recorded state: the smallest distance between two quadrotors, and that pair (i, j)."""
-    pos = quad_positions(x, p, slack)
+    pos = quad_positions(x, p, cables)
     n = pos.shape[1]
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
@@ -106,14 +103,23 @@ def min_quad_distance(x: np.ndarray, p: np.ndarray, slack: dict | None = None) -
     return d[np.arange(len(d)), best], np.array(pairs)[best]
 
 
+def stop_line(res, sc: Loaded, layout: VectorLayout) -> str:
+    """The one line for how a run stopped ("" when it reached t_final); ``res`` a driver or hybrid result."""
+    from cablesus import hybrid
+
+    if res.status == Status.SINGULAR:
+        return singular_message(res.stop_t, res.stop_x[:sc.layouts.x.size], sc)
+    if res.status == hybrid.CHATTERING:
+        return (f"chattering at t = {res.stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "
+                f"{hybrid.CHATTER_WINDOW:g} s")
+    return stop_message(res, sc.settings, layout)
+
+
 def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
     res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, sc.layouts.x, method_name=method,
                               progress=progress, family=sc.family, **sc.settings.driver())
-    if res.status == "singular":
-        stop = singular_message(res.stop_t, res.stop_x, sc)
-    else:
-        stop = stop_message(res, sc.settings, sc.layouts.x)
-    return Trajectory(res.t, res.x, res.status == "done", stop or "reached t_final", wall_s=res.wall_s,
+    stop = stop_line(res, sc, sc.layouts.x)
+    return Trajectory(res.t, res.x, res.status == Status.DONE, stop or "reached t_final", wall_s=res.wall_s,
                       status=res.status,
                       n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
 
@@ -126,32 +132,26 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
     lay, xl = sc.layouts, slack_state(sc.n)
     x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
     res = hybrid.run(x0, sc.p, sc.k, lay, sc.family, sc.settings.driver(), progress=progress)
-    if res.status == "singular":
-        stop = singular_message(res.stop_t, res.stop_x[:lay.x.size], sc)
-    elif res.status == "chattering":
-        stop = (f"chattering at t = {res.stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "
-                f"{hybrid.CHATTER_WINDOW:g} s")
-    else:
-        stop = stop_message(res, sc.settings, xl)
+    stop = stop_line(res, sc, xl)
     cl = loader.load("closed_loop_slack", family=sc.family)
     tension = np.zeros((len(res.t), sc.n))
     for mode in np.unique(res.taut, axis=0):  # one batched evaluation per active set
         rows = np.flatnonzero((res.taut == mode).all(axis=1))
         out = cl.map(len(rows))(res.x[rows].T, sc.p, sc.k, mode)
         tension[rows] = np.asarray(out[1]).T
-    traj = Trajectory(res.t, res.x[:, :lay.x.size], res.status == "done", stop or "reached t_final",
+    traj = Trajectory(res.t, res.x[:, :lay.x.size], res.status == Status.DONE, stop or "reached t_final",
                       status=res.status,
                       wall_s=res.wall_s, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject,
-                      slack={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
+                      cables={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
                              "cable_tension": tension})
     # the impacts; the slack intervals are reported from the records (slack_events)
-    traj.events = [Event(e.t, e.kind, e.message) for e in res.events if e.kind == "impact"]
+    traj.events = [Event(e.t, EventKind.IMPACT, e.message) for e in res.events if e.kind == EventKind.IMPACT]
     return traj
 
 
 def _mpc(sc: Loaded, progress=None) -> Trajectory:
     """The closed loop under the predictive controller (cablesus.mpc, docs/transport.md)."""
-    from cablesus import hybrid, mpc
+    from cablesus import mpc
     from cablesus.layout import slack_state
 
     (t, x, status, (stop_t, stop_x, stop_index, stop_value), counts, wall, taut, hyb_events), log = \
@@ -159,13 +159,7 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
     lay = sc.layouts
     slack = sc.settings.cable_model == "slack"
     res = integrate.Result(t, x, status, stop_t, stop_x, stop_index, stop_value, *counts.tolist(), wall)
-    if status == "singular":
-        stop = singular_message(stop_t, stop_x[:lay.x.size], sc)
-    elif status == "chattering":
-        stop = (f"chattering at t = {stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "
-                f"{hybrid.CHATTER_WINDOW:g} s")
-    else:
-        stop = stop_message(res, sc.settings, slack_state(sc.n) if slack else lay.x)
+    stop = stop_line(res, sc, slack_state(sc.n) if slack else lay.x)
     extra = None
     if slack:
         xl = slack_state(sc.n)
@@ -173,26 +167,26 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
         xc = np.hstack([x, log.filter])
         tension = np.asarray(cl.map(len(t))(xc.T, sc.p, sc.k, taut.T, log.target.T, log.omega)[1]).T
         extra = {"cable_taut": taut.astype(bool), "distance": x[:, xl.slice("rho")], "cable_tension": tension}
-    traj = Trajectory(t, x[:, :lay.x.size], status == "done", stop or "reached t_final", wall_s=wall,
+    traj = Trajectory(t, x[:, :lay.x.size], status == Status.DONE, stop or "reached t_final", wall_s=wall,
                       status=status,
-                      n_eval=int(counts[0]), n_accept=int(counts[1]), n_reject=int(counts[2]), slack=extra,
+                      n_eval=int(counts[0]), n_accept=int(counts[1]), n_reject=int(counts[2]), cables=extra,
                       mpc=log, reference=sc.control.reference.at(t)[0])
-    traj.events = ([Event(e.t, e.kind, e.message) for e in hyb_events if e.kind == "impact"]
-                   + [Event(tj, "mpc", msg) for tj, msg in log.events])
+    traj.events = ([Event(e.t, EventKind.IMPACT, e.message) for e in hyb_events if e.kind == EventKind.IMPACT]
+                   + [Event(tj, EventKind.MPC, msg) for tj, msg in log.events])
     return traj
 
 
 def slack_events(traj: Trajectory) -> list[Event]:
-    """One event per interval in which a cable is slack (slack-cable model)."""
-    if traj.slack is None:
+    """One event per interval in which a cable of the slack-cable model is slack."""
+    if traj.cables is None:
         return []
     events = []
-    taut = traj.slack["cable_taut"]
+    taut = traj.cables["cable_taut"]
     for i in range(taut.shape[1]):
         for j, k in runs(~taut[:, i]):
-            events.append(Event(traj.t[j], "slack", (
+            events.append(Event(traj.t[j], EventKind.SLACK, (
                 f"cable {i} slack for t in [{traj.t[j]:.4f}, {traj.t[k]:.4f}] s, its distance down to "
-                f"{traj.slack['distance'][j:k + 1, i].min():.4f} m")))
+                f"{traj.cables['distance'][j:k + 1, i].min():.4f} m")))
     return events
 
 
@@ -219,14 +213,14 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     wall = time.perf_counter() - t0
     xs, ts = sol.y, sol.t
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
-    status = "done" if sol.status == 0 else "failed"
+    status = Status.DONE if sol.status == 0 else Status.FAILED
     if not np.isfinite(xs).all():
         j = int(np.argmin(np.isfinite(xs).all(axis=0)))
-        stop, xs, ts, status = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j], "nonfinite"
+        stop, xs, ts, status = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j], Status.NONFINITE
     low = np.flatnonzero(_min_mu(xs, sc) < s.min_tension_command) if xs.shape[1] else []
     if len(low):
         j = int(low[0])
-        stop, xs, ts, status = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j], "singular"
+        stop, xs, ts, status = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j], Status.SINGULAR
     return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
                       n_accept=len(ts))
 
@@ -236,28 +230,28 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     if _min_mu(sc.x0[:, None], sc)[0] < sc.settings.min_tension_command:
         # the same for every integrator: keep x0 as the only state
         traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, singular_message(0.0, sc.x0, sc),
-                          status="singular")
-        traj.events = tension_events(traj, sc)
+                          status=Status.SINGULAR)
+        traj.events = pushing_events(traj, sc)
         return traj
-    if integrator in COMPILED_INTEGRATORS and loader.backend() != "compiled":
+    if integrator in integrators.COMPILED and loader.backend() != "compiled":
         warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
-        integrator = "dop853"
+        integrator = integrators.SCIPY_DOP853
     if sc.control.kind == "mpc":
         traj = _mpc(sc, progress=progress)
-        more = slack_events(traj) if traj.slack is not None else tension_events(traj, sc)
+        more = slack_events(traj) if traj.cables is not None else pushing_events(traj, sc)
         traj.events = sorted(traj.events + more + clearance_events(traj, sc), key=lambda e: e.t)
         return traj
     if sc.settings.cable_model == "slack":
         traj = _slack(sc, progress=progress)
         traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc), key=lambda e: e.t)
         return traj
-    if integrator in COMPILED_INTEGRATORS:
+    if integrator in integrators.COMPILED:
         traj = _compiled(sc, integrator, progress=progress)
-    elif integrator == "dop853":
+    elif integrator == integrators.SCIPY_DOP853:
         traj = _dop853(sc, progress=progress)
     else:
         raise ValueError(f"unknown integrator {integrator!r}")
-    traj.events = sorted(tension_events(traj, sc) + clearance_events(traj, sc), key=lambda e: e.t)
+    traj.events = sorted(pushing_events(traj, sc) + clearance_events(traj, sc), key=lambda e: e.t)
     return traj
 
 
@@ -265,12 +259,12 @@ def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     """One event per interval in which two quadrotors are closer than simulation.clearance."""
     if len(traj.t) == 0:
         return []
-    d, pair = min_quad_distance(traj.x, sc.p, traj.slack)
+    d, pair = min_quad_distance(traj.x, sc.p, traj.cables)
     events = []
     for j, k in runs(d < sc.settings.clearance):
         worst = j + int(np.argmin(d[j:k + 1]))
         a, b = pair[worst]
-        events.append(Event(traj.t[j], "clearance", (
+        events.append(Event(traj.t[j], EventKind.CLEARANCE, (
             f"quadrotors closer than simulation.clearance = {sc.settings.clearance:g} m for t in "
             f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {d[worst]:.3f} m (quadrotors {a} and {b}, "
             f"t = {traj.t[worst]:.3f} s)")))
@@ -292,10 +286,10 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
         args.update(c=traj.mpc.filter.T, target=traj.mpc.target.T, omega=traj.mpc.omega)
     out = f.map(n).call(args)
     sig = {name: np.asarray(out[name]).T for name in names}
-    sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.slack)[0]
-    if traj.slack is not None:  # the rigid plant's tensions do not apply: the hybrid run's own
-        sig["cable_tension"] = traj.slack["cable_tension"]
-        sig["cable_taut"] = traj.slack["cable_taut"]
+    sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.cables)[0]
+    if traj.cables is not None:  # the rigid plant's tensions do not apply: the hybrid run's own
+        sig["cable_tension"] = traj.cables["cable_tension"]
+        sig["cable_taut"] = traj.cables["cable_taut"]
     traj._signals = (key, sig)
     return sig
 
@@ -306,8 +300,8 @@ def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
-    """One event per interval in which an actual cable tension is negative."""
+def pushing_events(traj: Trajectory, sc: Loaded) -> list[Event]:
+    """One event per interval in which a rigid cable's actual tension is negative: it pushes."""
     if len(traj.t) == 0:
         return []
     T = signals(traj, sc)["cable_tension"]
@@ -315,8 +309,8 @@ def tension_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     for i in range(T.shape[1]):
         for j, k in runs(T[:, i] < 0):
             worst = j + int(np.argmin(T[j:k + 1, i]))
-            events.append(Event(traj.t[j], "slack", (
-                f"cable {i} tension negative (a real cable would be slack) for t in "
+            events.append(Event(traj.t[j], EventKind.PUSHING, (
+                f"cable {i} pushes (its tension is negative: a real cable would go slack) for t in "
                 f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {T[worst, i]:.3g} N at t = {traj.t[worst]:.3f} s")))
     return sorted(events, key=lambda e: e.t)
 

@@ -17,7 +17,8 @@ import numpy as np
 
 from cablesus import config
 from cablesus.animate import PLATE_HALF
-from cablesus.layout import for_state, rotation_angle_deg
+from cablesus.events import EventKind
+from cablesus.layout import for_state, rotation_angle_deg, target_height
 from cablesus.outputs import atomic_write_bytes
 from cablesus.simulate import quad_positions, runs
 
@@ -41,18 +42,18 @@ def page_data(run: dict) -> dict:
         p, k = sc.p, sc.k
     lay = for_state(x.shape[1])
     xs, ps = lay.x.unpack(x), lay.p.unpack(p)
-    slack = None
+    cables = None  # a slack-cable run's cable state
     if "cable_taut" in run:
-        slack = {"cable_taut": np.asarray(run["cable_taut"]), "distance": np.asarray(run["distance"])}
-    quads = quad_positions(x, p, slack)
+        cables = {"cable_taut": np.asarray(run["cable_taut"]), "distance": np.asarray(run["distance"])}
+    quads = quad_positions(x, p, cables)
     mu = np.asarray(run["tension"]).reshape(len(t), lay.n, 3)
     q_d = mu / np.maximum(np.linalg.norm(mu, axis=2, keepdims=True), 1e-300)
     R = xs["R_p"]
     att = rotation_angle_deg(R)
-    z_d = float(k[lay.k.slice("z_d")][0])
+    z_d = target_height(k)
     T = np.asarray(run["cable_tension"])
-    events = (_intervals(t, ~slack["cable_taut"], "slack") if slack is not None
-              else _intervals(t, T < 0, "slack"))
+    events = (_intervals(t, ~cables["cable_taut"], EventKind.SLACK.value) if cables is not None
+              else _intervals(t, T < 0, EventKind.PUSHING.value))
     if not bool(run["complete"]):
         events.append({"kind": "stop", "cable": -1, "t0": float(t[-1]), "t1": float(t[-1]),
                        "message": str(run["stop_reason"])})
@@ -63,7 +64,7 @@ def page_data(run: dict) -> dict:
     return {"n": lay.n, "t": r(t), "plate": r(xs["o_p"]), "plate_R": r(R.reshape(len(t), 9)), "r_b": r(xs["r_b"]),
             "quads": r(quads), "quad_R": r(np.stack([xs[f"R_{i}"].reshape(len(t), 9) for i in lay.quadrotors()], 1)),
             "thrust": r(np.asarray(run["thrust"]).reshape(len(t), lay.n, 3)), "q_d": r(q_d),
-            "tension": r(T), "taut": None if slack is None else slack["cable_taut"].astype(int).tolist(),
+            "tension": r(T), "taut": None if cables is None else cables["cable_taut"].astype(int).tolist(),
             "attach": r([ps[f"x_{i}"] for i in lay.quadrotors()]),
             "cable_length": r([ps[f"l_{i}"][0] for i in lay.quadrotors()]), "plate_half": list(PLATE_HALF),
             "att_err": r(att), "rb_norm": r(np.linalg.norm(xs["r_b"], axis=1)),

@@ -125,3 +125,15 @@ def test_fallback_without_compiler(tmp_path):
     compiled = _run({})
     assert compiled.stdout.startswith("compiled")
     assert compiled.stdout.split()[1] == proc.stdout.split()[1]
+
+
+def test_the_driver_is_keyed_by_its_header_too(tmp_path):
+    """A change to lie_rk_spec.h alone (the struct the ctypes mirror fills in) is a new driver library."""
+    src, header = tmp_path / "lie_rk.c", tmp_path / "lie_rk_spec.h"
+    src.write_bytes(build.DRIVER_SOURCE.read_bytes())
+    header.write_bytes(build.DRIVER_HEADERS[0].read_bytes())
+    before = build.library_path(src, build.DRIVER_FLAGS, headers=(header,))
+    assert before == build.library_path(src, build.DRIVER_FLAGS, headers=(header,))
+    header.write_text(header.read_text().replace("} lrk_spec;", "  int added;\n} lrk_spec;"))
+    assert build.library_path(src, build.DRIVER_FLAGS, headers=(header,)) != before
+    assert build.inputs_hash(src) == artifacts.source_sha256(src)  # a source alone: its own hash

@@ -2,15 +2,22 @@
 
 Kinds of check: *property* (the located guard root is a root, to the location's tolerance) and
 *contract* (the slack model releases the most negative tension first; the clearance event reports the
-interval's smallest distance).
+interval's smallest distance; events that pile up end the run, by the chattering rule or, without it,
+by the stall budget).
 """
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from cablesus import config, hybrid, integrate, simulate
 from cablesus.layout import slack_state
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
 
 
 def test_the_located_event_is_a_root_of_its_guard():
@@ -68,3 +75,33 @@ def test_the_family_key_follows_the_derivation(monkeypatch):
     assert family._key(4) == before and family._key(5) != before  # noqa: SLF001
     monkeypatch.setattr(sources, "sources_hash", lambda: "an edited derivation")
     assert family._key(4) != before  # noqa: SLF001
+
+
+def _four_with_real_cables() -> config.Loaded:
+    """examples/scenarios/four.toml with slack cables: its cable events pile up at t = 0.0623 s, about 1e-8 s
+    apart, each segment between them a couple of attempts."""
+    doc = config.read_toml(EXAMPLES / "four.toml")
+    doc["simulation"].update(cable_model="slack", t_final=2.0)
+    return config.from_document(doc)
+
+
+def test_events_that_pile_up_meet_the_chattering_rule():
+    traj = simulate.run(_four_with_real_cables())
+    assert traj.status == "chattering" and traj.stop_reason.startswith("chattering at t = 0.0623"), traj.stop_reason
+
+
+@pytest.mark.timeout(90)  # a stall window that each restart at an event opened afresh never filled: this hung
+def test_events_that_pile_up_still_stall_without_the_chattering_rule(monkeypatch):
+    """With the chattering rule out of the way, the stall budget must end the pile-up, as "stalled" with the
+    data so far: its window spans the restarts at events.  A window of 200 attempts (4 ms of t at the
+    default max_steps_per_second) keeps this short; the default 2000 would take some 2000 restarts."""
+    monkeypatch.setattr(hybrid, "CHATTER_EVENTS", 10**9)
+    monkeypatch.setattr(integrate, "STALL_WINDOW", 200)
+    started = time.perf_counter()
+    traj = simulate.run(_four_with_real_cables())
+    assert time.perf_counter() - started < 60
+    assert traj.status == "stalled" and traj.stop_reason.startswith("stalled at t = 0.0623"), traj.stop_reason
+    assert "200 attempts advanced t by less than 0.004 s" in traj.stop_reason
+    assert len([e for e in traj.events if e.kind == "impact"]) > 50  # more than the chattering rule lets by
+    assert traj.t[-1] == pytest.approx(0.0623, abs=1e-4) and np.isfinite(traj.x).all()
+    assert len(traj.cables["distance"]) == len(traj.t)

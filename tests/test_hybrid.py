@@ -30,7 +30,7 @@ def test_cables_that_stay_taut_give_the_rigid_trajectory():
     rigid = simulate.run(config.from_document(doc))
     sc = config.from_document(_slack(doc))
     hybrid = simulate.run(sc)
-    assert rigid.complete and hybrid.complete and hybrid.slack["cable_taut"].all()
+    assert rigid.complete and hybrid.complete and hybrid.cables["cable_taut"].all()
     assert not [e for e in hybrid.events if e.kind in ("slack", "impact")]
     assert np.array_equal(hybrid.t, rigid.t)
     err = np.abs(hybrid.x - rigid.x) / np.maximum(1.0, np.abs(rigid.x))
@@ -58,7 +58,7 @@ def test_paper_scenario_with_real_cables_reports_its_events(paper_slack):
 
 def test_taut_and_slack_phases_obey_the_cable(paper_slack):
     sc, traj = paper_slack
-    taut, dist, T = (traj.slack[k] for k in ("cable_taut", "distance", "cable_tension"))
+    taut, dist, T = (traj.cables[k] for k in ("cable_taut", "distance", "cable_tension"))
     lengths = np.array([sc.layouts.p.unpack(sc.p)[f"l_{i}"][0] for i in range(sc.n)])
     assert (~taut).any() and taut.any()
     assert np.abs(dist[taut] - np.broadcast_to(lengths, dist.shape)[taut]).max() <= 1e-9
@@ -108,7 +108,7 @@ def test_tension_only_springs_converge_to_the_hybrid_run():
     traj = simulate.run(sc)
     assert traj.complete and any(e.kind == "impact" for e in traj.events)
     n = sc.n
-    hybrid_end = sr.pack(np.concatenate([traj.x[-1], traj.slack["distance"][-1], np.zeros(n)]), sc.p)
+    hybrid_end = sr.pack(np.concatenate([traj.x[-1], traj.cables["distance"][-1], np.zeros(n)]), sc.p)
     compared = list(range(22)) + [22 + 18 * i + j for i in range(n) for j in range(3)]  # plate, ball, quad positions
     ctrl = loader.load("controller")
     y0 = sr.pack(np.concatenate([sc.x0, sc.distance0, np.zeros(n)]), sc.p)

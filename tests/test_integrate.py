@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cablesus import build, config, integrate, loader, simulate
+from cablesus import build, config, driver_contract, integrate, loader, simulate
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, K, X
 
 
@@ -148,21 +148,37 @@ def test_divergence_bound_names_the_entry_and_the_key():
 
 
 def test_spec_mirror_matches_the_c_struct(tmp_path):
-    """The ctypes mirror against the C compiler's own offsetof, field by field."""
+    """The ctypes mirror against the C compiler's own offsetof, field by field, and the status and segment
+    codes against the compiled enums."""
     import ctypes
     import subprocess
 
-    names = [name for name, _ in integrate._Spec._fields_]
+    names = [name for name, _ in driver_contract.Spec._fields_]
+    codes = [f"LRK_{name.upper()}" for name, _ in driver_contract.STATUSES]
+    codes += [f"SEG_{kind.upper()}" for kind in driver_contract.SEGMENT_KINDS]
     prog = tmp_path / "offsets.c"
     prog.write_text(f'#include <stddef.h>\n#include <stdio.h>\n#include "{build.DRIVER_SOURCE}"\n'
                     "int main(void) {\n"
                     + "".join(f'  printf("%zu\\n", offsetof(lrk_spec, {n}));\n' for n in names)
+                    + "".join(f'  printf("%zu\\n", (size_t){c});\n' for c in codes)
                     + '  printf("%zu\\n", sizeof(lrk_spec));\n  return 0;\n}\n')
     subprocess.run(["gcc", "-std=c99", str(prog), "-o", str(tmp_path / "offsets"), "-lm"], check=True)
     got = [int(v) for v in subprocess.run([str(tmp_path / "offsets")], capture_output=True, text=True,
                                           check=True).stdout.split()]
-    want = [getattr(integrate._Spec, n).offset for n in names] + [ctypes.sizeof(integrate._Spec)]
+    want = [getattr(driver_contract.Spec, n).offset for n in names]
+    want += [*range(len(driver_contract.STATUSES)), *range(len(driver_contract.SEGMENT_KINDS)),
+             ctypes.sizeof(driver_contract.Spec)]
     assert got == want
+
+
+def test_the_c_contract_is_the_one_generated_from_python():
+    """lie_rk_spec.h is spec_header()'s text (``python -m cablesus.driver_contract`` rewrites it), and lie_rk.c
+    includes it instead of declaring any of it again."""
+    assert driver_contract.SPEC_HEADER.read_text() == driver_contract.spec_header()
+    driver = (driver_contract.SPEC_HEADER.parent / "lie_rk.c").read_text()
+    assert '#include "lie_rk_spec.h"' in driver
+    for declaration in ("} lrk_spec;", "LRK_DONE =", "SEG_VECTOR ="):
+        assert declaration not in driver, declaration
 
 
 def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
@@ -171,7 +187,7 @@ def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
     import subprocess
     import sys
 
-    code = ("import numpy as np, sys; from cablesus import config, simulate, loader;"
+    code = ("import numpy as np, sys; from cablesus import build, config, simulate;"
             "tr = simulate.run(config.load(None, t_final=1.0));"
             "print(build.unit_library('closed_loop')); np.save(sys.argv[1], tr.x)")
     paths = {}

@@ -80,7 +80,7 @@ def test_paper_claims_hold_on_the_default_horizon():
     acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.diff(traj.t)
     assert acc[-10:].max() < 1e-5 * acc.max()
     # the literal initial condition makes some cable push for a moment: reported, not hidden
-    assert any(e.kind == "slack" for e in traj.events)
+    assert any(e.kind == "pushing" for e in traj.events)
 
 
 def _write(tmp_path: Path, text: str) -> Path:

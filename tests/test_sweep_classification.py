@@ -46,7 +46,7 @@ CASES = {
                   {"key": "gains.k1", "values": [4.0]}, 0.2),
     # the paper's initial state makes some cable push at once (min tension about -3.7 N in the first
     # 0.2 s) while the sweep's tolerances are wide enough to count the run as converged
-    "slack": ({}, {"tolerances": {"attitude_deg": 179.0, "r_b": 10.0, "height": 10.0}},
+    "pushing": ({}, {"tolerances": {"attitude_deg": 179.0, "r_b": 10.0, "height": 10.0}},
               {"key": "gains.k1", "values": [4.0]}, 0.2),
     # the paper's scenario after 0.2 s: the ball is still metres from the centre, the plate ~100 deg off
     "not_converged": ({}, {}, {"key": "gains.k1", "values": [4.0]}, 0.2),
@@ -100,11 +100,11 @@ def test_run_is_classified_exactly(name, tmp_path):
         assert row["message"].startswith(name) and row["t_end"] < t_final, row
     else:
         assert row["message"] == "" and row["t_end"] == pytest.approx(t_final), row
-    assert row["converged"] == (name in ("converged", "slack"))
-    assert row["slack"] == (row["min_tension"] < 0)
+    assert row["converged"] == (name in ("converged", "pushing"))
+    assert row["pushing"] == (row["min_tension"] < 0)
     if name == "converged":
         assert row["min_tension"] > 0 and math.isfinite(row["settle_time"])
-    if name == "slack":
+    if name == "pushing":
         assert row["min_tension"] < -1.0
     if name == "singular":
         assert row["min_mu"] < 1e-3

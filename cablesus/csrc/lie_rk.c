@@ -22,57 +22,23 @@
  * i.e. a PI controller), accept/reject per step, on SciPy's DOP853 error
  * norm over the local coordinates.  Stops: non-finite state, singular
  * command (min |mu_i| from the FSAL evaluation), step collapse, divergence
- * bounds, and a stall budget (a window of attempts that advances t too little).
+ * bounds, and a stall budget (a window of attempts that advances t too little;
+ * a run restarted at an event carries its window on).
+ *
+ * The contract with Python (segment kinds, statuses, lrk_spec) is generated
+ * from cablesus/driver_contract.py into lie_rk_spec.h.
  */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "lie_rk_spec.h" /* the contract with Python: segment kinds, statuses, lrk_spec (generated) */
 
 typedef long long int cs_int;
 typedef int (*cs_eval_t)(const double **arg, double **res, cs_int *iw, double *w, int mem);
 typedef int (*cs_work_t)(cs_int *sz_arg, cs_int *sz_res, cs_int *sz_iw, cs_int *sz_w);
 typedef int (*cs_checkout_t)(void);
 typedef void (*cs_release_t)(int);
-
-enum { SEG_VECTOR = 0, SEG_ROTATION = 1, SEG_DIRECTION = 2 };
-enum {
-  LRK_RUNNING = 0, LRK_DONE = 1, LRK_NONFINITE = 2, LRK_SINGULAR = 3, LRK_COLLAPSE = 4,
-  LRK_STALLED = 5, LRK_BOUND = 6, LRK_EVAL_FAILED = 7, LRK_EVENT = 8
-};
-
-/* What Python fills in (mirrored field by field by ctypes in integrate.py). */
-typedef struct {
-  /* the generated function */
-  void *eval, *work, *checkout, *release;
-  int n_in, n_out, x_arg, xdot_out, minmu_out; /* minmu_out < 0: none */
-  const double **fixed_args;                  /* n_in pointers; the x slot is ignored */
-  /* the layout */
-  int nx, nt, nseg;
-  const int *seg_kind, *seg_x, *seg_t, *seg_n, *seg_rate; /* x offset, tangent offset, size, rate's x offset */
-  /* the method */
-  int stages;           /* s; K has s+1 rows (the last is the FSAL stage) */
-  const double *A;      /* s x s, row major */
-  const double *B;      /* s */
-  const double *C;      /* s */
-  int adaptive;         /* 1: error control with E3/E5 (DOP853 form); 0: fixed h */
-  const double *E3, *E5;  /* s+1 each */
-  int n_extra;          /* dense output: extra stages (3 for DOP853) */
-  const double *A_extra;  /* n_extra x (s+1+n_extra) */
-  const double *D;      /* n_dense x (s+1+n_extra) */
-  int n_dense;          /* rows of D (4 for DOP853) */
-  double err_exponent;  /* 1/(order of the error estimator + 1) */
-  /* settings */
-  double rtol, atol, h_init, h_max, h_min, t_final;
-  double safety, fac_min, fac_max, beta;
-  double min_mu;        /* stop when min |mu_i| < this */
-  const double *bound;  /* nx: stop when |x_i| > bound_i (inf: none) */
-  long stall_window;    /* attempts per window */
-  double stall_min_dt;  /* t must advance by this per window */
-  /* events (hybrid models): a guard output that turns negative ends the run at its root */
-  int guard_out;        /* < 0: none */
-  int n_guard;
-  double event_tol;     /* the root is located to this, in t */
-} lrk_spec;
 
 typedef struct {
   const lrk_spec *sp;
@@ -277,7 +243,8 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
   memcpy(S->x, x0, sizeof(double) * sp->nx);
   S->t = t0;
   S->err_old = 1e-4;
-  S->window_t = t0;
+  S->window_attempts = sp->stall_attempts0;
+  S->window_t = sp->stall_t0;
   S->stop_index = -1;
   double mm;
   if (!all_finite(x0, sp->nx) || rate(S, S->x, NULL, S->K, &mm) || !all_finite(S->K, sp->nt)) {
@@ -405,6 +372,166 @@ static void dense_eval(lrk_t *S, double sigma, double *out) {
   clean(sp, out);
 }
 
+/* The session stops with status at time t; returns the status. */
+static int stop(lrk_t *S, int status, double t) {
+  S->status = status;
+  S->stop_t = t;
+  return status;
+}
+
+/* The record grid of one lrk_advance call: times t[*next .. n-1] to come, rows of x and tout to fill. */
+typedef struct {
+  const double *t;
+  long n, *next;
+  double *x, *tout;
+} lrk_rec;
+
+/*
+ * Records the grid times that the accepted step (t, x) -> (t_new, xn) of size h passes: those up to t_new,
+ * or, when an event cuts the step at *t_cut (t_cut not NULL), those before it.  The fixed method records its
+ * step end; the adaptive one evaluates the dense output (prepared on first need, so that a step without a
+ * record time pays nothing; an event's was prepared to locate it).  Returns 1 if the dense output fails.
+ */
+static int record_step(lrk_t *S, const lrk_rec *R, double h, double t_new, const double *t_cut) {
+  const lrk_spec *sp = S->sp;
+  int prepared = t_cut != NULL;
+  while (*R->next < R->n) {
+    long j = *R->next;
+    double tr = R->t[j], *dst = R->x + (size_t)j * sp->nx;
+    if (t_cut ? !(tr < *t_cut) : !(tr <= t_new * (1 + 1e-15) + 1e-300)) break;
+    if (!t_cut && (!sp->adaptive || tr >= t_new)) {
+      memcpy(dst, S->xn, sizeof(double) * sp->nx);
+      R->tout[j] = sp->adaptive ? tr : t_new;
+    } else {
+      if (!prepared && dense_prepare(S, h)) return 1;
+      prepared = 1;
+      dense_eval(S, (tr - S->t) / h, dst);
+      R->tout[j] = tr;
+    }
+    (*R->next)++;
+  }
+  return 0;
+}
+
+/*
+ * A guard turned negative inside the accepted step of size h: bisects the dense output for its first root
+ * (to event_tol in t), records the grid up to it, and stops there with LRK_EVENT, the most negative guard
+ * and the state at the root (in y).
+ */
+static int locate_event(lrk_t *S, const lrk_rec *R, double h) {
+  const lrk_spec *sp = S->sp;
+  double lo = 0.0, hi = 1.0, mm;
+  if (dense_prepare(S, h)) return stop(S, LRK_FAILED, S->t);
+  while ((hi - lo) * h > sp->event_tol) {
+    double mid = 0.5 * (lo + hi);
+    dense_eval(S, mid, S->y);
+    if (evaluate(S, S->y, &mm)) return stop(S, LRK_FAILED, S->t);
+    if (any_negative(S->g_eval, sp->n_guard)) hi = mid; else lo = mid;
+  }
+  double t_ev = S->t + hi * h;
+  if (record_step(S, R, h, t_ev, &t_ev)) return stop(S, LRK_FAILED, S->t);
+  dense_eval(S, hi, S->y);
+  if (evaluate(S, S->y, &mm)) return stop(S, LRK_FAILED, S->t);
+  int worst = 0;
+  for (int g = 1; g < sp->n_guard; g++)
+    if (S->g_eval[g] < S->g_eval[worst]) worst = g;
+  S->n_accept++;
+  S->stop_index = worst;
+  S->stop_value = S->g_eval[worst];
+  return stop(S, LRK_EVENT, t_ev);
+}
+
+/*
+ * The stops met before an attempt of size h (last: the one that ends at t_end), which it counts: a step
+ * below h_min (a collapse, or non-finite if that is what shrank it), and a stall window of attempts that
+ * advanced t by less than stall_min_dt.  Returns the status (LRK_RUNNING: go on).
+ */
+static int check_before_attempt(lrk_t *S, double h, int last) {
+  const lrk_spec *sp = S->sp;
+  if (sp->adaptive && h < sp->h_min && !last) return stop(S, S->last_nonfinite ? LRK_NONFINITE : LRK_COLLAPSE, S->t);
+  S->attempts++;
+  if (++S->window_attempts >= sp->stall_window && sp->stall_window > 0) {
+    if (S->t - S->window_t < sp->stall_min_dt) return stop(S, LRK_STALLED, S->t);
+    S->window_attempts = 0;
+    S->window_t = S->t;
+  }
+  return LRK_RUNNING;
+}
+
+/*
+ * The stops that judge the accepted step's new state xn at t_new, whose min |mu| is mm_new: a singular
+ * command and a divergence bound.  The state is not kept (the run ends at (t, x)); y holds it for the message.
+ */
+static int check_new_state(lrk_t *S, double t_new, double mm_new) {
+  const lrk_spec *sp = S->sp;
+  int nx = sp->nx;
+  if (!(mm_new >= sp->min_mu)) {
+    S->stop_value = mm_new;
+    memcpy(S->y, S->xn, sizeof(double) * nx);
+    return stop(S, LRK_SINGULAR, t_new);
+  }
+  for (int i = 0; i < nx; i++)
+    if (fabs(S->xn[i]) > sp->bound[i]) {
+      S->stop_index = i;
+      S->stop_value = S->xn[i];
+      memcpy(S->y, S->xn, sizeof(double) * nx);
+      return stop(S, LRK_BOUND, t_new);
+    }
+  return LRK_RUNNING;
+}
+
+/*
+ * Hairer's step-size controller (PI, Lund-stabilised) after an attempt of size h with error norm err:
+ * sets the next h and returns 1 if the step is accepted.  A non-finite err is a rejection with the
+ * smallest factor (the caller stops the fixed method at it).
+ */
+static int control_step(lrk_t *S, double h, double err) {
+  const lrk_spec *sp = S->sp;
+  if (!isfinite(err)) {
+    S->last_nonfinite = 1;
+    S->n_reject++;
+    S->rejected_last = 1;
+    S->h = h * sp->fac_min;
+    return 0;
+  }
+  if (sp->adaptive) {
+    double fac11 = pow(err, sp->err_exponent - sp->beta * 0.2); /* Hairer's expo1 */
+    if (err > 1.0) {
+      double f = fac11 / sp->safety;
+      if (f > 1 / sp->fac_min) f = 1 / sp->fac_min;
+      S->h = h / f;
+      S->n_reject++;
+      S->rejected_last = 1;
+      S->last_nonfinite = 0;
+      return 0;
+    }
+    double f = fac11 / pow(S->err_old, sp->beta) / sp->safety;
+    if (f < 1 / sp->fac_max) f = 1 / sp->fac_max;
+    if (f > 1 / sp->fac_min) f = 1 / sp->fac_min;
+    double h_new = h / f;
+    if (S->rejected_last && h_new > h) h_new = h;
+    S->err_old = err > 1e-4 ? err : 1e-4;
+    S->h = h_new > sp->h_max ? sp->h_max : h_new;
+  } else {
+    S->h = sp->h_init;
+  }
+  S->rejected_last = 0;
+  S->last_nonfinite = 0;
+  return 1;
+}
+
+/* Moves the session to the accepted step's end (t_new, xn); FSAL: the new point's rate starts the next step. */
+static void step_to(lrk_t *S, double t_new, double mm_new) {
+  const lrk_spec *sp = S->sp;
+  int nt = sp->nt, s = sp->stages;
+  memcpy(S->x, S->xn, sizeof(double) * sp->nx);
+  S->t = t_new;
+  memcpy(S->K, S->K + s * nt, sizeof(double) * nt);
+  for (int g = 0; g < sp->nseg; g++) /* K[s] is dexp^{-1}_theta(f): the group rows at theta = 0 */
+    if (sp->seg_kind[g] != SEG_VECTOR) memcpy(S->K + sp->seg_t[g], S->x + sp->seg_rate[g], 3 * sizeof(double));
+  if (mm_new < S->min_mu_seen) S->min_mu_seen = mm_new;
+}
+
 /*
  * Advance towards t_end (<= t_final) for at most max_attempts attempts.  Record times rec_t[*rec_next ..
  * n_rec-1] passed on the way are written to rec_x (row j: the state at rec_tout[j]).  Returns the status:
@@ -413,144 +540,23 @@ static void dense_eval(lrk_t *S, double sigma, double *out) {
 int lrk_advance(lrk_t *S, double t_end, long max_attempts, const double *rec_t, long n_rec, long *rec_next,
                 double *rec_x, double *rec_tout) {
   const lrk_spec *sp = S->sp;
-  int nx = sp->nx, nt = sp->nt, s = sp->stages;
+  const lrk_rec R = {rec_t, n_rec, rec_next, rec_x, rec_tout};
   if (S->status != LRK_RUNNING) return S->status;
   for (long a = 0; a < max_attempts; a++) {
     if (S->t >= t_end) return t_end >= sp->t_final ? (S->status = LRK_DONE) : LRK_RUNNING;
     double h = S->h, left = t_end - S->t;
-    int last = 0;
-    if (h >= left * (1 - 1e-12)) { h = left; last = 1; }
-    if (sp->adaptive && h < sp->h_min && !last) {
-      S->status = S->last_nonfinite ? LRK_NONFINITE : LRK_COLLAPSE;
-      S->stop_t = S->t;
-      return S->status;
-    }
-    S->attempts++;
-    if (++S->window_attempts >= sp->stall_window && sp->stall_window > 0) {
-      if (S->t - S->window_t < sp->stall_min_dt) {
-        S->status = LRK_STALLED;
-        S->stop_t = S->t;
-        return S->status;
-      }
-      S->window_attempts = 0;
-      S->window_t = S->t;
-    }
-    double mm_new = INFINITY;
-    double err = attempt(S, h, &mm_new);
-    if (!isfinite(err)) {
-      S->last_nonfinite = 1;
-      if (!sp->adaptive) {
-        S->status = LRK_NONFINITE;
-        S->stop_t = S->t + h;
-        return S->status;
-      }
-      S->n_reject++;
-      S->rejected_last = 1;
-      S->h = h * sp->fac_min;
-      continue;
-    }
-    if (sp->adaptive) {
-      double fac11 = pow(err, sp->err_exponent - sp->beta * 0.2); /* Hairer's expo1 */
-      if (err > 1.0) {
-        double f = fac11 / sp->safety;
-        if (f > 1 / sp->fac_min) f = 1 / sp->fac_min;
-        S->h = h / f;
-        S->n_reject++;
-        S->rejected_last = 1;
-        S->last_nonfinite = 0;
-        continue;
-      }
-      double f = fac11 / pow(S->err_old, sp->beta) / sp->safety;
-      if (f < 1 / sp->fac_max) f = 1 / sp->fac_max;
-      if (f > 1 / sp->fac_min) f = 1 / sp->fac_min;
-      double h_new = h / f;
-      if (S->rejected_last && h_new > h) h_new = h;
-      S->err_old = err > 1e-4 ? err : 1e-4;
-      S->h = h_new > sp->h_max ? sp->h_max : h_new;
-    } else {
-      S->h = sp->h_init;
-    }
-    S->rejected_last = 0;
-    S->last_nonfinite = 0;
+    int last = h >= left * (1 - 1e-12);
+    if (last) h = left;
+    if (check_before_attempt(S, h, last)) return S->status;
+    double mm_new = INFINITY, err = attempt(S, h, &mm_new);
+    if (!isfinite(err) && !sp->adaptive) return stop(S, LRK_NONFINITE, S->t + h); /* a fixed h cannot shrink */
+    if (!control_step(S, h, err)) continue;
     double t_new = last ? t_end : S->t + h;
-    if (sp->n_guard > 0 && sp->adaptive && any_negative(S->g_new, sp->n_guard)) {
-      /* an event inside this step: bisect the dense output for the first guard root, record up to it */
-      if (dense_prepare(S, h)) {
-        S->status = LRK_EVAL_FAILED;
-        S->stop_t = S->t;
-        return S->status;
-      }
-      double lo = 0.0, hi = 1.0, mm;
-      while ((hi - lo) * h > sp->event_tol) {
-        double mid = 0.5 * (lo + hi);
-        dense_eval(S, mid, S->y);
-        if (evaluate(S, S->y, &mm)) { S->status = LRK_EVAL_FAILED; S->stop_t = S->t; return S->status; }
-        if (any_negative(S->g_eval, sp->n_guard)) hi = mid; else lo = mid;
-      }
-      double t_ev = S->t + hi * h;
-      while (*rec_next < n_rec && rec_t[*rec_next] < t_ev) {
-        dense_eval(S, (rec_t[*rec_next] - S->t) / h, rec_x + (size_t)(*rec_next) * nx);
-        rec_tout[*rec_next] = rec_t[*rec_next];
-        (*rec_next)++;
-      }
-      dense_eval(S, hi, S->y);
-      if (evaluate(S, S->y, &mm)) { S->status = LRK_EVAL_FAILED; S->stop_t = S->t; return S->status; }
-      int worst = 0;
-      for (int g = 1; g < sp->n_guard; g++)
-        if (S->g_eval[g] < S->g_eval[worst]) worst = g;
-      S->n_accept++;
-      S->status = LRK_EVENT;
-      S->stop_t = t_ev;
-      S->stop_index = worst;
-      S->stop_value = S->g_eval[worst];
-      return S->status;
-    }
-    /* stops that judge the new state: it is not kept, the run ends at (t, x) */
-    if (!(mm_new >= sp->min_mu)) {
-      S->status = LRK_SINGULAR;
-      S->stop_t = t_new;
-      S->stop_value = mm_new;
-      memcpy(S->y, S->xn, sizeof(double) * nx);
-      return S->status;
-    }
-    for (int i = 0; i < nx; i++)
-      if (fabs(S->xn[i]) > sp->bound[i]) {
-        S->status = LRK_BOUND;
-        S->stop_t = t_new;
-        S->stop_index = i;
-        S->stop_value = S->xn[i];
-        memcpy(S->y, S->xn, sizeof(double) * nx);
-        return S->status;
-      }
+    if (sp->n_guard > 0 && sp->adaptive && any_negative(S->g_new, sp->n_guard)) return locate_event(S, &R, h);
+    if (check_new_state(S, t_new, mm_new)) return S->status;
     S->n_accept++;
-    /* the record grid: dense output for the adaptive method, step ends for the fixed one */
-    int prepared = 0;
-    while (*rec_next < n_rec && rec_t[*rec_next] <= t_new * (1 + 1e-15) + 1e-300) {
-      double *dst = rec_x + (size_t)(*rec_next) * nx, tr = rec_t[*rec_next];
-      if (!sp->adaptive || tr >= t_new) {
-        memcpy(dst, S->xn, sizeof(double) * nx);
-        rec_tout[*rec_next] = sp->adaptive ? tr : t_new;
-      } else {
-        if (!prepared) {
-          if (dense_prepare(S, h)) {
-            S->status = LRK_EVAL_FAILED;
-            S->stop_t = S->t;
-            return S->status;
-          }
-          prepared = 1;
-        }
-        dense_eval(S, (tr - S->t) / h, dst);
-        rec_tout[*rec_next] = tr;
-      }
-      (*rec_next)++;
-    }
-    /* FSAL: the new point's rate, at theta = 0, starts the next step */
-    memcpy(S->x, S->xn, sizeof(double) * nx);
-    S->t = t_new;
-    memcpy(S->K, S->K + s * nt, sizeof(double) * nt);
-    for (int g = 0; g < sp->nseg; g++) /* K[s] is dexp^{-1}_theta(f): the group rows at theta = 0 */
-      if (sp->seg_kind[g] != SEG_VECTOR) memcpy(S->K + sp->seg_t[g], S->x + sp->seg_rate[g], 3 * sizeof(double));
-    if (mm_new < S->min_mu_seen) S->min_mu_seen = mm_new;
+    if (record_step(S, &R, h, t_new, NULL)) return stop(S, LRK_FAILED, S->t);
+    step_to(S, t_new, mm_new);
   }
   if (S->t >= t_end && t_end >= sp->t_final) S->status = LRK_DONE;
   return S->status;
@@ -558,7 +564,6 @@ int lrk_advance(lrk_t *S, double t_end, long max_attempts, const double *rec_t, 
 
 /* Read-outs for Python (no struct mirroring needed for the session). */
 double lrk_t_now(const lrk_t *S) { return S->t; }
-double lrk_h_now(const lrk_t *S) { return S->h; }
 const double *lrk_x_now(const lrk_t *S) { return S->x; }
 const double *lrk_x_stop(const lrk_t *S) { return S->y; }
 double lrk_stop_t(const lrk_t *S) { return S->stop_t; }
@@ -569,4 +574,9 @@ void lrk_counts(const lrk_t *S, long *out) {
   out[0] = S->n_eval;
   out[1] = S->n_accept;
   out[2] = S->n_reject;
+}
+/* The stall window in progress, for a restart to carry on (lrk_spec's stall_attempts0, stall_t0). */
+void lrk_stall_window(const lrk_t *S, long *attempts, double *t_start) {
+  *attempts = S->window_attempts;
+  *t_start = S->window_t;
 }

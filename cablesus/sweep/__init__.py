@@ -24,8 +24,8 @@ Every run is classified by the first of these that applies:
 - ``stalled``: the integration stopped advancing (simulation.max_steps_per_second);
 - ``singular``: some |mu_i| fell under simulation.min_tension_command;
 - ``not_converged``: the final errors are above the tolerances;
-- ``slack``: the run converged, but some actual cable tension went negative
-  on the way;
+- ``pushing``: the run converged, but on the way some rigid cable pushed (its
+  actual tension went negative, which a real cable cannot do);
 - ``converged``.
 
 The row of a run also holds its sampled values, its final errors, its settle

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from cablesus import config
+from cablesus import config, integrators
 from cablesus.config import ScenarioError
-from cablesus.layout import for_state, rotation_angle_deg
+from cablesus.layout import for_state, rotation_angle_deg, target_height
 from cablesus.sweep.keys import set_key
 from cablesus.sweep.sampling import sample_table
 from cablesus.sweep.spec import SweepSpec
@@ -43,7 +43,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
 
     t0 = time.perf_counter()
     if (sc.settings.cable_model == "slack" or sc.control.kind == "mpc"
-            or sc.settings.integrator not in config.COMPILED_INTEGRATORS):
+            or sc.settings.integrator not in integrators.COMPILED):
         return _run_one_simulated(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
@@ -60,8 +60,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     outside = (ang > tol["attitude_deg"]) | (rb > tol["r_b"]) | (hz > tol["height"])
     settle = float(res.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
     kind = failure_kind(res.status)
-    stop = (simulate.singular_message(res.stop_t, res.stop_x, sc) if res.status == "singular"
-            else simulate.stop_message(res, sc.settings, sc.layouts.x))
+    stop = simulate.stop_line(res, sc, sc.layouts.x)
     return {"x": x_end, "t": float(res.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
             "min_mu": float(min_mu.min()), "settle": settle, "stop": stop, "kind": kind, "steps": res.n_accept,
             "t0": t0}
@@ -77,7 +76,7 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
                 if sc.control.kind == "mpc" else f"simulation.integrator = {sc.settings.integrator!r}")
         raise ScenarioError("sweep.mismatch", f"{what} takes no model mismatch yet")
     traj = simulate.run(sc)
-    T = traj.slack["cable_tension"] if traj.slack is not None else simulate.signals(traj, sc)["cable_tension"]
+    T = traj.cables["cable_tension"] if traj.cables is not None else simulate.signals(traj, sc)["cable_tension"]
     z_d = sc.z_d
     ang, rb, hz = _errors(traj.x, z_d)
     tol = spec.tolerances
@@ -92,8 +91,8 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
     out = {"x": traj.x[-1], "t": float(traj.t[-1]), "k": sc.k, "min_T": float(T.min()), "max_T": float(T.max()),
            "min_mu": float("nan"), "settle": float(traj.t[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0,
            "stop": reason, "kind": kind, "steps": traj.n_accept, "t0": t0, "position_error": pos}
-    if traj.slack is not None:
-        slack_rows = ~traj.slack["cable_taut"].all(axis=1)
+    if traj.cables is not None:
+        slack_rows = ~traj.cables["cable_taut"].all(axis=1)
         dt = np.diff(traj.t, append=traj.t[-1])
         out.update(slack_time=float(dt[slack_rows].sum()), impacts=sum(e.kind == "impact" for e in traj.events))
     return out
@@ -129,19 +128,19 @@ def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -
 
 def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     lay = for_state(len(r["x"]))
-    ang, rb, hz = (float(v) for v in _errors(r["x"], float(r["k"][lay.k.slice("z_d")][0])))
+    ang, rb, hz = (float(v) for v in _errors(r["x"], target_height(r["k"])))
     tol = spec.tolerances
     pos = r.get("position_error", float("nan"))  # the predictive controller holds a position: so must the run
     converged = ((not r["kind"]) and ang <= tol["attitude_deg"] and rb <= tol["r_b"] and hz <= tol["height"]
                  and not pos > tol["position"])
-    slack = r["min_T"] < 0
+    pushing = r["min_T"] < 0  # a rigid cable pushed (the slack-cable model's tensions are never negative)
     if r["kind"]:
         status = RunStatus(r["kind"])
     elif not converged:
         status = RunStatus.NOT_CONVERGED
     else:
-        status = RunStatus.SLACK if slack else RunStatus.CONVERGED
-    return {"status": status.value, "converged": bool(converged), "slack": bool(slack), "t_end": r["t"],
+        status = RunStatus.PUSHING if pushing else RunStatus.CONVERGED
+    return {"status": status.value, "converged": bool(converged), "pushing": bool(pushing), "t_end": r["t"],
             "final_attitude_deg": ang, "final_r_b": rb, "final_height_error": hz,
             "final_vx": float(r["x"][lay.x.slice("v_p")][0]), "final_vy": float(r["x"][lay.x.slice("v_p")][1]),
             "settle_time": r["settle"] if converged else float("nan"),

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import enum
 
+from cablesus.driver_contract import Status
+
 
 class RunStatus(str, enum.Enum):
     """A run's classification (the doc of cablesus.sweep), with its colour in the convergence map."""
@@ -12,20 +14,21 @@ class RunStatus(str, enum.Enum):
     STALLED = "stalled"
     SINGULAR = "singular"
     NOT_CONVERGED = "not_converged"
-    SLACK = "slack"
+    PUSHING = "pushing"
     CONVERGED = "converged"
     INVALID = "invalid"
 
     @property
     def colour(self) -> str:
         return {"diverged": "tab:red", "stalled": "tab:brown", "singular": "tab:purple",
-                "not_converged": "tab:orange", "slack": "tab:olive", "converged": "tab:green",
+                "not_converged": "tab:orange", "pushing": "tab:olive", "converged": "tab:green",
                 "invalid": "tab:gray"}[self.value]
 
 
 def failure_kind(driver_status: str) -> str:
-    """The failure a driver's stop means ("" for none): the driver's status, never its message."""
-    if driver_status == "done":
+    """The failure a run's stop means ("" for none), from its status (a driver Status or the hybrid run's
+    CHATTERING), never from its message: every stop but a singular command or a stall is a divergence."""
+    if driver_status == Status.DONE:
         return ""
     if driver_status in (RunStatus.SINGULAR, RunStatus.STALLED):
         return RunStatus(driver_status).value

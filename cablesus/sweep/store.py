@@ -14,7 +14,7 @@ from typing import Any
 from cablesus.config import ScenarioError
 from cablesus.sweep.spec import SweepSpec
 
-SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool"), ("slack", "bool"),
+SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool"), ("pushing", "bool"),
                 ("t_end", "float64"), ("final_attitude_deg", "float64"), ("final_r_b", "float64"),
                 ("final_height_error", "float64"), ("final_vx", "float64"), ("final_vy", "float64"),
                 ("settle_time", "float64"), ("min_tension", "float64"), ("max_tension", "float64"),
@@ -61,7 +61,7 @@ def write_part(folder: Path, rows: list[dict[str, Any]], spec: SweepSpec) -> Non
 
     sch = schema(spec)
     cols = {f.name: [row.get(f.name) for row in rows] for f in sch}
-    for name in ("converged", "slack"):
+    for name in ("converged", "pushing"):
         cols[name] = [bool(v) if v is not None else False for v in cols[name]]
     table = pa.table(cols, schema=sch)
     buf = io.BytesIO()

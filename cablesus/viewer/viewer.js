@@ -178,8 +178,9 @@
       if (hi - lo < 1e-12) { hi += 1; lo -= 1; }
       const X = (j) => 30 + (w - 36) * (D.t[j] - D.t[0]) / Math.max(1e-12, D.t[F - 1] - D.t[0]);
       const Y = (v) => h - 14 - (h - 28) * (v - lo) / (hi - lo);
-      for (const ev of D.events) {  // slack intervals shaded, point events as marks
-        g.fillStyle = ev.kind === "slack" ? "rgba(255,127,14,0.15)" : "rgba(214,39,40,0.5)";
+      const shade = { slack: "rgba(255,127,14,0.15)", pushing: "rgba(148,103,189,0.18)" };
+      for (const ev of D.events) {  // intervals shaded (a slack cable, a rigid one pushing), point events as marks
+        g.fillStyle = shade[ev.kind] || "rgba(214,39,40,0.5)";
         const a = 30 + (w - 36) * ev.t0 / D.t[F - 1], b = 30 + (w - 36) * ev.t1 / D.t[F - 1];
         g.fillRect(a, 12, Math.max(2, b - a), h - 26);
       }
