@@ -37,7 +37,7 @@ class Scene:
         self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
         self.directions = lay.x.of_kind(DIRECTION)
         self.state = cables  # a slack-cable run's cable state: a slack cable is drawn dashed, at its distance
-        from cablesus.simulate import quad_positions
+        from cablesus.readouts import quad_positions
 
         self.quad_pos = quad_positions(x, p, cables)  # (n, N, 3): the simulator's, at each state
         self.fig = plt.figure(figsize=(6, 6), dpi=DPI)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus import artifacts, config, integrators, loader
+from cablesus import artifacts, config, integrators, loader, values
 
 
 class UsageError(Exception):
@@ -60,30 +60,30 @@ def _check_writable(key: str, path: Path) -> None:
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise config.ScenarioError(key, f"{path}: {parent} is not a folder")
+        raise values.ScenarioError(key, f"{path}: {parent} is not a folder")
     if not os.access(parent, os.W_OK):
-        raise config.ScenarioError(key, f"{path}: {parent} is not writable")
+        raise values.ScenarioError(key, f"{path}: {parent} is not writable")
 
 
 def _check_paths(args: argparse.Namespace) -> None:
     if args.t_final is not None and not (np.isfinite(args.t_final) and args.t_final > 0):
-        raise config.ScenarioError("--t-final", f"must be > 0, got {args.t_final:g}")
+        raise values.ScenarioError("--t-final", f"must be > 0, got {args.t_final:g}")
     if args.animate is not None and Path(args.animate).suffix not in (".gif", ".mp4"):
-        raise config.ScenarioError("--animate", f"{args.animate}: the file must end in .gif or .mp4")
+        raise values.ScenarioError("--animate", f"{args.animate}: the file must end in .gif or .mp4")
     if args.animate is not None and Path(args.animate).suffix == ".mp4":
         import shutil
 
         if shutil.which("ffmpeg") is None:
-            raise config.ScenarioError("--animate", "MP4 needs ffmpeg, which is not installed (use a .gif)")
+            raise values.ScenarioError("--animate", "MP4 needs ffmpeg, which is not installed (use a .gif)")
     for opt in ("out", "csv", "animate", "plots", "html"):
         val = getattr(args, opt)
         if val is None:
             continue
         if opt != "plots" and Path(val).is_dir():
-            raise config.ScenarioError(f"--{opt}", f"{val} is a folder, not a file")
+            raise values.ScenarioError(f"--{opt}", f"{val} is a folder, not a file")
         _check_writable(f"--{opt}", Path(val))
     if args.plots is not None and Path(args.plots).exists() and not Path(args.plots).is_dir():
-        raise config.ScenarioError("--plots", f"{args.plots} exists and is not a folder")
+        raise values.ScenarioError("--plots", f"{args.plots} exists and is not a folder")
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -154,7 +154,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _linearize(args: argparse.Namespace) -> int:
     if args.out is not None and Path(args.out).suffix != ".npz":
-        raise config.ScenarioError("--out", f"{args.out}: the file must end in .npz")
+        raise values.ScenarioError("--out", f"{args.out}: the file must end in .npz")
     sc = config.load(args.scenario)
     from cablesus import linearize
     from cablesus.outputs import atomic_write_bytes
@@ -177,12 +177,12 @@ def _sweep(args: argparse.Namespace) -> int:
 
     spec = sweep.load_spec(args.sweep)
     if args.local_workers is not None and args.local_workers < 1:
-        raise config.ScenarioError("--local-workers", f"must be >= 1, got {args.local_workers}")
+        raise values.ScenarioError("--local-workers", f"must be >= 1, got {args.local_workers}")
     out = Path(args.out) if args.out else Path(args.sweep).with_suffix("").with_name(Path(args.sweep).stem + "_results")
     if out.exists() and not out.is_dir():
-        raise config.ScenarioError("--out", f"{out} exists and is not a folder")
+        raise values.ScenarioError("--out", f"{out} exists and is not a folder")
     if args.threads is not None and args.threads < 1:
-        raise config.ScenarioError("--threads", f"must be >= 1, got {args.threads}")
+        raise values.ScenarioError("--threads", f"must be >= 1, got {args.threads}")
     info = sweep.run_sweep(spec, out, scheduler=args.scheduler, local_workers=args.local_workers or 0,
                            progress=not args.quiet, threads=args.threads)
     t = sweep.read_results(out)

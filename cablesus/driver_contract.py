@@ -103,7 +103,14 @@ _DP, _IP = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
 _C_TYPES = {"void *": _P, "int": ctypes.c_int, "long": ctypes.c_long, "double": ctypes.c_double,
             "const int *": _IP, "const double *": _DP, "const double **": ctypes.POINTER(_DP)}
 
-Status = enum.Enum("Status", [(name.upper(), name) for name, _ in STATUSES], type=str, module=__name__)
+class _Named(str, enum.Enum):
+    """A str enum that prints as its value (``done``, not ``Status.DONE``)."""
+
+    def __str__(self) -> str:
+        return self.value
+
+
+Status = _Named("Status", [(name.upper(), name) for name, _ in STATUSES], module=__name__)
 Status.__doc__ = "A session's status, by name; ``Status(name).code`` is C's LRK_* value (STATUSES' order)."
 for _code, _member in enumerate(Status):
     _member.code = _code

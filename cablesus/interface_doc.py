@@ -82,7 +82,8 @@ def _plain(value):
 
 
 def _settings_table(cls, where: str) -> list[str]:
-    """The rows of a declared settings table (cablesus.config): key, default, unit, rule, meaning."""
+    """The rows of a declared settings table (cablesus.settings, cablesus.control): key, default, unit, rule,
+    meaning."""
     from dataclasses import fields
 
     rows = ["| key | default | unit | rule | meaning |", "|---|---|---|---|---|"]
@@ -96,7 +97,8 @@ def _settings_table(cls, where: str) -> list[str]:
 
 def _scenario_section() -> list[str]:
     """Scenario files: the keys beyond the parameters' and gains' (their keys are in the tables above)."""
-    from cablesus import config
+    from cablesus.control import CONTROLLERS, MPCOptions
+    from cablesus.settings import Settings
 
     return ["## Scenario files", "",
             "A scenario is a TOML file; `cablesus config` prints the default one (the paper's simulation) and "
@@ -104,15 +106,15 @@ def _scenario_section() -> list[str]:
             "the `p` and `k` tables above. Initial conditions go under `[initial]`, with the names of the state "
             "table (`R_i = \"commanded\"` and `q_i = \"commanded\"` start quadrotor i and cable i along the "
             "controller's commands; `distance` is the slack model's rho_i(0), `\"taut\"` or one per cable).", "",
-            "### `[simulation]`", ""] + _settings_table(config.Settings, "simulation") + [
+            "### `[simulation]`", ""] + _settings_table(Settings, "simulation") + [
             "", "### The controller", "",
-            f"`[controller] kind` is one of {', '.join(f'`{c}`' for c in config.CONTROLLERS)}: the paper's "
+            f"`[controller] kind` is one of {', '.join(f'`{c}`' for c in CONTROLLERS)}: the paper's "
             "partial feedback linearization (the default), or the predictive controller (docs/transport.md). "
             "Only `mpc` takes `[reference]` and `[mpc]`.", "",
             "`[reference] position = [x, y, z]` is a point for the plate's centre of mass to hold (default: "
             "o_p(0)'s x-y at `gains.z_d`); or `[[reference.waypoint]]` tables, each with `t` and `position`, "
             "joined by minimum-jerk segments, held before the first and after the last.", ""] + \
-        _settings_table(config.MPCOptions, "mpc") + [""]
+        _settings_table(MPCOptions, "mpc") + [""]
 
 
 def render() -> str:

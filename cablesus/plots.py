@@ -85,7 +85,7 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
     title = "cable tensions (negative: the rigid cable pushes; a real one would go slack)"
     if "cable_taut" in sig:  # the slack-cable model: shade each cable's slack phases
         title = "cable tensions (slack-cable model; shaded: slack)"
-        from cablesus.simulate import runs
+        from cablesus.events import runs
 
         for i in lay.quadrotors():
             for a, b in runs(~sig["cable_taut"][:, i]):

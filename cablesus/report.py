@@ -6,7 +6,8 @@ import numpy as np
 
 from cablesus.config import Loaded
 from cablesus.layout import rotation_angle_deg
-from cablesus.simulate import Trajectory, constraint_drift
+from cablesus.readouts import constraint_drift
+from cablesus.simulate import Trajectory
 
 
 def run_summary(traj: Trajectory, sig: dict[str, np.ndarray], sc: Loaded, wall: float) -> list[str]:

@@ -27,10 +27,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cablesus import integrate, integrators, loader
-from cablesus.config import Loaded, Settings
+from cablesus.config import Loaded
 from cablesus.driver_contract import Status
-from cablesus.events import Event, EventKind
-from cablesus.layout import DIRECTION, ROTATION, VectorLayout, for_state
+from cablesus.events import Event, EventKind, clearance_intervals, pushing_intervals, slack_intervals
+from cablesus.layout import VectorLayout
+from cablesus.readouts import min_quad_distance
+from cablesus.settings import Settings
 
 
 @dataclass
@@ -79,28 +81,6 @@ def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout) -> st
     if res.status == Status.FAILED:
         return f"the generated function failed to evaluate at t = {res.stop_t:.6g} s"
     return ""
-
-
-def quad_positions(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> np.ndarray:
-    """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i: shape (len(x), N, 3).
-
-    rho_i = l_i, unless ``cables`` (a slack-cable run's ``Trajectory.cables``) gives each cable's distance.
-    """
-    lay = for_state(x.shape[-1])
-    xs, ps = lay.x.unpack(x), lay.p.unpack(p)
-    dist = [cables["distance"][:, i, None] if cables is not None else ps[f"l_{i}"][0] for i in lay.quadrotors()]
-    return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + dist[i] * xs[f"q_{i}"]
-                     for i in lay.quadrotors()], axis=1)
-
-
-def min_quad_distance(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """At each recorded state: the smallest distance between two quadrotors, and that pair (i, j)."""
-    pos = quad_positions(x, p, cables)
-    n = pos.shape[1]
-    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-    d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
-    best = np.argmin(d, axis=1)
-    return d[np.arange(len(d)), best], np.array(pairs)[best]
 
 
 def stop_line(res, sc: Loaded, layout: VectorLayout) -> str:
@@ -180,14 +160,7 @@ def slack_events(traj: Trajectory) -> list[Event]:
     """One event per interval in which a cable of the slack-cable model is slack."""
     if traj.cables is None:
         return []
-    events = []
-    taut = traj.cables["cable_taut"]
-    for i in range(taut.shape[1]):
-        for j, k in runs(~taut[:, i]):
-            events.append(Event(traj.t[j], EventKind.SLACK, (
-                f"cable {i} slack for t in [{traj.t[j]:.4f}, {traj.t[k]:.4f}] s, its distance down to "
-                f"{traj.cables['distance'][j:k + 1, i].min():.4f} m")))
-    return events
+    return slack_intervals(traj.t, traj.cables["cable_taut"], traj.cables["distance"])
 
 
 def _min_mu(xs: np.ndarray, sc: Loaded) -> np.ndarray:
@@ -260,15 +233,7 @@ def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     if len(traj.t) == 0:
         return []
     d, pair = min_quad_distance(traj.x, sc.p, traj.cables)
-    events = []
-    for j, k in runs(d < sc.settings.clearance):
-        worst = j + int(np.argmin(d[j:k + 1]))
-        a, b = pair[worst]
-        events.append(Event(traj.t[j], EventKind.CLEARANCE, (
-            f"quadrotors closer than simulation.clearance = {sc.settings.clearance:g} m for t in "
-            f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {d[worst]:.3f} m (quadrotors {a} and {b}, "
-            f"t = {traj.t[worst]:.3f} s)")))
-    return events
+    return clearance_intervals(traj.t, d, pair, sc.settings.clearance)
 
 
 def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
@@ -294,39 +259,8 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     return sig
 
 
-def runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The runs of True in a 1-D mask, as (first, last) indices, both inclusive."""
-    edges = np.flatnonzero(np.diff(np.r_[0, np.asarray(mask, dtype=int), 0]))
-    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
-
-
 def pushing_events(traj: Trajectory, sc: Loaded) -> list[Event]:
     """One event per interval in which a rigid cable's actual tension is negative: it pushes."""
     if len(traj.t) == 0:
         return []
-    T = signals(traj, sc)["cable_tension"]
-    events = []
-    for i in range(T.shape[1]):
-        for j, k in runs(T[:, i] < 0):
-            worst = j + int(np.argmin(T[j:k + 1, i]))
-            events.append(Event(traj.t[j], EventKind.PUSHING, (
-                f"cable {i} pushes (its tension is negative: a real cable would go slack) for t in "
-                f"[{traj.t[j]:.3f}, {traj.t[k]:.3f}] s, down to {T[worst, i]:.3g} N at t = {traj.t[worst]:.3f} s")))
-    return sorted(events, key=lambda e: e.t)
-
-
-def constraint_drift(x: np.ndarray) -> float:
-    """Worst |R^T R - I| over the rotations, ||q| - 1| and |w . q| over the directions (from the kinds)."""
-    if len(x) == 0:
-        return 0.0
-    layout = for_state(x.shape[-1]).x
-    xs = layout.unpack(x)
-    worst = 0.0
-    for f in layout.of_kind(ROTATION):
-        R = xs[f.name]
-        worst = max(worst, float(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max()))
-    for f in layout.of_kind(DIRECTION):
-        q, w = xs[f.name], xs[f.rate]
-        worst = max(worst, float(np.abs(np.linalg.norm(q, axis=1) - 1).max()),
-                    float(np.abs(np.einsum("ni,ni->n", q, w)).max()))
-    return worst
+    return pushing_intervals(traj.t, signals(traj, sc)["cable_tension"])

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus import config
+from cablesus import config, values
 from cablesus.animate import PLATE_HALF
-from cablesus.events import EventKind
+from cablesus.events import EventKind, runs
 from cablesus.layout import for_state, rotation_angle_deg, target_height
 from cablesus.outputs import atomic_write_bytes
-from cablesus.simulate import quad_positions, runs
+from cablesus.readouts import quad_positions
 
 
 def _asset(name: str) -> str:
@@ -38,7 +38,7 @@ def page_data(run: dict) -> dict:
     if "p" in run and "k" in run:  # the run's own vectors
         p, k = np.asarray(run["p"], float), np.asarray(run["k"], float)
     else:  # a file written before they were stored: validate its scenario again
-        sc = config.from_document(config.tomllib.loads(str(run["scenario"])))
+        sc = config.from_document(values.tomllib.loads(str(run["scenario"])))
         p, k = sc.p, sc.k
     lay = for_state(x.shape[1])
     xs, ps = lay.x.unpack(x), lay.p.unpack(p)

@@ -150,7 +150,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     import casadi as ca
     from scipy.integrate import solve_ivp
 
-    from cablesus import config, simulate
+    from cablesus import config, readouts, simulate
     from cablesus.layout import K, P, X
 
     sc = config.load(None, t_final=t_sim)
@@ -208,7 +208,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     print(f"  {'CasADi cvodes (Adams, functional), closed_loop.casadi':52s} {cv_wall:8.3f} {cv_n:8d} "
           f"{cv_err:12.2e}")
     print(f"  lie-dop853: {traj.n_accept} steps accepted, {traj.n_reject} rejected, "
-          f"{wall / traj.n_eval * 1e6:.2f} µs per evaluation; constraint drift {simulate.constraint_drift(traj.x):.1e}")
+          f"{wall / traj.n_eval * 1e6:.2f} µs per evaluation; constraint drift {readouts.constraint_drift(traj.x):.1e}")
     print("  lie-dop853 by tolerance (error should fall with it):")
     for rtol in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
         w, tr = ours(rtol)

@@ -20,7 +20,7 @@ import reference as ref
 import samples
 from helpers import EXAMPLES
 
-from cablesus import artifacts, cli, config, linearize, loader, simulate
+from cablesus import artifacts, cli, config, linearize, loader, readouts, simulate, values
 from cablesus.family import family_dir
 from cablesus.layout import layouts
 
@@ -133,18 +133,18 @@ def test_example_scenarios_reach_the_equilibrium(name):
     xs = sc.layouts.x.unpack(traj.x[-1])
     ang = np.degrees(np.arccos(np.clip((np.trace(xs["R_p"]) - 1) / 2, -1, 1)))
     assert ang < 1e-3 and np.linalg.norm(xs["r_b"]) < 1e-5 and abs(xs["o_p"][2]) < 1e-5
-    assert simulate.constraint_drift(traj.x) < 1e-12
+    assert readouts.constraint_drift(traj.x) < 1e-12
 
 
 def test_internal_tension_keeps_the_team_apart():
     """The clearance study of docs/any_n.md: k_int = 0 brings two vehicles within 0.3 m, k_int = 2 N not 1 m."""
-    doc = config.read_toml(EXAMPLES / "clearance.toml")
+    doc = values.read_toml(EXAMPLES / "clearance.toml")
     spread = config.from_document(doc)
     doc["gains"]["k_int"] = 0.0  # the cables then start along the paper's (near-vertical) commands
     paper = config.from_document(doc)
     runs = [simulate.run(sc) for sc in (paper, spread)]
     assert all(r.complete for r in runs)
-    d_paper, d_spread = (simulate.min_quad_distance(r.x, sc.p)[0] for r, sc in zip(runs, (paper, spread)))
+    d_paper, d_spread = (readouts.min_quad_distance(r.x, sc.p)[0] for r, sc in zip(runs, (paper, spread)))
     assert d_paper.min() < 0.3 and d_spread.min() >= 1.0
     assert any(e.kind == "clearance" for e in runs[0].events) and not any(e.kind == "clearance"
                                                                          for e in runs[1].events)

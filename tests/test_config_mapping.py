@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tomlkit
 
-from cablesus import config, sweep
+from cablesus import config, sweep, values
 from cablesus.layout import K, P, X
 
 N = 3  # the contract's sizes below are written out for N = 3
@@ -26,7 +26,7 @@ for _i in range(N):
 
 def p_entries(key: str) -> tuple[str, list[int]]:
     """The entries of p that the scenario key ``key`` (one number) sets, from interface.md."""
-    path = config.key_path(key)
+    path = values.key_path(key)
     if path == ["gravity"]:
         return "p", [11]
     if path == ["plate", "mass"]:
@@ -60,7 +60,7 @@ def p_entries(key: str) -> tuple[str, list[int]]:
 
 def entries(key: str) -> tuple[str, list[int]]:
     """(vector, entries) that a numeric scenario key sets (row-major for matrices)."""
-    path = config.key_path(key)
+    path = values.key_path(key)
     if path[0] == "gains":
         return "k", [GAIN_ORDER.index(path[1])]
     if path[0] == "initial":
@@ -228,7 +228,7 @@ SWEEP_KEYS = [key for key, _ in numeric_keys(distinct_document())
 
 
 def _perturbed(key: str, val: float) -> float:
-    path = config.key_path(key)
+    path = values.key_path(key)
     if path[0] == "initial" and (path[1].startswith("R_") or path[1].startswith("w_")):
         return val + 1e-8  # stays within ROT_TOL / ORTHO_TOL, then projected back
     if path[0] == "initial" and path[1].startswith("q_"):
@@ -246,7 +246,7 @@ def test_sweep_key_lands_in_exactly_its_entries(loaded, key):
     after = config.from_document(doc)
     which, idx = entries(key)
     changed = {v: set(np.nonzero(getattr(after, v) != getattr(loaded, v))[0].tolist()) for v in ("p", "k", "x0")}
-    name = config.key_path(key)[1] if key.startswith("initial.") else None
+    name = values.key_path(key)[1] if key.startswith("initial.") else None
     if name is not None and name[:2] in ("R_", "q_", "w_"):
         # a constrained field: the entry moves, and only its own block (q_i and w_i together) follows
         allowed = x_block(name) | (x_block("w_" + name[2:]) if name.startswith("q_") else set())
@@ -255,7 +255,7 @@ def test_sweep_key_lands_in_exactly_its_entries(loaded, key):
         return
     if which == "settings":
         assert not any(changed.values()), changed
-        assert getattr(after.settings, config.key_path(key)[1]) == new
+        assert getattr(after.settings, values.key_path(key)[1]) == new
         return
     want = {"p": set(), "k": set(), "x0": set()}
     want[which] = set(idx)

@@ -11,7 +11,7 @@ import pytest
 import tomlkit
 
 from cablesus import cli, config, sweep
-from cablesus.config import ScenarioError
+from cablesus.values import ScenarioError
 
 # The table is generated from the default scenario document (what ``cablesus config`` prints), so a
 # key added later gets its cases without an edit here.  Every scalar is positive except these:

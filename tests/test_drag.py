@@ -14,7 +14,7 @@ import pytest
 import reference as ref
 import samples
 
-from cablesus import config, loader, simulate, sweep
+from cablesus import config, loader, simulate, sweep, values
 from cablesus.family import family_of
 from cablesus.layout import layouts, slack_state
 
@@ -131,7 +131,7 @@ def test_a_mismatch_sweep_hides_the_drag_from_the_controller(tmp_path):
     ({"wind": [float("nan"), 0.0, 0.0]}, "wind", "finite"),
 ])
 def test_bad_wind_and_drag_get_one_line(doc, key, reason):
-    with pytest.raises(config.ScenarioError) as info:
+    with pytest.raises(values.ScenarioError) as info:
         config.from_document(doc)
     assert info.value.key == key and reason in info.value.reason and "\n" not in str(info.value)
 

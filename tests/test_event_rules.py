@@ -9,15 +9,14 @@ by the stall budget).
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import EXAMPLES
 
-from cablesus import config, hybrid, integrate, simulate
+from cablesus import config, hybrid, integrate, simulate, values
+from cablesus.events import clearance_intervals
 from cablesus.layout import slack_state
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
 
 
 def test_the_located_event_is_a_root_of_its_guard():
@@ -53,14 +52,11 @@ def test_the_slack_model_releases_the_most_negative_tension_first(monkeypatch):
     assert released == [1] and taut.tolist() == [1.0, 0.0, 1.0]
 
 
-def test_the_clearance_event_reports_the_smallest_distance(monkeypatch):
-    sc = config.load(None)
+def test_the_clearance_event_reports_the_smallest_distance():
     t = np.linspace(0.0, 1.0, 11)
     d = np.array([0.9, 0.45, 0.3, 0.2, 0.35, 0.6, 0.7, 0.4, 0.41, 0.8, 0.9])
     pair = np.tile([0, 1], (len(t), 1))
-    monkeypatch.setattr(simulate, "min_quad_distance", lambda x, p, slack=None: (d, pair))
-    traj = simulate.Trajectory(t, np.zeros((len(t), sc.layouts.x.size)), True, "")
-    events = simulate.clearance_events(traj, sc)
+    events = clearance_intervals(t, d, pair, 0.5)
     assert len(events) == 2
     assert "down to 0.200 m" in events[0].message and "t = 0.300 s" in events[0].message
     assert "down to 0.400 m" in events[1].message
@@ -80,7 +76,7 @@ def test_the_family_key_follows_the_derivation(monkeypatch):
 def _four_with_real_cables() -> config.Loaded:
     """examples/scenarios/four.toml with slack cables: its cable events pile up at t = 0.0623 s, about 1e-8 s
     apart, each segment between them a couple of attempts."""
-    doc = config.read_toml(EXAMPLES / "four.toml")
+    doc = values.read_toml(EXAMPLES / "four.toml")
     doc["simulation"].update(cable_model="slack", t_final=2.0)
     return config.from_document(doc)
 

@@ -8,14 +8,11 @@ slack means distance <= l and tension 0; impacts lose energy) and *contract*
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from helpers import EXAMPLES
 
-from cablesus import cli, config, simulate
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "scenarios"
+from cablesus import cli, config, simulate, values
 
 
 def _slack(doc: dict) -> dict:
@@ -23,7 +20,7 @@ def _slack(doc: dict) -> dict:
 
 
 def test_cables_that_stay_taut_give_the_rigid_trajectory():
-    doc = config.read_toml(EXAMPLES / "clearance.toml")
+    doc = values.read_toml(EXAMPLES / "clearance.toml")
     # both integrated tightly, so that what remains is the models' difference, not two step sequences'
     # (the slack state's extra rho, rho' change the error norm, hence the steps: 2.4e-8 apart at 1e-8)
     doc["simulation"].update(t_final=5.0, rtol=1e-10, atol=1e-10)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cablesus import build, config, driver_contract, integrate, loader, simulate
+from cablesus import build, config, driver_contract, integrate, loader, readouts, simulate
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, K, X
 
 
@@ -94,7 +94,7 @@ def test_rkmk4_fixed_has_order_four():
 
 def test_manifold_constraints_hold_to_rounding():
     traj = simulate.run(config.load(None, t_final=10.0))
-    assert traj.complete and simulate.constraint_drift(traj.x) < 1e-12
+    assert traj.complete and readouts.constraint_drift(traj.x) < 1e-12
 
 
 def test_same_run_same_numbers_on_threads():

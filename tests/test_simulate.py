@@ -14,7 +14,7 @@ import pytest
 import tomllib
 from helpers import ROOT
 
-from cablesus import cli, config, simulate
+from cablesus import cli, config, readouts, simulate
 from cablesus.layout import X
 
 T_CHECK = 10.0  # covers the whole violent transient of the paper's scenario (docs/scenario.md)
@@ -41,7 +41,7 @@ def test_default_integrator_matches_the_adaptive_reference():
 
 def test_default_integrator_stays_on_the_manifold():
     _, default, _ = paper_runs()
-    assert simulate.constraint_drift(default.x) <= 1e-12
+    assert readouts.constraint_drift(default.x) <= 1e-12
 
 
 def test_transient_matches_the_independent_model():

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from cablesus import config
-from cablesus.config import ScenarioError
+from cablesus import values
+from cablesus.values import ScenarioError
 
 
 def set_key(doc: dict[str, Any], key: str, value: float) -> None:
     """Set the number ``key`` names; an off-diagonal inertia entry sets its mirror too (J stays symmetric)."""
     node: Any = doc
-    parts = config.key_path(key)
+    parts = values.key_path(key)
     visited: list[Any] = []
     for j, part in enumerate(parts):
         visited.append(node)
@@ -19,7 +19,7 @@ def set_key(doc: dict[str, Any], key: str, value: float) -> None:
         if isinstance(part, str):
             if not isinstance(node, dict) or part not in node:
                 allowed = list(node) if isinstance(node, dict) else []
-                raise ScenarioError(key, f"no such scenario key {part!r}" + config.suggestion(part, allowed))
+                raise ScenarioError(key, f"no such scenario key {part!r}" + values.suggestion(part, allowed))
         elif not isinstance(node, list) or part >= len(node):
             raise ScenarioError(key, f"index [{part}] out of range")
         if last:

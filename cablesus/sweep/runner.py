@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 
 from cablesus import config, integrators
-from cablesus.config import ScenarioError
 from cablesus.layout import for_state, rotation_angle_deg, target_height
 from cablesus.sweep.keys import set_key
 from cablesus.sweep.sampling import sample_table
 from cablesus.sweep.spec import SweepSpec
 from cablesus.sweep.status import RunStatus, failure_kind
+from cablesus.values import ScenarioError
 
 
 def prepare(spec: SweepSpec, values: np.ndarray) -> tuple[config.Loaded, np.ndarray]:

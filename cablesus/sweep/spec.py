@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cablesus import config
-from cablesus.config import ScenarioError
+from cablesus import config, values
 from cablesus.sweep.keys import set_key
+from cablesus.values import ScenarioError
 
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01, "position": 0.05}
 SWEEP_KEYS = {"scenario", "sweep"}
@@ -58,11 +58,11 @@ class SweepSpec:
 def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
     if not isinstance(entry, dict):
         raise ScenarioError(where, "must be a table (write [[sweep.vary]] / [[sweep.mismatch]])")
-    config.check_keys(entry, AXIS_KEYS, f"{where}.")
+    values.check_keys(entry, AXIS_KEYS, f"{where}.")
     if "key" not in entry or not isinstance(entry["key"], str):
         raise ScenarioError(f"{where}.key", "missing (a scenario key such as gains.k1)")
     ax = Axis(entry["key"], target)
-    if target == "plant" and config.key_path(ax.key)[0] not in PLANT_SECTIONS:
+    if target == "plant" and values.key_path(ax.key)[0] not in PLANT_SECTIONS:
         raise ScenarioError(f"{where}.key", f"{ax.key}: a mismatch changes the plant's physical parameters "
                                             f"({', '.join(PLANT_SECTIONS)}); use [[sweep.vary]] for the rest")
     set_key(copy.deepcopy(base), ax.key, 0.0)  # the key must exist and name a number
@@ -70,12 +70,12 @@ def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
         vals = entry["values"]
         if not isinstance(vals, list) or not vals:
             raise ScenarioError(f"{where}.values", "must be a non-empty array of numbers")
-        ax.values = [config.read_number(v, f"{where}.values") for v in vals]
+        ax.values = [values.read_number(v, f"{where}.values") for v in vals]
     else:
         for name in ("low", "high"):
             if name not in entry:
                 raise ScenarioError(f"{where}.{name}", "missing (give low and high, or values)")
-        ax.low, ax.high = (config.read_number(entry[n], f"{where}.{n}") for n in ("low", "high"))
+        ax.low, ax.high = (values.read_number(entry[n], f"{where}.{n}") for n in ("low", "high"))
         if ax.high < ax.low:
             raise ScenarioError(f"{where}.high", f"must be >= low ({ax.low:g}), got {ax.high:g}")
         if "count" in entry:
@@ -89,12 +89,12 @@ def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and check a sweep file; any bad value raises a ScenarioError naming its key."""
     path = Path(path)
-    doc = config.read_toml(path, "sweep")
-    config.check_keys(doc, SWEEP_KEYS, "")
+    doc = values.read_toml(path, "sweep")
+    values.check_keys(doc, SWEEP_KEYS, "")
     if "sweep" not in doc or not isinstance(doc["sweep"], dict):
         raise ScenarioError("sweep", "missing [sweep] table")
     sec = doc["sweep"]
-    config.check_keys(sec, SECTION_KEYS, "sweep.")
+    values.check_keys(sec, SECTION_KEYS, "sweep.")
     if "scenario" in doc:
         if not isinstance(doc["scenario"], str):
             raise ScenarioError("scenario", f"must be a file name, got {doc['scenario']!r}")
@@ -105,11 +105,11 @@ def load_spec(path: str | Path) -> SweepSpec:
         base_loaded = config.load(None)
     base = base_loaded.document
     if "t_final" in sec:
-        base["simulation"]["t_final"] = config.read_number(sec["t_final"], "sweep.t_final", positive=True)
+        base["simulation"]["t_final"] = values.read_number(sec["t_final"], "sweep.t_final", positive=True)
     method = sec.get("method", "sobol")
     if method not in METHODS:
         raise ScenarioError("sweep.method", f"must be one of {', '.join(METHODS)}, got {method!r}"
-                            + config.suggestion(str(method), METHODS))
+                            + values.suggestion(str(method), METHODS))
     for name in ("vary", "mismatch"):
         if not isinstance(sec.get(name, []), list):
             raise ScenarioError(f"sweep.{name}", f"must be an array of tables ([[sweep.{name}]])")
@@ -144,8 +144,8 @@ def load_spec(path: str | Path) -> SweepSpec:
         raise ScenarioError("sweep.tolerances", "must be a table")
     for k_, v in sec.get("tolerances", {}).items():
         if k_ not in TOLERANCES:
-            raise ScenarioError(f"sweep.tolerances.{k_}", "unknown key" + config.suggestion(k_, TOLERANCES))
-        tol[k_] = config.read_number(v, f"sweep.tolerances.{k_}", positive=True)
+            raise ScenarioError(f"sweep.tolerances.{k_}", "unknown key" + values.suggestion(k_, TOLERANCES))
+        tol[k_] = values.read_number(v, f"sweep.tolerances.{k_}", positive=True)
     plot = sec.get("plot", [a.column for a in axes[:2]])
     columns = [a.column for a in axes]
     if not isinstance(plot, list) or len(plot) not in (1, 2) or any(c not in columns for c in plot):

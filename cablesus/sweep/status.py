@@ -10,6 +10,9 @@ from cablesus.driver_contract import Status
 class RunStatus(str, enum.Enum):
     """A run's classification (the doc of cablesus.sweep), with its colour in the convergence map."""
 
+    def __str__(self) -> str:
+        return self.value
+
     DIVERGED = "diverged"
     STALLED = "stalled"
     SINGULAR = "singular"

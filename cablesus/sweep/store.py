@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cablesus.config import ScenarioError
 from cablesus.sweep.spec import SweepSpec
+from cablesus.values import ScenarioError
 
 SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool"), ("pushing", "bool"),
                 ("t_end", "float64"), ("final_attitude_deg", "float64"), ("final_r_b", "float64"),

@@ -1,0 +1,47 @@
+"""What recorded states say beyond themselves: where the quadrotors are, the closest pair, the drift off the
+manifold.  Each takes the states as recorded (one row each) and reads N and the kinds from their layout."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cablesus.layout import DIRECTION, ROTATION, for_state
+
+
+def quad_positions(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> np.ndarray:
+    """Inertial position of every quadrotor, o_p + R_p x_i + rho_i q_i: shape (len(x), N, 3).
+
+    rho_i = l_i, unless ``cables`` (a slack-cable run's ``Trajectory.cables``) gives each cable's distance.
+    """
+    lay = for_state(x.shape[-1])
+    xs, ps = lay.x.unpack(x), lay.p.unpack(p)
+    dist = [cables["distance"][:, i, None] if cables is not None else ps[f"l_{i}"][0] for i in lay.quadrotors()]
+    return np.stack([xs["o_p"] + np.einsum("nij,j->ni", xs["R_p"], ps[f"x_{i}"]) + dist[i] * xs[f"q_{i}"]
+                     for i in lay.quadrotors()], axis=1)
+
+
+def min_quad_distance(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """At each recorded state: the smallest distance between two quadrotors, and that pair (i, j)."""
+    pos = quad_positions(x, p, cables)
+    n = pos.shape[1]
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
+    best = np.argmin(d, axis=1)
+    return d[np.arange(len(d)), best], np.array(pairs)[best]
+
+
+def constraint_drift(x: np.ndarray) -> float:
+    """Worst |R^T R - I| over the rotations, ||q| - 1| and |w . q| over the directions (from the kinds)."""
+    if len(x) == 0:
+        return 0.0
+    layout = for_state(x.shape[-1]).x
+    xs = layout.unpack(x)
+    worst = 0.0
+    for f in layout.of_kind(ROTATION):
+        R = xs[f.name]
+        worst = max(worst, float(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max()))
+    for f in layout.of_kind(DIRECTION):
+        q, w = xs[f.name], xs[f.rate]
+        worst = max(worst, float(np.abs(np.linalg.norm(q, axis=1) - 1).max()),
+                    float(np.abs(np.einsum("ni,ni->n", q, w)).max()))
+    return worst
