@@ -26,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import platform
 import shutil
 import stat
 import sys
@@ -89,12 +88,12 @@ def _cpu() -> str:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return os.uname().machine
 
 
 def _build_key(c_hash: str, cc: str, flags: tuple[str, ...]) -> str:
     h = hashlib.sha256()
-    for part in (c_hash, os.path.realpath(cc), " ".join(flags), platform.machine(), _cpu(), ca.__version__):
+    for part in (c_hash, os.path.realpath(cc), " ".join(flags), os.uname().machine, _cpu(), ca.__version__):
         h.update(part.encode() + b"\0")
     return h.hexdigest()[:24]
 

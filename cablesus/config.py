@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomlkit
 
 from cablesus import integrators
 from cablesus import scenario as paper
@@ -86,6 +85,8 @@ def default_toml() -> str:
     head = ("# cablesus scenario: the paper's simulation (Section IV).\n"
             "# Values the paper does not give are chosen in docs/scenario.md.\n"
             "# R_i = \"commanded\" starts quadrotor i at its commanded attitude (e_R = 0).\n")
+    import tomlkit  # here, not at the top: a run that writes no file does not pay for it at start-up
+
     return head + tomlkit.dumps(default_document())
 
 
@@ -119,6 +120,8 @@ class Loaded:
         return family_of(self.n)
 
     def toml(self) -> str:
+        import tomlkit
+
         return tomlkit.dumps(self.document)
 
 

@@ -31,11 +31,10 @@ import numpy as np
 
 from cablesus import integrate, integrators, loader
 from cablesus.driver_contract import Status
-from cablesus.events import EventKind
+from cablesus.events import CHATTERING, EventKind
 from cablesus.layout import slack_state
 
 CHATTER_EVENTS, CHATTER_WINDOW = 50, 1e-3
-CHATTERING = "chattering"  # the run's status when the chattering rule stops it (not a driver status)
 AT_LENGTH = 1e-9  # m: a cable this close to its length is a candidate in an impact
 
 

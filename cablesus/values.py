@@ -8,7 +8,6 @@ everywhere: ``ScenarioError("gains.k1", "must be > 0, got -1")``.
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 import sys
@@ -69,6 +68,8 @@ def get(doc: dict[str, Any], key: str) -> Any:
 
 def suggestion(key: str, allowed) -> str:
     """`` (did you mean 'x'?)`` for the nearest allowed key, or nothing."""
+    import difflib  # only a refusal needs it
+
     near = difflib.get_close_matches(key, list(allowed), n=1)
     return f" (did you mean {near[0]!r}?)" if near else ""
 

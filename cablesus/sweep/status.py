@@ -29,8 +29,9 @@ class RunStatus(str, enum.Enum):
 
 
 def failure_kind(driver_status: str) -> str:
-    """The failure a run's stop means ("" for none), from its status (a driver Status or the hybrid run's
-    CHATTERING), never from its message: every stop but a singular command or a stall is a divergence."""
+    """The failure a run's stop means ("" for none), from its status (a driver Status, or the hybrid run's
+    CHATTERING in cablesus.events), never from its message: every stop but a singular command or a stall
+    is a divergence."""
     if driver_status == Status.DONE:
         return ""
     if driver_status in (RunStatus.SINGULAR, RunStatus.STALLED):
