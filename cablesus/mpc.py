@@ -1,6 +1,6 @@
 """The predictive controller in closed loop: sampled data, the paper's inner loops, either cable model.
 
-At each sample t_j = j / rate the real-time iteration of ``derive.mpc`` (one
+At each sample t_j = j / rate the real-time iteration of ``derive.mpc_rti`` (one
 structured QP, HPIPM) plans the plate's accelerations U and the internal
 tensions z over the horizon, from the ball-plate state predicted one sample
 ahead.  Its first command is the target of a fifth-order filter whose state
@@ -85,7 +85,8 @@ def solver(sc: Loaded, relaxed: bool = False):
     the clearance constraint (the first sample's start, and the fallback of status 4)."""
     import dataclasses
 
-    from derive import mpc
+    from derive.mpc_ipopt import build_ipopt
+    from derive.mpc_rti import build_rti
 
     settings = solver_settings(sc)
     if relaxed:
@@ -93,8 +94,8 @@ def solver(sc: Loaded, relaxed: bool = False):
     # one per thread too: a QP solver object keeps its memory between calls (sweeps run in threads)
     key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver, threading.get_ident())
     if key not in _BUILT:
-        rti = mpc.build_rti(sc.n, settings, sc.p)
-        _BUILT[key] = rti, (mpc.build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" and not relaxed else None)
+        rti = build_rti(sc.n, settings, sc.p)
+        _BUILT[key] = rti, (build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" and not relaxed else None)
     return _BUILT[key]
 
 
@@ -115,7 +116,7 @@ class Planner:
         self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
         self.X = self.W = None
         self.plan_t = math.nan  # when the last good plan starts
-        from derive.mpc import prediction_step
+        from derive.mpc_model import prediction_step
 
         self.ahead = prediction_step(sc.n, self.ts, 2)
 

@@ -90,7 +90,7 @@ def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every function of the family for n quadrotors."""
     from derive.controller import commanded_functions, controller_functions
     from derive.jacobians import jacobian_functions
-    from derive.mpc import model_functions
+    from derive.mpc_model import model_functions
     from derive.plant import plant_functions
     from derive.slack import closed_loop_slack, slack_functions
 

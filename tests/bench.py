@@ -353,10 +353,10 @@ def bench_mpc(ipopt_samples: int = 25) -> None:
     print(f"  whole run (warm): {wall:.2f} s wall, of which solves {st.sum() / 1e3:.2f} s and the compiled driver "
           f"{traj.wall_s:.2f} s ({len(st)} restarts); complete: {traj.complete}")
     # ipopt to convergence on the same OCP, at every k-th sample's state of this run
-    from derive import mpc as dm
+    from derive.mpc_ipopt import build_ipopt
 
     rti = mpc.solver(sc)[0]
-    ipopt = dm.build_ipopt(rti.ocp)
+    ipopt = build_ipopt(rti.ocp)
     lay = sc.layouts
     idx = np.linspace(0, len(traj.mpc.t) - 1, ipopt_samples).astype(int)
     times, iters = [], []

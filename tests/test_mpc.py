@@ -1,4 +1,4 @@
-"""The predictive controller (derive/mpc.py, cablesus/mpc.py, docs/transport.md).
+"""The predictive controller (derive/mpc.py and its model and solvers, cablesus/mpc.py, docs/transport.md).
 
 Kinds of check: *independent reference* (the prediction model against the generated ball-plate blocks,
 solved here in NumPy), *property* (the PFL identity of the commanded closed loop, the plan's
@@ -34,7 +34,7 @@ def _doc(n: int = 3, model: str = "rigid", t_final: float = 2.0, target=(0.3, -0
 @pytest.mark.parametrize("n", [3, 4])
 @pytest.mark.parametrize("seed", range(3))
 def test_prediction_model_is_the_ideal_pfl_of_the_generated_blocks(n, seed):
-    from derive.mpc import n_input, prediction_model
+    from derive.mpc_model import n_input, prediction_model
 
     x, _, p = samples.problem(seed, n=n, aero=seed == 2)
     lay = layouts(n)
@@ -91,7 +91,7 @@ def paper_rti():
     the proximal term of the run's RTI vanishes at a converged plan, so both have the same fixed points)."""
     import dataclasses
 
-    from derive.mpc import build_rti
+    from derive.mpc_rti import build_rti
 
     sc = config.from_document(_doc())
     undamped = build_rti(sc.n, dataclasses.replace(mpc.solver_settings(sc), lm_w=0.0), sc.p)
@@ -185,7 +185,7 @@ def test_generated_model_functions(n):
     internal part, and the generated Jacobians equal central differences of the generated functions."""
     import reference as ref
 
-    from derive.mpc import generated
+    from derive.mpc_model import generated
 
     x, _, p = samples.problem(20 + n, n=n)
     lay = layouts(n)

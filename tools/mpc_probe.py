@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cablesus.layout import layouts  # noqa: E402
-from derive import mpc  # noqa: E402
+from derive import mpc, mpc_ipopt, mpc_model, mpc_rti  # noqa: E402
 
 TS = 0.02
 
@@ -68,24 +68,24 @@ def tilt_deg(x: np.ndarray, n: int) -> float:
 
 
 def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, settings: mpc.MPCSettings,
-                init: str = "rti", rti: mpc.RTI | None = None) -> dict:
+                init: str = "rti", rti: mpc_rti.RTI | None = None) -> dict:
     p = mpc.default_parameters(n)
     if rti is None:
         t = time.perf_counter()
-        rti = mpc.build_rti(n, settings, p)
+        rti = mpc_rti.build_rti(n, settings, p)
         build = time.perf_counter() - t
     else:
         build = 0.0
     s = rti.ocp.settings
     K = s.nodes
-    plant = mpc.prediction_step(n, TS, substeps=int(round(TS / 1e-3)))  # RK4 at 1 ms, command held
+    plant = mpc_model.prediction_step(n, TS, substeps=int(round(TS / 1e-3)))  # RK4 at 1 ms, command held
     lay = layouts(n).x_bp
     node_t = np.arange(K + 1) * s.dt_node
     x = np.asarray(x0, float).copy()
     X, W = rti.initial_guess(x)
     t_init = time.perf_counter()
     if init == "ipopt":
-        res = mpc.build_ipopt(rti.ocp).solve(x, p, ref_of_t(node_t), X, W)
+        res = mpc_ipopt.build_ipopt(rti.ocp).solve(x, p, ref_of_t(node_t), X, W)
         X, W = res.X, res.W
     else:
         for _ in range(5):  # a few iterations at the first sample, not timed as samples
@@ -155,8 +155,8 @@ def ipopt_compare(settings: mpc.MPCSettings, transport_run: dict | None) -> list
     n = 3
     p = mpc.default_parameters(n)
     ocp = mpc.build_ocp(n, settings, p)
-    ip = mpc.build_ipopt(ocp)
-    rti = mpc.build_rti(n, ocp=ocp)
+    ip = mpc_ipopt.build_ipopt(ocp)
+    rti = mpc_rti.build_rti(n, ocp=ocp)
     K = settings.nodes
     out = []
     # cold, at the paper's initial state
@@ -217,12 +217,12 @@ def main(argv: list[str] | None = None) -> int:
     if "hold3" in runs:
         results.append(closed_loop("hold N=3", 3, paper_initial(3), zero, args.t_hold, s, args.init))
     if "transport" in runs or "ipopt" in runs:
-        transport = closed_loop("transport N=3", 3, mpc.hover_state(3), lambda t: min_jerk(t, goal, 8.0),
+        transport = closed_loop("transport N=3", 3, mpc_model.hover_state(3), lambda t: min_jerk(t, goal, 8.0),
                                 args.t_transport, s, args.init)
         results.append(transport)
     if "osqp" in runs:
         so = replace(s, qp_solver="osqp")
-        results.append(closed_loop("transport N=3 osqp", 3, mpc.hover_state(3), lambda t: min_jerk(t, goal, 8.0),
+        results.append(closed_loop("transport N=3 osqp", 3, mpc_model.hover_state(3), lambda t: min_jerk(t, goal, 8.0),
                                    4.0, so, args.init))
     if "hold4" in runs:
         results.append(closed_loop("hold N=4", 4, paper_initial(4), zero, args.t_hold, s, args.init))
