@@ -24,10 +24,11 @@ $(VENV): $(STAMP)
 
 # Refuses (one line) with a CasADi/SymPy/Python other than the pins;
 # `make regenerate TOOLCHAIN_CHANGE=1` regenerates with them anyway (docs/toolchain.md).
-# It rewrites everything generated: generated/ and docs/interface.md.
+# It rewrites everything generated: generated/, docs/interface.md and the driver's contract header.
 regenerate: $(STAMP)
 	$(PY) -m derive.generate $(if $(TOOLCHAIN_CHANGE),--toolchain-change)
 	$(PY) -m cablesus.interface_doc > docs/interface.md.tmp && mv docs/interface.md.tmp docs/interface.md
+	$(PY) -m cablesus.driver_contract
 
 # The viewer's tests drive Debian's Chromium (docs/viewer.md); installed here where it is missing and we may.
 browser:

@@ -36,7 +36,7 @@ class Scene:
         lay = for_state(x.shape[1])
         self.t, self.xs, self.ps = t, lay.x.unpack(x), lay.p.unpack(p)
         self.directions = lay.x.of_kind(DIRECTION)
-        self.state = cables  # a slack-cable run's cable state: a slack cable is drawn dashed, at its distance
+        self.cable_state = cables  # a slack-cable run's cable state: a slack cable is drawn dashed, at its distance
         from cablesus.readouts import quad_positions
 
         self.quad_pos = quad_positions(x, p, cables)  # (n, N, 3): the simulator's, at each state
@@ -72,7 +72,7 @@ class Scene:
         for i, (line, quad, axis) in enumerate(zip(self.lines, self.quads, self.axes)):
             att, q = o + R @ ps[f"x_{i}"], self.quad_pos[n, i]
             self._set(line, np.stack([att, q]))
-            line.set_linestyle("-" if self.state is None or self.state["cable_taut"][n, i] else ":")
+            line.set_linestyle("-" if self.cable_state is None or self.cable_state["cable_taut"][n, i] else ":")
             self._set(quad, q)
             self._set(axis, np.stack([q, q + 0.3 * xs[f"R_{i}"][n][:, 2]]))
         self.ax.set(xlim=(o[0] - SPAN, o[0] + SPAN), ylim=(o[1] - SPAN, o[1] + SPAN),

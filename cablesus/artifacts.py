@@ -51,6 +51,7 @@ def manifest_cache_clear() -> None:
 
 
 def function_names(family: Path | None = None) -> list[str]:
+    """The generated functions of a family, in the manifest's order."""
     return list(manifest(family)["functions"])
 
 
@@ -65,6 +66,7 @@ def unit_of(name: str, family: Path | None = None) -> str | None:
 
 
 def sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex)."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

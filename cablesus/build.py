@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import shutil
 import stat
 import sys
@@ -44,8 +45,8 @@ LEVELS: dict[str, tuple[str, ...]] = {"quick": ("-O0",), "optimized": ("-O2", "-
 COMMON_FLAGS = ("-fPIC", "-shared", "-std=c99")
 BUILD_MODES = ("tiered", "quick", "optimized")
 DRIVER_SOURCE = Path(__file__).resolve().parent / "csrc" / "lie_rk.c"
-DRIVER_HEADERS = (DRIVER_SOURCE.with_name("lie_rk_spec.h"),)  # generated from cablesus.integrate's contract
-DRIVER_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+DRIVER_HEADERS = (DRIVER_SOURCE.with_name("lie_rk_spec.h"),)  # generated from cablesus.driver_contract
+DRIVER_FLAGS = ("-O2", *COMMON_FLAGS)
 
 
 def compiler() -> str | None:
@@ -54,6 +55,7 @@ def compiler() -> str | None:
 
 
 def build_mode() -> str:
+    """CABLESUS_BUILD: tiered (default), quick or optimized; anything else is refused in one line."""
     mode = os.environ.get("CABLESUS_BUILD", "tiered")
     if mode not in BUILD_MODES:
         raise LoaderError(f"CABLESUS_BUILD must be one of {', '.join(BUILD_MODES)}, not {mode!r}")
@@ -61,6 +63,7 @@ def build_mode() -> str:
 
 
 def cache_root() -> Path:
+    """The per-user cache: CABLESUS_CACHE_DIR, else $XDG_CACHE_HOME/cablesus or ~/.cache/cablesus."""
     env = os.environ.get("CABLESUS_CACHE_DIR")
     if env:
         return Path(env)
@@ -88,12 +91,12 @@ def _cpu() -> str:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return os.uname().machine
+    return platform.processor() or platform.machine()
 
 
 def _build_key(c_hash: str, cc: str, flags: tuple[str, ...]) -> str:
     h = hashlib.sha256()
-    for part in (c_hash, os.path.realpath(cc), " ".join(flags), os.uname().machine, _cpu(), ca.__version__):
+    for part in (c_hash, os.path.realpath(cc), " ".join(flags), platform.machine(), _cpu(), ca.__version__):
         h.update(part.encode() + b"\0")
     return h.hexdigest()[:24]
 

@@ -10,7 +10,7 @@ cablesus.control.  Tolerances are stated where they apply:
 * |q_i| must be within ``UNIT_TOL`` = 1e-3 of 1.  The paper prints 4 digits,
   so q_1(0) = q_2(0) has |q| = 1.000025.  Accepted values are normalized.
 * |w_i . q_i| <= ``ORTHO_TOL`` (1 + |w_i|), with ORTHO_TOL = 1e-6.
-* |R^T R - I| <= ``ROT_TOL`` = 1e-6 and det R > 0.  Accepted values are
+* |R^T R - I| <= ``values.ROT_TOL`` = 1e-6 and det R > 0.  Accepted values are
   re-orthonormalized (polar factor), so the state starts on SO(3) to rounding.
 """
 
@@ -26,7 +26,8 @@ import numpy as np
 from cablesus import integrators
 from cablesus import scenario as paper
 from cablesus.control import CONTROL_TABLES, Control, read_control
-from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts, target_height
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, Field, Layouts, layouts
+from cablesus.readouts import target_height
 from cablesus.settings import Settings
 from cablesus.values import (
     ScenarioError,

@@ -38,6 +38,7 @@ class MPCOptions:
 
     @classmethod
     def from_section(cls, sec: dict[str, Any]) -> MPCOptions:
+        """The validated [mpc] table (every key optional), with the checks across its settings."""
         check_keys(sec, {f.name for f in fields(cls)}, "mpc.")
         m = cls(**read_table(cls, {**{f.name: f.default for f in fields(cls)}, **sec}, "mpc"))
         if m.tension_min >= m.tension_max:

@@ -99,9 +99,16 @@ SPEC: tuple[tuple[str, tuple[tuple[str, str, str], ...]], ...] = (
 """``lrk_spec``, what Python fills in: (group, ((field, C type, meaning), ...)), in the struct's order."""
 
 _P = ctypes.c_void_p
-_DP, _IP = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+DOUBLE_P, INT_P = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+"""The pointer types the session API and the spec's arrays take."""
 _C_TYPES = {"void *": _P, "int": ctypes.c_int, "long": ctypes.c_long, "double": ctypes.c_double,
-            "const int *": _IP, "const double *": _DP, "const double **": ctypes.POINTER(_DP)}
+            "const int *": INT_P, "const double *": DOUBLE_P, "const double **": ctypes.POINTER(DOUBLE_P)}
+
+PYTHON_STATUSES: tuple[tuple[str, str], ...] = (
+    ("chattering", "more than hybrid.CHATTER_EVENTS events within hybrid.CHATTER_WINDOW (the hybrid run's rule)"),
+)
+"""How a run can end beyond the driver's statuses: set in Python, between driver calls (no C code)."""
+
 
 class _Named(str, enum.Enum):
     """A str enum that prints as its value (``done``, not ``Status.DONE``)."""
@@ -110,13 +117,14 @@ class _Named(str, enum.Enum):
         return self.value
 
 
-Status = _Named("Status", [(name.upper(), name) for name, _ in STATUSES], module=__name__)
-Status.__doc__ = "A session's status, by name; ``Status(name).code`` is C's LRK_* value (STATUSES' order)."
+Status = _Named("Status", [(name.upper(), name) for name, _ in (*STATUSES, *PYTHON_STATUSES)], module=__name__)
+Status.__doc__ = ("How a run ends (or RUNNING): the driver's statuses, whose ``code`` is C's LRK_* value "
+                  "(STATUSES' order), then PYTHON_STATUSES (``code`` None).")
 for _code, _member in enumerate(Status):
-    _member.code = _code
+    _member.code = _code if _code < len(STATUSES) else None
 RUNNING = Status.RUNNING.code
-STOPS = {member.code: member for member in Status if member is not Status.RUNNING}
-"""The statuses that end a run, by code ("done" among them)."""
+STOPS = {member.code: member for member in Status if member.code is not None and member is not Status.RUNNING}
+"""The driver's statuses that end a run, by code ("done" among them)."""
 KIND_CODE = {kind: code for code, kind in enumerate(SEGMENT_KINDS)}
 """A layout kind's segment code (C's SEG_*)."""
 
@@ -156,22 +164,22 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     """Give the session API of a loaded driver its C signatures (once per library)."""
     if not getattr(lib, "_cablesus_typed", False):
         lib.lrk_new.restype = _P
-        lib.lrk_new.argtypes = [ctypes.POINTER(Spec), ctypes.c_double, _DP]
+        lib.lrk_new.argtypes = [ctypes.POINTER(Spec), ctypes.c_double, DOUBLE_P]
         lib.lrk_free.argtypes = [_P]
         lib.lrk_advance.restype = ctypes.c_int
-        lib.lrk_advance.argtypes = [_P, ctypes.c_double, ctypes.c_long, _DP, ctypes.c_long,
-                                    ctypes.POINTER(ctypes.c_long), _DP, _DP]
+        lib.lrk_advance.argtypes = [_P, ctypes.c_double, ctypes.c_long, DOUBLE_P, ctypes.c_long,
+                                    ctypes.POINTER(ctypes.c_long), DOUBLE_P, DOUBLE_P]
         for name in ("lrk_t_now", "lrk_stop_t", "lrk_stop_value"):
             getattr(lib, name).restype = ctypes.c_double
             getattr(lib, name).argtypes = [_P]
         for name in ("lrk_x_now", "lrk_x_stop"):
-            getattr(lib, name).restype = _DP
+            getattr(lib, name).restype = DOUBLE_P
             getattr(lib, name).argtypes = [_P]
         for name in ("lrk_stop_index", "lrk_status"):
             getattr(lib, name).restype = ctypes.c_int
             getattr(lib, name).argtypes = [_P]
         lib.lrk_counts.argtypes = [_P, ctypes.POINTER(ctypes.c_long)]
-        lib.lrk_stall_window.argtypes = [_P, ctypes.POINTER(ctypes.c_long), _DP]
+        lib.lrk_stall_window.argtypes = [_P, ctypes.POINTER(ctypes.c_long), DOUBLE_P]
         lib._cablesus_typed = True
     return lib
 

@@ -29,13 +29,10 @@ class EventKind(str, Enum):
     MPC = "mpc"              # the predictive controller fell back (a failed solve)
 
 
-CHATTERING = "chattering"
-"""How a slack-cable run ends when its events pile up (cablesus.hybrid's chattering rule): not a driver
-status, so it is named here, where the events are."""
-
-
 @dataclass
 class Event:
+    """Something a run reports: when (the start of an interval), its kind, and one line saying what."""
+
     t: float
     kind: EventKind
     message: str

@@ -31,7 +31,7 @@ import numpy as np
 
 from cablesus import integrate, integrators, loader
 from cablesus.driver_contract import Status
-from cablesus.events import CHATTERING, EventKind
+from cablesus.events import EventKind
 from cablesus.layout import slack_state
 
 CHATTER_EVENTS, CHATTER_WINDOW = 50, 1e-3
@@ -52,7 +52,7 @@ class HybridRun:
     t: np.ndarray
     x: np.ndarray                 # x_slack records
     taut: np.ndarray              # (n, N) the mode at each record
-    status: str                   # a driver Status, or CHATTERING
+    status: Status                # DONE, a driver stop, or CHATTERING
     stop_t: float
     stop_x: np.ndarray | None
     stop_index: int
@@ -147,7 +147,7 @@ def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = integra
         t, x, i = res.stop_t, res.stop_x, res.stop_index
         recent = [s for s in recent if s > t - CHATTER_WINDOW] + [t]
         if len(recent) > CHATTER_EVENTS:
-            return HybridRun(np.concatenate(ts), np.vstack(xs), np.vstack(modes), CHATTERING, t, x, i,
+            return HybridRun(np.concatenate(ts), np.vstack(xs), np.vstack(modes), Status.CHATTERING, t, x, i,
                              float(len(recent)), events, *counts.tolist(), wall)
         if taut[i]:  # its tension turned negative: it goes slack
             taut = taut.copy()

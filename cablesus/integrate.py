@@ -45,7 +45,7 @@ import numpy as np
 
 from cablesus import artifacts, integrators, loader, tableau
 from cablesus import driver_contract as contract
-from cablesus.driver_contract import KIND_CODE, RUNNING, STOPS, Spec, Status
+from cablesus.driver_contract import DOUBLE_P, INT_P, KIND_CODE, RUNNING, STOPS, Spec, Status
 from cablesus.layout import VectorLayout
 
 DT_MIN = 1e-9
@@ -149,11 +149,8 @@ def _stall_window(lib: ctypes.CDLL, session: int) -> StallWindow:
     return StallWindow(attempts.value, t_start.value)
 
 
-_DP = ctypes.POINTER(ctypes.c_double)
-
-
 def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(_DP)
+    return a.ctypes.data_as(DOUBLE_P)
 
 
 def record_grid(t_final: float, record_dt: float) -> np.ndarray:
@@ -201,7 +198,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
         keep.append(a)
         return a
 
-    fixed = (_DP * len(args))()
+    fixed = (DOUBLE_P * len(args))()
     for j, a in enumerate(args):
         fixed[j] = _ptr(arr(a)) if a is not None else None
     seg = arr(segments(layout), np.intc)
@@ -215,8 +212,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     spec.xdot_out, spec.minmu_out = out_names.index("xdot"), out_names.index("min_mu")
     spec.fixed_args = fixed
     spec.nx, spec.nt, spec.nseg = layout.size, layout.tangent_size, len(seg)
-    int_ptr = ctypes.POINTER(ctypes.c_int)
-    spec.seg_kind, spec.seg_x, spec.seg_t, spec.seg_n, spec.seg_rate = (c.ctypes.data_as(int_ptr) for c in col)
+    spec.seg_kind, spec.seg_x, spec.seg_t, spec.seg_n, spec.seg_rate = (c.ctypes.data_as(INT_P) for c in col)
     spec.stages = s
     spec.A, spec.B, spec.C = _ptr(arr(m.A)), _ptr(arr(m.B)), _ptr(arr(m.C))
     spec.adaptive = int(m.adaptive)
@@ -268,7 +264,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
         t_rec = np.concatenate([[t0], rec_tout[:n]])
         x_rec = np.vstack([x0[None, :], rec_x[:n]])
         t_now = lib.lrk_t_now(S)
-        status = STOPS[status]  # the code, as its Status
+        status = STOPS[status]
         if status is not Status.DONE and t_now > t_rec[-1]:  # keep the last good state too
             t_rec = np.append(t_rec, t_now)
             x_rec = np.vstack([x_rec, np.ctypeslib.as_array(lib.lrk_x_now(S), (layout.size,)).copy()])

@@ -184,11 +184,6 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
 
 
-def target_height(k: np.ndarray) -> float:
-    """The plate's target height z_d (m), read from a gain vector k (the same layout for every N)."""
-    return float(np.asarray(k)[_GAINS.slice("z_d")][0])
-
-
 def _quad_state(i: int) -> list[Field]:
     return [
         Field(f"q_{i}", (3,), "1", f"unit vector along cable {i}, attachment point to quadrotor {i}",

@@ -106,7 +106,8 @@ def linearize(sc: Loaded) -> Linearization:
 
 
 MARGINAL = 1e-9
-"""An eigenvalue with |lambda| <= MARGINAL max|lambda| is marginal (the free x-y position and velocity)."""
+"""An eigenvalue with |lambda| <= MARGINAL max|lambda| is marginal (the free x-y position and velocity); the
+report prints it as 1e-9."""
 
 
 def report(lin: Linearization, sc: Loaded, name: str) -> list[str]:
@@ -119,7 +120,7 @@ def report(lin: Linearization, sc: Loaded, name: str) -> list[str]:
              f"(embedding coordinates); closed loop on the {lin.T.shape[1]}-dimensional tangent space:"]
     lines += [f"  {lam.real:+.6g}" + (f" {lam.imag:+.6g}j" if abs(lam.imag) > 1e-12 * scale else "")
               for lam in lin.eig]
-    lines.append(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= {MARGINAL:g} max|lambda|): the plate's "
+    lines.append(f"{int(marginal.sum())} marginal eigenvalues (|lambda| <= 1e-9 max|lambda|): the plate's "
                  f"x-y position and velocity, which the controller leaves free; all others have Re < 0"
                  if (lin.eig[~marginal].real < 0).all() else
                  "WARNING: an eigenvalue off the marginal set has Re >= 0")

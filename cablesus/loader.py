@@ -21,7 +21,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from cablesus import artifacts, build
+from cablesus import artifacts, build, serialized
 from cablesus.artifacts import LoaderError
 
 __all__ = ["LoaderError", "backend", "c_function", "clear_caches", "driver", "load", "status"]
@@ -100,8 +100,6 @@ def _load(name: str, which: str | None, root: Path) -> ca.Function:
             raise LoaderError("compiled library unavailable")
         return ca.external(name, str(lib))
     if which == "casadi":  # a file this CasADi cannot read: one line, and the compiled C where it serves
-        from cablesus import serialized  # only for the serialized backend
-
         return serialized.load_serialized(name, root / man["functions"][name]["file"], man,
                                           None if unit is None else (lambda: build.unit_library(unit, family=root)),
                                           LoaderError)
@@ -109,15 +107,13 @@ def _load(name: str, which: str | None, root: Path) -> ca.Function:
 
 
 def clear_caches() -> None:
-    """Forget every manifest, function and backend choice read so far (after generated/ moved or changed)."""
+    """Forget every manifest, function and backend choice read so far (after a family's files changed)."""
     for fn in (artifacts.manifest_cache_clear, _load.cache_clear, _backend.cache_clear, c_function.cache_clear):
         fn()
 
 
 def status() -> dict:
     """For ``cablesus info``: each C unit, whether it matches generated/, and which builds are verified."""
-    from cablesus import serialized
-
     man = artifacts.manifest()
     out = {"generated_dir": str(artifacts.generated_dir()), "compiler": build.compiler(),
            "build_mode": build.build_mode(), "units": {}, "casadi_installed": ca.__version__,

@@ -141,16 +141,15 @@ def write_sweep_plots(folder: Path, results: dict[str, list[Any]], plot: list[st
 
     from cablesus.sweep import RunStatus
 
-    t = results
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     a, b = (plot + ["t_end"])[:2]  # one swept column: plotted against how far each run got
     fig, ax = plt.subplots(figsize=(6, 5))
-    status = np.array(t["status"])
+    status = np.array(results["status"])
     for st in RunStatus:  # every status has its colour: none vanishes from the map
         sel = status == st.value
         if sel.any():
-            ax.scatter(np.array(t[a])[sel], np.array(t[b], dtype=float)[sel], c=st.colour, s=25,
+            ax.scatter(np.array(results[a])[sel], np.array(results[b], dtype=float)[sel], c=st.colour, s=25,
                        label=f"{st.value} ({sel.sum()})")
     ax.set(xlabel=a, ylabel=b if b != "t_end" else "time reached [s]",
            title="convergence map (region of attraction)")
@@ -159,10 +158,10 @@ def write_sweep_plots(folder: Path, results: dict[str, list[Any]], plot: list[st
     paths: list[Path] = []
     _save(fig, folder, "convergence_map", paths)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    settle = np.array([v for v in t["settle_time"] if v is not None and np.isfinite(v)])
+    settle = np.array([v for v in results["settle_time"] if v is not None and np.isfinite(v)])
     axes[0].hist(settle, bins=20, color="tab:blue")
     axes[0].set(xlabel="settle time [s]", ylabel="runs", title=f"settle time ({len(settle)} converged)")
-    tmin = np.array([v for v in t["min_tension"] if v is not None and np.isfinite(v)])
+    tmin = np.array([v for v in results["min_tension"] if v is not None and np.isfinite(v)])
     axes[1].hist(tmin, bins=20, color="tab:gray")
     axes[1].axvline(0, color="k", lw=0.8)
     axes[1].set(xlabel="min actual cable tension [N]", ylabel="runs",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cablesus.layout import DIRECTION, ROTATION, for_state
+from cablesus.layout import DIRECTION, ROTATION, K, for_state, rotation_angle_deg
 
 
 def quad_positions(x: np.ndarray, p: np.ndarray, cables: dict | None = None) -> np.ndarray:
@@ -28,6 +28,18 @@ def min_quad_distance(x: np.ndarray, p: np.ndarray, cables: dict | None = None) 
     d = np.stack([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i, j in pairs], axis=1)
     best = np.argmin(d, axis=1)
     return d[np.arange(len(d)), best], np.array(pairs)[best]
+
+
+def target_height(k: np.ndarray) -> float:
+    """The plate's target height z_d (m), read from a gain vector k (the same layout for every N)."""
+    return float(np.asarray(k)[K.slice("z_d")][0])
+
+
+def regulation_errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the paper's controller regulates, at each state (one row each): the plate's attitude error
+    (deg), the ball's distance from the centre |r_b| (m) and the height error o_p,z - z_d (m, signed)."""
+    xs = for_state(x.shape[-1]).x.unpack(x)
+    return rotation_angle_deg(xs["R_p"]), np.linalg.norm(xs["r_b"], axis=-1), xs["o_p"][..., 2] - z_d
 
 
 def constraint_drift(x: np.ndarray) -> float:

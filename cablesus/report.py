@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from cablesus.config import Loaded
-from cablesus.layout import rotation_angle_deg
-from cablesus.readouts import constraint_drift
-from cablesus.simulate import Trajectory
+from cablesus.readouts import constraint_drift, regulation_errors
+
+if TYPE_CHECKING:
+    from cablesus.simulate import Trajectory
 
 
 def run_summary(traj: Trajectory, sig: dict[str, np.ndarray], sc: Loaded, wall: float) -> list[str]:
@@ -16,10 +19,10 @@ def run_summary(traj: Trajectory, sig: dict[str, np.ndarray], sc: Loaded, wall: 
     if len(traj.t) == 0:
         return ["no state recorded"]
     xs = sc.layouts.x.unpack(traj.x[-1])
+    ang, rb, hz = (float(v) for v in regulation_errors(traj.x[-1], sc.z_d))
     lines = [f"{'complete' if traj.complete else 'PARTIAL'}: {traj.stop_reason}; "
              f"t = {traj.t[-1]:.4g} s of {sc.settings.t_final:g} s",
-             f"final: plate attitude error {float(rotation_angle_deg(xs['R_p'])):.3g} deg, "
-             f"|r_b| {np.linalg.norm(xs['r_b']):.3g} m, height error {xs['o_p'][2] - sc.z_d:.3g} m, "
+             f"final: plate attitude error {ang:.3g} deg, |r_b| {rb:.3g} m, height error {hz:.3g} m, "
              f"horizontal velocity ({xs['v_p'][0]:.4g}, {xs['v_p'][1]:.4g}) m/s"]
     T = sig["cable_tension"]
     j, i = np.unravel_index(np.argmin(T), T.shape)

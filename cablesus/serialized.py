@@ -20,6 +20,7 @@ import casadi as ca
 
 
 def writer_version(manifest: dict) -> str | None:
+    """The CasADi that wrote a family (its manifest's tools.casadi)."""
     return manifest.get("tools", {}).get("casadi")
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from cablesus import integrate, integrators, loader
 from cablesus.config import Loaded
 from cablesus.driver_contract import Status
-from cablesus.events import CHATTERING, Event, EventKind, clearance_intervals, pushing_intervals, slack_intervals
+from cablesus.events import Event, EventKind, clearance_intervals, pushing_intervals, slack_intervals
 from cablesus.layout import VectorLayout
 from cablesus.readouts import min_quad_distance
 from cablesus.settings import Settings
@@ -47,7 +47,7 @@ class Trajectory:
     n_accept: int = 0     # accepted steps (SciPy: its steps)
     n_reject: int = 0
     cables: dict[str, np.ndarray] | None = None  # slack-cable model: cable_taut, distance, cable_tension per record
-    status: str = Status.DONE  # how the run ended: a driver Status (DONE among them), or events.CHATTERING
+    status: Status = Status.DONE  # how the run ended
     mpc: object | None = None  # cablesus.mpc.MPCRun of a predictive-control run
     reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
@@ -83,11 +83,11 @@ def stop_message(res: integrate.Result, s: Settings, layout: VectorLayout) -> st
     return ""
 
 
-def stop_line(res, sc: Loaded, layout: VectorLayout) -> str:
+def stop_line(res: integrate.Result, sc: Loaded, layout: VectorLayout) -> str:
     """The one line for how a run stopped ("" when it reached t_final); ``res`` a driver or hybrid result."""
     if res.status == Status.SINGULAR:
         return singular_message(res.stop_t, res.stop_x[:sc.layouts.x.size], sc)
-    if res.status == CHATTERING:
+    if res.status == Status.CHATTERING:
         from cablesus import hybrid
 
         return (f"chattering at t = {res.stop_t:.6g} s: more than {hybrid.CHATTER_EVENTS} cable events within "

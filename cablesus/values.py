@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 import sys
+from collections.abc import Collection
 from dataclasses import field, fields
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,10 @@ class ScenarioError(ValueError):
         self.key, self.reason = key, reason
 
 
+_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+"""One step of a key: a name and any [index] after it."""
+
+
 def key_path(key: str) -> list[str | int]:
     """A scenario key split into its steps: ``quadrotor[1].inertia[0][2]`` -> quadrotor, 1, inertia, 0, 2."""
     parts: list[str | int] = []
@@ -46,8 +51,6 @@ def key_path(key: str) -> list[str | int]:
         parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
     return parts
 
-
-_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
 
 def put(doc: dict[str, Any], key: str, value: Any) -> None:
     """Set ``key`` in ``doc``, making the tables on its path (a ``[[quadrotor]]`` entry must exist)."""
@@ -66,7 +69,7 @@ def get(doc: dict[str, Any], key: str) -> Any:
     return node
 
 
-def suggestion(key: str, allowed) -> str:
+def suggestion(key: str, allowed: Collection[str]) -> str:
     """`` (did you mean 'x'?)`` for the nearest allowed key, or nothing."""
     import difflib  # only a refusal needs it
 
@@ -74,7 +77,7 @@ def suggestion(key: str, allowed) -> str:
     return f" (did you mean {near[0]!r}?)" if near else ""
 
 
-def check_keys(section: dict, allowed, where: str) -> None:
+def check_keys(section: dict, allowed: Collection[str], where: str) -> None:
     """Refuse the first key of ``section`` that is not ``allowed`` (``where`` prefixes its name)."""
     for key in section:
         if key not in allowed:
@@ -129,7 +132,7 @@ def read_inertia(value: Any, key: str) -> np.ndarray:
     return J
 
 
-def setting(default: Any, rule: str | tuple[str, ...], unit: str, doc: str, driver: bool = True):
+def setting(default: Any, rule: str | tuple[str, ...], unit: str, doc: str, driver: bool = True) -> Any:
     """One declared setting of a table (a dataclass field): its default, rule ("positive",
     "positive_or_inf", "count", or the allowed choices), unit and meaning; ``driver``: a keyword of the
     integration driver (cablesus.integrate)."""
@@ -137,7 +140,7 @@ def setting(default: Any, rule: str | tuple[str, ...], unit: str, doc: str, driv
 
 
 def read_table(cls, section: dict[str, Any], where: str) -> dict[str, Any]:
-    """Each declared field of ``cls`` (``_setting``) read from a merged table and checked by its rule."""
+    """Each declared field of ``cls`` (``setting``) read from a merged table and checked by its rule."""
     values = {}
     for f in fields(cls):
         key, rule, value = f"{where}.{f.name}", f.metadata["rule"], section[f.name]

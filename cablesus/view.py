@@ -18,9 +18,9 @@ import numpy as np
 from cablesus import config, values
 from cablesus.animate import PLATE_HALF
 from cablesus.events import EventKind, runs
-from cablesus.layout import for_state, rotation_angle_deg, target_height
+from cablesus.layout import for_state, rotation_angle_deg
 from cablesus.outputs import atomic_write_bytes
-from cablesus.readouts import quad_positions
+from cablesus.readouts import quad_positions, target_height
 
 
 def _asset(name: str) -> str:

@@ -32,9 +32,9 @@ from pathlib import Path
 PINS = {"casadi": "3.8.2", "sympy": "1.14.0"}
 PYTHON = "3.11"
 # What the runtime needs: the CasADi releases that load the committed .casadi
-# files and call the compiled C (found by `trial`, table in docs/toolchain.md:
-# 3.8.2 writes serialization format 9, which 3.8.1 and older cannot read; the
-# compiled C works through casadi.external on every release from 3.6.0; tools/casadi_trial.py).
+# files and call the compiled C (found by tools/casadi_trial.py, table in
+# docs/toolchain.md: 3.8.2 writes serialization format 9, which 3.8.1 and older
+# cannot read; the compiled C works through casadi.external on every release from 3.6.0).
 # The upper bound is the series tried; widen it after a trial passes.
 RUNTIME_CASADI = ">=3.8.2,<3.9"
 

@@ -292,7 +292,7 @@ def test_no_feedforward_matches_reference(seed):
 
 # -- validity -------------------------------------------------------------------------------
 
-def test_health_reports_singular_commands_and_slack():
+def test_health_reports_singular_commands_and_pushing():
     x, p, k = aligned(0)
     health = loader.load("controller_health")
     min_mu, cond, min_T, mu_norm, tension = (np.asarray(v).ravel() for v in health(x, p, k))

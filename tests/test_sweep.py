@@ -187,6 +187,20 @@ def test_resume_refuses_a_different_sweep(in_process, tmp_path, capsys):
     assert len(list((tmp_path / "out" / "runs").glob("*.parquet"))) == 2  # untouched
 
 
+def test_resume_refuses_rows_with_other_columns(in_process, tmp_path, capsys):
+    """Rows of another release (the flag once named "slack" is "pushing" now) are not mixed with new ones."""
+    tmp, spec, _ = in_process
+    shutil.copytree(tmp / "out", tmp_path / "out")
+    parts = sorted((tmp_path / "out" / "runs").glob("part-*.parquet"))
+    old = pq.read_table(parts[0])
+    pq.write_table(old.rename_columns(["slack" if n == "pushing" else n for n in old.column_names]), parts[0])
+    parts[-1].unlink()  # a run is left to do: the resume would write new rows
+    code = cli.main(["sweep", str(_file(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "other columns (pushing, slack differ" in err
+    assert len(list((tmp_path / "out" / "runs").glob("*.parquet"))) == 1  # untouched
+
+
 def test_sweep_file_that_is_a_folder(tmp_path, capsys):
     code = cli.main(["sweep", str(tmp_path), "--quiet"])
     err = capsys.readouterr().err

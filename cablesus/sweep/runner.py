@@ -9,7 +9,9 @@ from typing import Any
 import numpy as np
 
 from cablesus import config, integrators
-from cablesus.layout import for_state, rotation_angle_deg, target_height
+from cablesus.events import EventKind
+from cablesus.layout import for_state
+from cablesus.readouts import regulation_errors, target_height
 from cablesus.sweep.keys import set_key
 from cablesus.sweep.sampling import sample_table
 from cablesus.sweep.spec import SweepSpec
@@ -30,11 +32,9 @@ def prepare(spec: SweepSpec, values: np.ndarray) -> tuple[config.Loaded, np.ndar
 
 
 def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Attitude error [deg], |r_b|, height error of states (one row each)."""
-    xs = for_state(x.shape[-1]).x.unpack(x)
-    R = xs["R_p"]
-    ang = rotation_angle_deg(R)
-    return ang, np.linalg.norm(xs["r_b"], axis=-1), np.abs(xs["o_p"][..., 2] - z_d)
+    """The tolerances' errors: attitude [deg], |r_b| and |height error| of states (one row each)."""
+    ang, rb, hz = regulation_errors(x, z_d)
+    return ang, rb, np.abs(hz)
 
 
 def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str, Any]:
@@ -94,7 +94,7 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
     if traj.cables is not None:
         slack_rows = ~traj.cables["cable_taut"].all(axis=1)
         dt = np.diff(traj.t, append=traj.t[-1])
-        out.update(slack_time=float(dt[slack_rows].sum()), impacts=sum(e.kind == "impact" for e in traj.events))
+        out.update(slack_time=float(dt[slack_rows].sum()), impacts=sum(e.kind == EventKind.IMPACT for e in traj.events))
     return out
 
 

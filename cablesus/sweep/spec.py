@@ -21,6 +21,8 @@ PLANT_SECTIONS = config.PLANT_SECTIONS  # what a plant mismatch can change: the 
 
 @dataclass
 class Axis:
+    """One swept key: its values (a grid's list, or a sampled range low..high), for both or the plant only."""
+
     key: str
     target: str  # "both" or "plant"
     low: float | None = None
@@ -30,11 +32,14 @@ class Axis:
 
     @property
     def column(self) -> str:
+        """Its column in the results (``plant.`` before a mismatch key)."""
         return ("plant." if self.target == "plant" else "") + self.key
 
 
 @dataclass
 class SweepSpec:
+    """A validated sweep file: the base scenario, the axes, how they are sampled, batched and judged."""
+
     base: dict[str, Any]           # the merged base scenario document
     axes: list[Axis]
     method: str
@@ -44,13 +49,15 @@ class SweepSpec:
     tolerances: dict[str, float]
     plot: list[str]
 
-    def to_dict(self) -> dict[str, Any]:  # picklable, for Dask workers
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (picklable, for Dask workers, and recorded as the results folder's sweep.json)."""
         return {"base": self.base, "axes": [a.__dict__ for a in self.axes], "method": self.method,
                 "samples": self.samples, "seed": self.seed, "batch": self.batch, "tolerances": self.tolerances,
                 "plot": self.plot}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SweepSpec:
+        """The spec ``to_dict`` gave."""
         return cls(d["base"], [Axis(**a) for a in d["axes"]], d["method"], d["samples"], d["seed"], d["batch"],
                    d["tolerances"], d["plot"])
 

@@ -23,17 +23,17 @@ class RunStatus(str, enum.Enum):
 
     @property
     def colour(self) -> str:
+        """Its colour in the convergence map (every status has one, so none vanishes from the map)."""
         return {"diverged": "tab:red", "stalled": "tab:brown", "singular": "tab:purple",
                 "not_converged": "tab:orange", "pushing": "tab:olive", "converged": "tab:green",
                 "invalid": "tab:gray"}[self.value]
 
 
 def failure_kind(driver_status: str) -> str:
-    """The failure a run's stop means ("" for none), from its status (a driver Status, or the hybrid run's
-    CHATTERING in cablesus.events), never from its message: every stop but a singular command or a stall
-    is a divergence."""
+    """The failure a run's stop means ("" for none), from its Status, never from its message: every stop but
+    a singular command or a stall is a divergence."""
     if driver_status == Status.DONE:
         return ""
-    if driver_status in (RunStatus.SINGULAR, RunStatus.STALLED):
+    if driver_status in (Status.SINGULAR, Status.STALLED):
         return RunStatus(driver_status).value
     return RunStatus.DIVERGED.value

@@ -35,7 +35,8 @@ def schema(spec: SweepSpec) -> Any:
 def open_results(out: Path, spec: SweepSpec) -> Path:
     """Record ``spec`` in the results folder ``out`` and return its parts folder.
 
-    Refuses a folder that holds the results of a different sweep: resuming it would mix two sweeps' rows.
+    Refuses a folder that holds the results of a different sweep, or rows with other columns: resuming it
+    would mix two sweeps' rows, or two layouts of a row.
     """
     from cablesus.outputs import atomic_write_bytes
 
@@ -45,6 +46,15 @@ def open_results(out: Path, spec: SweepSpec) -> Path:
         raise ScenarioError(str(out), "holds the results of a different sweep (its sweep.json differs): "
                                       "use another --out, or delete it to start over")
     parts = out / "runs"
+    written = sorted(parts.glob("part-*.parquet")) if parts.is_dir() else []
+    if written:  # rows of another release (a renamed column) would silently mix with the new ones
+        import pyarrow.parquet as pq
+
+        have, want = pq.read_schema(written[0]).names, schema(spec).names
+        if have != want:
+            odd = sorted(set(have) ^ set(want)) or ["their order"]
+            raise ScenarioError(str(out), f"holds rows with other columns ({', '.join(odd)} differ: written by "
+                                          "another cablesus release): use another --out, or delete it to start over")
     parts.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "sweep.json", record.encode())
     return parts
