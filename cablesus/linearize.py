@@ -7,11 +7,13 @@ The equilibrium is built like this:
 - each quadrotor's thrust axis lies along its equilibrium thrust (R_i = R_id).
 
 A and B are the exact AD Jacobians (`full_dynamics_jac`, `closed_loop_jac`)
-in the 76 embedding coordinates.  The embedding carries directions off the
-constraint manifold, and those directions show up as spurious zero
-eigenvalues: the symmetric parts of the R's, and the radial parts of q_i and
-w_i.  The closed-loop eigenvalues are therefore those of T^T A T, where T is
-an orthonormal basis (76 x 46) of the manifold's tangent space at the
+in the embedding coordinates of x (``layout.x.size`` of them: 76 for the
+paper's N = 3).  The embedding carries directions off the constraint
+manifold, and those directions show up as spurious zero eigenvalues: the
+symmetric parts of the R's, and the radial parts of q_i and w_i.  The
+closed-loop eigenvalues are therefore those of T^T A T, where T is an
+orthonormal basis (``tangent_basis``: x's size by the manifold's dimension,
+76 x 46 for N = 3) of the manifold's tangent space at the
 equilibrium.  The perturbations it spans are these:
 - R <- R exp(theta^) for each rotation;
 - q_i and w_i within the plane normal to q_i;

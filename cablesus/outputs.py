@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus.layout import for_state
+from cablesus.layout import DIRECTION, for_state
 
 
 def _umask() -> int:
@@ -56,7 +56,7 @@ def npz_bytes(traj, sig: dict[str, np.ndarray], sc) -> bytes:
 def csv_bytes(traj, sig: dict[str, np.ndarray]) -> bytes:
     lay = for_state(traj.x.shape[1])
     header = (["t"] + lay.x.entry_names() + lay.u.entry_names()
-              + [f"mu_{i}[{j}]" for i in lay.quadrotors() for j in range(3)]
+              + [f"mu_{i}[{j}]" for i, q in enumerate(lay.x.of_kind(DIRECTION)) for j in range(q.size)]
               + [f"tension_{i}" for i in lay.quadrotors()])
     table = np.column_stack([traj.t, traj.x, sig["u"], sig["tension"], sig["cable_tension"]])
     buf = io.StringIO()

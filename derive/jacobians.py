@@ -4,7 +4,7 @@
 instructions).  The closed loop's symbolic Jacobian would be ~800k
 instructions, so ``closed_loop_jac`` is built column by column instead: the
 forward-mode derivative of ``closed_loop`` (one directional derivative,
-~114k instructions) mapped over the 76 unit seeds.  Both are exact AD.
+~114k instructions) mapped over the unit seeds of x (x.size of them: 76 for N = 3).  Both are exact AD.
 They are shipped serialized: the C units carry only the functions that the
 runtime calls compiled, which keeps their first-use (quick) build short.
 """

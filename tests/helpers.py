@@ -2,9 +2,10 @@
 
 * ``ROOT``, ``GENERATED``, ``EXAMPLES``: the repository's folders;
 * ``gains``: random controller gains, packed by the layout (the controller, N-generic and sweep tests);
-* the N-generic helpers of the reference's self-checks: random rotations, SPD matrices and unit vectors,
-  the inertial accelerations of every body, the momentum balance and the supplied power, written against
-  tests/reference.py only (test_reference_selfcheck for N = 3, test_reference_any_n for N > 3).
+* the N-generic helpers of the reference's self-checks: random rotations, SPD matrices and unit vectors
+  (tests/samples.py's, under the names the checks use), the inertial accelerations of every body, the
+  momentum balance and the supplied power, written against tests/reference.py only (test_reference_selfcheck
+  for N = 3, test_reference_any_n for N > 3).
 
 NumPy and tests/reference.py (and cablesus.layout for ``gains``).
 """
@@ -14,6 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import reference as ref
+from samples import rotation as random_rotation  # noqa: F401 (one implementation of each, in samples)
+from samples import spd as random_spd  # noqa: F401
+from samples import unit as random_unit  # noqa: F401
 
 from cablesus.layout import K
 
@@ -31,24 +35,6 @@ def gains(rng: np.random.Generator) -> np.ndarray:
     vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5),
                 z_d=rng.uniform(-1, 2), k_int=0.0)
     return K.pack(vals)
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    Q, Rr = np.linalg.qr(rng.normal(size=(3, 3)))
-    Q = Q @ np.diag(np.sign(np.diag(Rr)))
-    if np.linalg.det(Q) < 0:
-        Q[:, 0] = -Q[:, 0]
-    return Q
-
-
-def random_spd(rng: np.random.Generator, scale: float) -> np.ndarray:
-    A = rng.normal(size=(3, 3))
-    return scale * (A @ A.T + 0.3 * np.eye(3))
-
-
-def random_unit(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
 
 
 def accelerations(x, u, p):
