@@ -50,8 +50,9 @@ PLANT_SECTIONS = tuple(dict.fromkeys(key_path(f.key)[0] for f in layouts(N_QUAD)
 """The top-level entries that hold physical parameters (what a model mismatch may change)."""
 
 
-def _toml_value(value: Any) -> Any:
-    return [_toml_value(v) for v in value] if isinstance(value, (tuple, list)) else value
+def toml_value(value: Any) -> Any:
+    """A declared default as TOML writes it: tuples (any depth) as lists."""
+    return [toml_value(v) for v in value] if isinstance(value, (tuple, list)) else value
 
 
 def _declared_document(lay: Layouts) -> dict[str, Any]:
@@ -59,7 +60,7 @@ def _declared_document(lay: Layouts) -> dict[str, Any]:
     (TOML's order), each part in declaration order."""
     doc: dict[str, Any] = {"quadrotor": [{} for _ in lay.quadrotors()]}
     for f in [*lay.p, *lay.k]:
-        put(doc, f.key, _toml_value(f.default))
+        put(doc, f.key, toml_value(f.default))
     scalars = {k: v for k, v in doc.items() if not isinstance(v, (dict, list))}
     order = [f.key.split(".")[0].split("[")[0] for f in [*lay.p, *lay.k]]
     tables = {k: doc[k] for k in dict.fromkeys(order) if k not in scalars}

@@ -110,14 +110,15 @@ PYTHON_STATUSES: tuple[tuple[str, str], ...] = (
 """How a run can end beyond the driver's statuses: set in Python, between driver calls (no C code)."""
 
 
-class _Named(str, enum.Enum):
-    """A str enum that prints as its value (``done``, not ``Status.DONE``)."""
+class NamedEnum(str, enum.Enum):
+    """A str enum that prints as its value (``done``, not ``Status.DONE``): the base of every status and
+    kind the runtime reports (Status here, cablesus.events.EventKind, cablesus.sweep.RunStatus)."""
 
     def __str__(self) -> str:
         return self.value
 
 
-Status = _Named("Status", [(name.upper(), name) for name, _ in (*STATUSES, *PYTHON_STATUSES)], module=__name__)
+Status = NamedEnum("Status", [(name.upper(), name) for name, _ in (*STATUSES, *PYTHON_STATUSES)], module=__name__)
 Status.__doc__ = ("How a run ends (or RUNNING): the driver's statuses, whose ``code`` is C's LRK_* value "
                   "(STATUSES' order), then PYTHON_STATUSES (``code`` None).")
 for _code, _member in enumerate(Status):

@@ -10,16 +10,14 @@ instant it snaps taut again an *impact*.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
+from cablesus.driver_contract import NamedEnum
 
-class EventKind(str, Enum):
+
+class EventKind(NamedEnum):
     """The kinds of event; each value is the string that files and messages carry."""
-
-    def __str__(self) -> str:
-        return self.value
 
     SLACK = "slack"          # an interval in which a cable of the slack-cable model is slack
     RELEASE = "release"      # a taut cable of the slack-cable model goes slack (its tension reached zero)

@@ -91,11 +91,8 @@ def settle(x: np.ndarray, taut: np.ndarray, p, k, family, function: str = "close
 
 
 def impact(x: np.ndarray, p, family, lay, xl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The post-impact state, mode and impulses: the complementarity solution over the cables at length.
-    Entries of ``x`` after the slack state (a held command) go through unchanged."""
-    if x.size > xl.size:
-        x_plus, taut, lam = impact(x[:xl.size], p, family, lay, xl)
-        return np.concatenate([x_plus, x[xl.size:]]), taut, lam
+    """The post-impact slack state ``x``, mode and impulses: the complementarity solution over the cables at
+    length."""
     imp = _fns(family)[1]
     cand = np.flatnonzero(x[xl.slice("rho")] >= _lengths(p, lay) - AT_LENGTH)
     for size in range(len(cand), 0, -1):
@@ -154,9 +151,11 @@ def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = integra
             taut[i] = 0.0
             events.append(HybridEvent(t, EventKind.RELEASE, [i], f"cable {i} went slack at t = {t:.6g} s"))
         else:  # it reached its length while growing: an inelastic impact
-            T_before = float(energy(x[:xl.size], p)[0])
-            x, taut, lam = impact(x, p, family, lay, xl)
-            loss = T_before - float(energy(x[:xl.size], p)[0])
+            plant, held = x[:xl.size], x[xl.size:]  # the slack state, and a held command (which no impact moves)
+            T_before = float(energy(plant, p)[0])
+            plant, taut, lam = impact(plant, p, family, lay, xl)
+            loss = T_before - float(energy(plant, p)[0])
+            x = np.concatenate([plant, held])
             hit = [int(j) for j in np.flatnonzero(taut)]
             events.append(HybridEvent(t, EventKind.IMPACT, hit, (
                 f"cable {i} snapped taut at t = {t:.6g} s: impact on cables {hit}, impulses "

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 from cablesus import artifacts
+from cablesus.config import toml_value
 from cablesus.layout import LAYOUTS, N_QUAD
 
 
@@ -66,7 +67,7 @@ def _layout_table(layout) -> list[str]:
         shape = "x".join(map(str, f.shape))
         row = f"| {s.start}:{s.stop} | `{f.name}` | {shape} | {f.unit or '-'} | {_cell(f.doc)} |"
         if declared:
-            default = str(_plain(f.default)).replace(" ", "")
+            default = str(toml_value(f.default)).replace(" ", "")
             row += f" `{f.key}` | `{default}` | {f.rule} |"
         rows.append(row)
     return rows
@@ -75,10 +76,6 @@ def _layout_table(layout) -> list[str]:
 def _cell(text: str) -> str:
     """Text for a Markdown table cell: its pipes escaped (|mu_i| would end the cell)."""
     return text.replace("|", "\\|")
-
-
-def _plain(value):
-    return [_plain(v) for v in value] if isinstance(value, (tuple, list)) else value
 
 
 def _settings_table(cls, where: str) -> list[str]:

@@ -30,6 +30,7 @@ import numpy as np
 from cablesus import integrate
 from cablesus.config import Loaded
 from cablesus.driver_contract import Status
+from cablesus.scenario import align_attitudes, align_cables
 
 FIRST_ITERATIONS = 15  # RTI iterations of each problem at the first sample (no plan to warm-start from)
 CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
@@ -226,8 +227,7 @@ def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.n
     vals = lay.x.unpack(x)
     cables, attitudes = sc.commanded
     mu_plan = evaluate(x, target)["tension"].reshape(n, 3)
-    for i in cables:
-        vals[f"q_{i}"], vals[f"w_{i}"] = mu_plan[i] / np.linalg.norm(mu_plan[i]), np.zeros(3)
+    align_cables(vals, mu_plan, cables)
     x = lay.x.pack(vals)
     # tensions along the actual cables -> lam (plate frame) -> wrench -> U, and lam's null-space part
     q = np.array([vals[f"q_{i}"] for i in range(n)])
@@ -247,12 +247,7 @@ def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.n
     U = np.linalg.solve(S, wrench - c0)
     lam_null = lam - A.T @ np.linalg.solve(A @ A.T, A @ lam)
     v0 = np.concatenate([U, lam_null])
-    thrust = evaluate(x, v0)["thrust"].reshape(n, 3)
-    e1 = np.array([1.0, 0.0, 0.0])
-    for i in attitudes:
-        b3 = thrust[i] / np.linalg.norm(thrust[i])
-        c1, c2 = e1 - b3 * (b3 @ e1), np.cross(b3, e1)
-        vals[f"R_{i}"] = np.column_stack([c1 / np.linalg.norm(c1), c2 / np.linalg.norm(c2), b3])
+    align_attitudes(vals, evaluate(x, v0)["thrust"].reshape(n, 3), attitudes)
     return lay.x.pack(vals), v0
 
 

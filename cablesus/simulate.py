@@ -37,9 +37,10 @@ from cablesus.settings import Settings
 
 @dataclass
 class Trajectory:
+    """A run's records and how it ended; ``stop_reason`` is the one line ("reached t_final" when complete)."""
+
     t: np.ndarray
     x: np.ndarray
-    complete: bool
     stop_reason: str
     events: list[Event] = field(default_factory=list)
     wall_s: float = 0.0
@@ -51,6 +52,11 @@ class Trajectory:
     mpc: object | None = None  # cablesus.mpc.MPCRun of a predictive-control run
     reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
+
+    @property
+    def complete(self) -> bool:
+        """Whether the run reached t_final (its status is DONE)."""
+        return self.status == Status.DONE
 
 
 def singular_message(t: float, x: np.ndarray, sc: Loaded) -> str:
@@ -99,7 +105,7 @@ def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
     res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, sc.layouts.x, method_name=method,
                               progress=progress, family=sc.family, **sc.settings.driver())
     stop = stop_line(res, sc, sc.layouts.x)
-    return Trajectory(res.t, res.x, res.status == Status.DONE, stop or "reached t_final", wall_s=res.wall_s,
+    return Trajectory(res.t, res.x, stop or "reached t_final", wall_s=res.wall_s,
                       status=res.status,
                       n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject)
 
@@ -119,7 +125,7 @@ def _slack(sc: Loaded, progress=None) -> Trajectory:
         rows = np.flatnonzero((res.taut == mode).all(axis=1))
         out = cl.map(len(rows))(res.x[rows].T, sc.p, sc.k, mode)
         tension[rows] = np.asarray(out[1]).T
-    traj = Trajectory(res.t, res.x[:, :lay.x.size], res.status == Status.DONE, stop or "reached t_final",
+    traj = Trajectory(res.t, res.x[:, :lay.x.size], stop or "reached t_final",
                       status=res.status,
                       wall_s=res.wall_s, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject,
                       cables={"cable_taut": res.taut.astype(bool), "distance": res.x[:, xl.slice("rho")],
@@ -147,7 +153,7 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
         xc = np.hstack([x, log.filter])
         tension = np.asarray(cl.map(len(t))(xc.T, sc.p, sc.k, taut.T, log.target.T, log.omega)[1]).T
         extra = {"cable_taut": taut.astype(bool), "distance": x[:, xl.slice("rho")], "cable_tension": tension}
-    traj = Trajectory(t, x[:, :lay.x.size], status == Status.DONE, stop or "reached t_final", wall_s=wall,
+    traj = Trajectory(t, x[:, :lay.x.size], stop or "reached t_final", wall_s=wall,
                       status=status,
                       n_eval=int(counts[0]), n_accept=int(counts[1]), n_reject=int(counts[2]), cables=extra,
                       mpc=log, reference=sc.control.reference.at(t)[0])
@@ -194,7 +200,7 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     if len(low):
         j = int(low[0])
         stop, xs, ts, status = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j], Status.SINGULAR
-    return Trajectory(ts, xs.T, not stop, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
+    return Trajectory(ts, xs.T, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
                       n_accept=len(ts))
 
 
@@ -202,7 +208,7 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     integrator = integrator or sc.settings.integrator
     if _min_mu(sc.x0[:, None], sc)[0] < sc.settings.min_tension_command:
         # the same for every integrator: keep x0 as the only state
-        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), False, singular_message(0.0, sc.x0, sc),
+        traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), singular_message(0.0, sc.x0, sc),
                           status=Status.SINGULAR)
         traj.events = pushing_events(traj, sc)
         return traj

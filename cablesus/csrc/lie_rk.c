@@ -48,9 +48,9 @@ typedef struct {
   cs_int *iw;
   double *w;
   double *x, *xn, *y, *xdot, *th, *fv, *K, *F, *scale, *g_eval, *g_new;
-  double t, h, err_old, min_mu_seen, stop_value, stop_t;
+  double t, h, err_old, stop_value, stop_t;
   int rejected_last, last_nonfinite, status, stop_index;
-  long n_eval, n_accept, n_reject, attempts, window_attempts;
+  long n_eval, n_accept, n_reject, window_attempts;
   double window_t;
 } lrk_t;
 
@@ -252,7 +252,6 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
     S->stop_t = t0;
     return S;
   }
-  S->min_mu_seen = mm;
   if (sp->h_init > 0 || !sp->adaptive) {
     S->h = sp->h_init;
   } else { /* Hairer's initial step, in the local coordinates */
@@ -449,7 +448,6 @@ static int locate_event(lrk_t *S, const lrk_rec *R, double h) {
 static int check_before_attempt(lrk_t *S, double h, int last) {
   const lrk_spec *sp = S->sp;
   if (sp->adaptive && h < sp->h_min && !last) return stop(S, S->last_nonfinite ? LRK_NONFINITE : LRK_COLLAPSE, S->t);
-  S->attempts++;
   if (++S->window_attempts >= sp->stall_window && sp->stall_window > 0) {
     if (S->t - S->window_t < sp->stall_min_dt) return stop(S, LRK_STALLED, S->t);
     S->window_attempts = 0;
@@ -521,7 +519,7 @@ static int control_step(lrk_t *S, double h, double err) {
 }
 
 /* Moves the session to the accepted step's end (t_new, xn); FSAL: the new point's rate starts the next step. */
-static void step_to(lrk_t *S, double t_new, double mm_new) {
+static void step_to(lrk_t *S, double t_new) {
   const lrk_spec *sp = S->sp;
   int nt = sp->nt, s = sp->stages;
   memcpy(S->x, S->xn, sizeof(double) * sp->nx);
@@ -529,7 +527,6 @@ static void step_to(lrk_t *S, double t_new, double mm_new) {
   memcpy(S->K, S->K + s * nt, sizeof(double) * nt);
   for (int g = 0; g < sp->nseg; g++) /* K[s] is dexp^{-1}_theta(f): the group rows at theta = 0 */
     if (sp->seg_kind[g] != SEG_VECTOR) memcpy(S->K + sp->seg_t[g], S->x + sp->seg_rate[g], 3 * sizeof(double));
-  if (mm_new < S->min_mu_seen) S->min_mu_seen = mm_new;
 }
 
 /*
@@ -556,7 +553,7 @@ int lrk_advance(lrk_t *S, double t_end, long max_attempts, const double *rec_t, 
     if (check_new_state(S, t_new, mm_new)) return S->status;
     S->n_accept++;
     if (record_step(S, &R, h, t_new, NULL)) return stop(S, LRK_FAILED, S->t);
-    step_to(S, t_new, mm_new);
+    step_to(S, t_new);
   }
   if (S->t >= t_end && t_end >= sp->t_final) S->status = LRK_DONE;
   return S->status;

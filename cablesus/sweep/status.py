@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-import enum
-
-from cablesus.driver_contract import Status
+from cablesus.driver_contract import NamedEnum, Status
 
 
-class RunStatus(str, enum.Enum):
+class RunStatus(NamedEnum):
     """A run's classification (the doc of cablesus.sweep), with its colour in the convergence map."""
-
-    def __str__(self) -> str:
-        return self.value
 
     DIVERGED = "diverged"
     STALLED = "stalled"
