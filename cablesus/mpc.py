@@ -90,12 +90,14 @@ def solver(sc: Loaded, relaxed: bool = False):
     from derive.mpc_rti import build_rti
 
     settings = solver_settings(sc)
+    # the relaxed OCP differs in a bound only: it shares the full one's compiled linearization
+    stage = solver(sc)[0].stage if relaxed else None
     if relaxed:
         settings = dataclasses.replace(settings, clearance=0.0)
     # one per thread too: a QP solver object keeps its memory between calls (sweeps run in threads)
     key = (sc.n, repr(settings), sc.p.tobytes(), sc.control.mpc.solver, threading.get_ident())
     if key not in _BUILT:
-        rti = build_rti(sc.n, settings, sc.p)
+        rti = build_rti(sc.n, settings, sc.p, stage=stage)
         _BUILT[key] = rti, (build_ipopt(rti.ocp) if sc.control.mpc.solver == "ipopt" and not relaxed else None)
     return _BUILT[key]
 

@@ -286,16 +286,5 @@ def build_ocp(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray
 
 
 def default_parameters(n: int) -> np.ndarray:
-    """The paper's p for n quadrotors: the layout's declared defaults where it has them, else the scenario
-    loader's (``config.load`` for n = 3, ``config.from_document`` with n default quadrotors otherwise)."""
-    P = layouts(n).p
-    if hasattr(P, "defaults"):
-        try:
-            return np.asarray(P.defaults(), dtype=float)
-        except Exception:  # noqa: BLE001 -- a layout without every default: ask the loader
-            pass
-    from cablesus import config
-
-    if n == 3:
-        return config.load(None).p
-    return config.from_document({"quadrotor": [{} for _ in range(n)]}).p
+    """The paper's p for n quadrotors: every parameter's declared default (the scenario loader's too)."""
+    return np.asarray(layouts(n).p.defaults(), dtype=float)

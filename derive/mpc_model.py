@@ -16,8 +16,6 @@ import numpy as np
 from cablesus.layout import layouts
 from derive.so3 import flat, hat, mat
 
-E3 = ca.DM([0, 0, 1])
-
 
 def _ldl(A, b):
     from derive.to_casadi import ldl_solve

@@ -50,9 +50,6 @@ class RTIStep:
     X: np.ndarray
     W: np.ndarray
     """The new plan (nx x nodes+1, nw x nodes): pass it back next sample."""
-    lam_g: np.ndarray
-    lam_x: np.ndarray
-    """The QP's duals (warm start of the active-set / ADMM solvers; HPIPM's IPM ignores them)."""
     status: str
     """The QP solver's return status (HPIPM: 0 = converged, 1 = max iterations, 2/3 = NaN/inf)."""
     success: bool
@@ -133,14 +130,12 @@ class RTI:
     ``shell`` JIT), which is most of the sample time otherwise.
     """
 
-    def __init__(self, ocp: OCP, jit: bool = True) -> None:
+    def __init__(self, ocp: OCP, jit: bool = True, stage: ca.Function | None = None) -> None:
         self.ocp = o = ocp
         s = o.settings
         K, nx, nw, nh = s.nodes, o.nx, o.nw, o.h.size1_out(0)
         plus, minus, basis = tangent_maps(o.n)
-        self.plus, self.minus, self.basis = plus, minus, basis
         nt = basis.size2_out(0)
-        self.nt = nt
         jit_opts = ({"jit": True, "compiler": "shell", "jit_cleanup": True,
                      "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False}} if jit else {})
 
@@ -158,7 +153,8 @@ class RTI:
         Hs = ca.blockcat([[ca.mtimes(Jrx.T, Jrx), ca.mtimes(Jrx.T, Jrw)],
                           [ca.mtimes(Jrw.T, Jrx), ca.mtimes(Jrw.T, Jrw)]])
         gs = ca.vertcat(ca.mtimes(Jrx.T, r), ca.mtimes(Jrw.T, r))
-        self.stage = ca.Function(
+        # an OCP that differs only in its bounds (the clearance) shares the compiled linearization
+        self.stage = stage or ca.Function(
             "mpc_stage_lin", [x, w, xn, ref, p],
             ca.cse([ca.densify(ca.mtimes(Jm, ca.mtimes(ca.jacobian(F, x), E))),
                     ca.densify(ca.mtimes(Jm, ca.jacobian(F, w))), -minus(F, xn),
@@ -175,7 +171,7 @@ class RTI:
         REF, Xp, Wp = ca.MX.sym("ref", REF_SIZE, K + 1), ca.MX.sym("X", nx, K + 1), ca.MX.sym("W", nw, K)
         sh = ca.MX.sym("shift")
         nv = (K + 1) * nt + K * nw
-        self.nv, self.na = nv, K * (nt + nh)
+        self.na = K * (nt + nh)
         sR = layouts(o.n).x_bp.slice("R_p")
         Xg = _shift(Xp, sh, last_hold=False)
         Xg = ca.vertcat(Xg[:sR.start, :], ca.horzcat(*[_reorthonormalize(Xg[sR, k]) for k in range(K + 1)]),
@@ -232,18 +228,19 @@ class RTI:
         K = self.ocp.settings.nodes
         return np.tile(np.asarray(x_hat, float).reshape(-1, 1), (1, K + 1)), np.zeros((self.ocp.nw, K))
 
-    def step(self, x_hat, p, ref, X, W, shift: float | None = None, lam_g=None, lam_x=None) -> RTIStep:
+    def step(self, x_hat, p, ref, X, W, shift: float | None = None) -> RTIStep:
         """One RTI from the previous plan (X, W); shift defaults to ts / dt_node (a new sample)."""
         s = self.ocp.settings
         sh = s.ts / s.dt_node if shift is None else shift
         H, g, A, lba, uba, lbx, ubx, Xg, Wg = self.prepare(x_hat, p, ref, X, W, sh)
         sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
-                      lam_a0=self.lam_g if lam_g is None else lam_g, lam_x0=self.lam_x if lam_x is None else lam_x)
+                      lam_a0=self.lam_g, lam_x0=self.lam_x)  # the last duals (the active-set / ADMM solvers' warm
+        # start; HPIPM's IPM ignores them)
         st = self.qp.stats()
         w0, mu0, Xn, Wn, sn, mv = self.finish(x_hat, p, Xg, Wg, sol["x"])
         self.lam_g, self.lam_x = sol["lam_a"], sol["lam_x"]
         return RTIStep(np.array(w0).ravel(), np.array(mu0).ravel(), np.array(Xn), np.array(Wn),
-                       np.array(sol["lam_a"]).ravel(), np.array(sol["lam_x"]).ravel(), str(st.get("return_status")),
+                       str(st.get("return_status")),
                        bool(st.get("success")), int(st.get("iter_count", -1) or -1), float(sn), float(mv))
 
 
@@ -252,9 +249,11 @@ BIG = 1e8
 
 
 def build_rti(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray | None = None,
-              ocp: OCP | None = None, jit: bool = True) -> RTI:
-    """The real-time-iteration sample step for n quadrotors (see ``RTI``)."""
-    return RTI(ocp or build_ocp(n, settings, p_nominal), jit=jit)
+              ocp: OCP | None = None, jit: bool = True, stage: ca.Function | None = None) -> RTI:
+    """The real-time-iteration sample step for n quadrotors (see ``RTI``); ``stage``: the per-node
+    linearization of an RTI whose OCP has the same model, path functions and cost, and differs at most in
+    its bounds (it depends on nothing else), so that its compiled code serves both."""
+    return RTI(ocp or build_ocp(n, settings, p_nominal), jit=jit, stage=stage)
 
 
 def _qp_options(s: MPCSettings, K: int, nx: int, nw: int, nh: int) -> dict:
@@ -268,9 +267,7 @@ def _qp_options(s: MPCSettings, K: int, nx: int, nw: int, nh: int) -> dict:
                 "error_on_fail": False}
     elif s.qp_solver == "qrqp":
         base = {"print_iter": False, "print_header": False, "error_on_fail": False, "max_iter": 200}
-    elif s.qp_solver == "daqp":
-        base = {"error_on_fail": False}
-    else:
+    else:  # daqp and any other conic: their defaults
         base = {"error_on_fail": False}
     for k, v in s.qp_options.items():
         if isinstance(v, dict) and isinstance(base.get(k), dict):

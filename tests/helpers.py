@@ -1,6 +1,7 @@
 """Helpers shared by several test modules (kept here, so that no test module imports another).
 
 * ``ROOT``, ``GENERATED``, ``EXAMPLES``: the repository's folders;
+* ``central_differences``: a Jacobian by central differences (the MPC and linearization tests);
 * ``gains``: random controller gains, packed by the layout (the controller, N-generic and sweep tests);
 * the N-generic helpers of the reference's self-checks: random rotations, SPD matrices and unit vectors
   (tests/samples.py's, under the names the checks use), the inertial accelerations of every body, the
@@ -28,6 +29,12 @@ EXAMPLES = ROOT / "examples" / "scenarios"
 
 E3 = np.array([0.0, 0.0, 1.0])
 E_MAT = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+
+
+def central_differences(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """The Jacobian of f at x by central differences of step h, one column per entry of x."""
+    cols = [(np.asarray(f(x + h * e)).ravel() - np.asarray(f(x - h * e)).ravel()) / (2 * h) for e in np.eye(x.size)]
+    return np.column_stack(cols)
 
 
 def gains(rng: np.random.Generator) -> np.ndarray:

@@ -9,6 +9,7 @@ The families for N = 4 and 6 are derived on first use (about 10 and 20 s).
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -195,7 +196,9 @@ def test_generate_command_writes_the_family_and_refuses_two(tmp_path, capsys):
 
 def _family_folder(path: Path) -> Path:
     path.mkdir()
-    (path / "manifest.json").write_text('{"generated_by": "python -m derive.generate"}')
+    from derive.generate import GENERATED_BY
+
+    (path / "manifest.json").write_text(json.dumps({"generated_by": GENERATED_BY}))
     return path
 
 

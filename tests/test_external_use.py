@@ -109,7 +109,6 @@ def test_plain_casadi_example_runs():
     assert float(proc.stdout.split("hover: max |xdot| =")[1].split()[0]) < 1e-12
 
 
-# -- Jacobians -------------------------------------------------------------------------
 
 def test_interface_doc_is_current():
     assert (ROOT / "docs" / "interface.md").read_text() == interface_doc.render(), \

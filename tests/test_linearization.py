@@ -6,18 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import samples
-from helpers import gains
+from helpers import central_differences, gains
 
 from cablesus import config, linearize, loader
-
-
-def _fd_jacobian(f, base: np.ndarray, h: float) -> np.ndarray:
-    cols = []
-    for j in range(len(base)):
-        e = np.zeros(len(base))
-        e[j] = h
-        cols.append((np.asarray(f(base + e)).ravel() - np.asarray(f(base - e)).ravel()) / (2 * h))
-    return np.column_stack(cols)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -25,8 +16,8 @@ def test_full_dynamics_jacobian(seed):
     x, u, p = samples.problem(seed)
     fd = loader.load("full_dynamics")
     A, B = (np.asarray(m) for m in loader.load("full_dynamics_jac")(x, u, p))
-    A_fd = _fd_jacobian(lambda z: fd(z, u, p), x, 1e-6)
-    B_fd = _fd_jacobian(lambda z: fd(x, z, p), u, 1e-6)
+    A_fd = central_differences(lambda z: fd(z, u, p), x, 1e-6)
+    B_fd = central_differences(lambda z: fd(x, z, p), u, 1e-6)
     assert np.abs(A - A_fd).max() <= 1e-6 * max(1, np.abs(A).max())
     assert np.abs(B - B_fd).max() <= 1e-6 * max(1, np.abs(B).max())
 
@@ -37,7 +28,7 @@ def test_closed_loop_jacobian(seed):
     k = gains(np.random.default_rng(seed))
     cl = loader.load("closed_loop")
     A = np.asarray(loader.load("closed_loop_jac")(x, p, k))
-    A_fd = _fd_jacobian(lambda z: cl(z, p, k), x, 1e-6)
+    A_fd = central_differences(lambda z: cl(z, p, k), x, 1e-6)
     assert np.abs(A - A_fd).max() <= 1e-5 * max(1, np.abs(A).max())
 
 

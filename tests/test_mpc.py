@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import samples
+from helpers import central_differences
 
 from cablesus import config, loader, mpc, simulate
 from cablesus.family import family_of
@@ -174,11 +175,6 @@ def test_trajectory_file_keys_and_plots(tmp_path):
     assert np.allclose(data["mpc_t"], np.arange(m) / 50.0)
 
 
-def _fd(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    cols = [(np.asarray(f(x + h * e)).ravel() - np.asarray(f(x - h * e)).ravel()) / (2 * h) for e in np.eye(x.size)]
-    return np.column_stack(cols)
-
-
 @pytest.mark.parametrize("n", [3, 4])
 def test_generated_model_functions(n):
     """The generated MPC model functions: the tensions are the reference's PFL allocation plus the projected
@@ -200,13 +196,13 @@ def test_generated_model_functions(n):
     assert np.abs(mu - want).max() <= 1e-10 * (1 + np.abs(want).max())
     step, jac = generated(n, "mpc_prediction_step"), generated(n, "mpc_prediction_step_jac")
     A, B = (np.asarray(m) for m in jac(x_bp, U, p, 0.05))
-    assert np.abs(A - _fd(lambda z: step(z, U, p, 0.05), x_bp)).max() <= 1e-6 * (1 + np.abs(A).max())
-    assert np.abs(B - _fd(lambda z: step(x_bp, z, p, 0.05), U)).max() <= 1e-6 * (1 + np.abs(B).max())
+    assert np.abs(A - central_differences(lambda z: step(z, U, p, 0.05), x_bp)).max() <= 1e-6 * (1 + np.abs(A).max())
+    assert np.abs(B - central_differences(lambda z: step(x_bp, z, p, 0.05), U)).max() <= 1e-6 * (1 + np.abs(B).max())
     h, hj = generated(n, "mpc_path_constraints"), generated(n, "mpc_path_constraints_jac")
     Hx, HU, Hl = (np.asarray(m) for m in hj(x_bp, U, lam, p, 0.7))
     for got, fn, at in ((Hx, lambda z: h(z, U, lam, p, 0.7), x_bp), (HU, lambda z: h(x_bp, z, lam, p, 0.7), U),
                         (Hl, lambda z: h(x_bp, U, z, p, 0.7), lam)):
-        assert np.abs(got - _fd(fn, at)).max() <= 1e-6 * (1 + np.abs(got).max())
+        assert np.abs(got - central_differences(fn, at)).max() <= 1e-6 * (1 + np.abs(got).max())
     hv = np.asarray(h(x_bp, U, lam, p, 0.7)).ravel()
     assert np.allclose(hv[:n], np.linalg.norm(mu, axis=1), atol=1e-9)
     assert hv.size == 2 * n + n * (n - 1) // 2
