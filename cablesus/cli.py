@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus import artifacts, config, integrators, loader, values
+from cablesus.model import artifacts, loader
+from cablesus.run import integrators
+from cablesus.scenario import config, values
 
 
 class UsageError(Exception):
@@ -93,8 +95,8 @@ def _simulate(args: argparse.Namespace) -> int:
     overrides = {key: value for key, value in (("simulation.t_final", args.t_final),
                                                ("simulation.integrator", args.integrator)) if value is not None}
     sc = config.load(args.scenario, overrides=overrides)
-    from cablesus import simulate
-    from cablesus.outputs import atomic_write_bytes, csv_bytes, npz_bytes
+    from cablesus.output.outputs import atomic_write_bytes, csv_bytes, npz_bytes
+    from cablesus.run import simulate
 
     bar = None
     progress = None
@@ -116,7 +118,7 @@ def _simulate(args: argparse.Namespace) -> int:
         # GIF frames render in worker processes: start them first, write the rest meanwhile
         from concurrent.futures import ThreadPoolExecutor
 
-        from cablesus.animate import animate
+        from cablesus.output.animate import animate
 
         pool = ThreadPoolExecutor(1)
         gif = pool.submit(animate, Path(args.animate), traj.t, traj.x, sc.p, cables=traj.cables)
@@ -124,25 +126,25 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.out:
         atomic_write_bytes(Path(args.out), npz_bytes(traj, sig, sc))
     if args.html:
-        from cablesus.outputs import run_arrays
-        from cablesus.view import write_html
+        from cablesus.output.outputs import run_arrays
+        from cablesus.output.view import write_html
 
         write_html(Path(args.html), run_arrays(traj, sig, sc))
     if args.csv:
         atomic_write_bytes(Path(args.csv), csv_bytes(traj, sig))
     if args.plots:
-        from cablesus.plots import write_plots
+        from cablesus.output.plots import write_plots
 
         write_plots(Path(args.plots), traj.t, traj.x, sig, traj.mpc, traj.reference)
     if gif is not None:
         gif.result()
     elif args.animate:
-        from cablesus.animate import animate
+        from cablesus.output.animate import animate
 
         animate(Path(args.animate), traj.t, traj.x, sc.p, cables=traj.cables)
     for e in traj.events:
         print(f"event: {e.message}")
-    from cablesus.report import run_summary
+    from cablesus.output.report import run_summary
 
     for line in run_summary(traj, sig, sc, time.perf_counter() - t_start):
         print(line)
@@ -156,8 +158,8 @@ def _linearize(args: argparse.Namespace) -> int:
     if args.out is not None and Path(args.out).suffix != ".npz":
         raise values.ScenarioError("--out", f"{args.out}: the file must end in .npz")
     sc = config.load(args.scenario)
-    from cablesus import linearize
-    from cablesus.outputs import atomic_write_bytes
+    from cablesus.output.outputs import atomic_write_bytes
+    from cablesus.run import linearize
 
     lin = linearize.linearize(sc)
     for line in linearize.report(lin, sc, args.scenario or "the default scenario"):
@@ -190,7 +192,7 @@ def _sweep(args: argparse.Namespace) -> int:
     print(f"{info['runs']} runs ({info['new']} new, {info['runs'] - info['new']} resumed from {out / 'runs'}) "
           f"in {info['wall_s']:.2f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     if args.plots:
-        from cablesus.plots import write_sweep_plots
+        from cablesus.output.plots import write_sweep_plots
 
         write_sweep_plots(Path(args.plots), t, spec.plot)
         print(f"wrote {args.plots}")
@@ -198,7 +200,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from cablesus.view import read_run, write_html
+    from cablesus.output.view import read_run, write_html
 
     run = Path(args.run)
     out = Path(args.out) if args.out else run.with_suffix(".html")
@@ -282,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _family_error() -> type[Exception]:
-    from cablesus.family import FamilyError
+    from cablesus.model.family import FamilyError
 
     return FamilyError
 

@@ -1,9 +1,9 @@
-"""The contract between ``cablesus/csrc/lie_rk.c`` and Python, declared once.
+"""The contract between ``cablesus/run/csrc/lie_rk.c`` and Python, declared once.
 
 The spec struct that Python fills in, the statuses a session ends with and
 the segment kinds of a state are declared here as data.  Both sides are
 generated from it: the ctypes mirror (:class:`Spec`, :func:`declare`) and the
-C header ``cablesus/csrc/lie_rk_spec.h`` that lie_rk.c includes
+C header ``cablesus/run/csrc/lie_rk_spec.h`` that lie_rk.c includes
 (:func:`spec_header`; ``python -m cablesus.driver_contract`` rewrites it, and a
 test checks the committed one, the C compiler's offsets and every code).
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from cablesus.layout import DIRECTION, ROTATION, VECTOR
 
-SPEC_HEADER = Path(__file__).resolve().parent / "csrc" / "lie_rk_spec.h"
+SPEC_HEADER = Path(__file__).resolve().parent / "run" / "csrc" / "lie_rk_spec.h"
 
 SEGMENT_KINDS = (VECTOR, ROTATION, DIRECTION)
 """The layout's kinds in the driver's segment codes (the index): C's SEG_VECTOR, SEG_ROTATION, SEG_DIRECTION."""
@@ -112,7 +112,7 @@ PYTHON_STATUSES: tuple[tuple[str, str], ...] = (
 
 class NamedEnum(str, enum.Enum):
     """A str enum that prints as its value (``done``, not ``Status.DONE``): the base of every status and
-    kind the runtime reports (Status here, cablesus.events.EventKind, cablesus.sweep.RunStatus)."""
+    kind the runtime reports (Status here, cablesus.output.events.EventKind, cablesus.sweep.RunStatus)."""
 
     def __str__(self) -> str:
         return self.value
@@ -143,7 +143,7 @@ def _c_enum(prefix: str, names: Sequence[str], docs: Sequence[str]) -> list[str]
 
 
 def spec_header() -> str:
-    """The text of ``cablesus/csrc/lie_rk_spec.h``: the contract of SEGMENT_KINDS, STATUSES and SPEC in C."""
+    """The text of ``cablesus/run/csrc/lie_rk_spec.h``: the contract of SEGMENT_KINDS, STATUSES and SPEC in C."""
     lines = ["/* Generated from cablesus/driver_contract.py (SEGMENT_KINDS, STATUSES, SPEC) -- do not edit.",
              " * Change the declaration there, then run: python -m cablesus.driver_contract */",
              "#ifndef CABLESUS_LIE_RK_SPEC_H", "#define CABLESUS_LIE_RK_SPEC_H", "",
@@ -186,7 +186,7 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 
 def main() -> int:
-    """``python -m cablesus.driver_contract``: write cablesus/csrc/lie_rk_spec.h from the declaration here."""
+    """``python -m cablesus.driver_contract``: write cablesus/run/csrc/lie_rk_spec.h from the declaration here."""
     SPEC_HEADER.write_text(spec_header())
     return 0
 

@@ -5,9 +5,9 @@
 
 from __future__ import annotations
 
-from cablesus import artifacts
-from cablesus.config import toml_value
 from cablesus.layout import LAYOUTS, N_QUAD
+from cablesus.model import artifacts
+from cablesus.scenario.config import toml_value
 
 
 def _sizes() -> dict[str, int]:
@@ -73,14 +73,27 @@ def _layout_table(layout) -> list[str]:
     return rows
 
 
+def _event_keys() -> str:
+    """The events as data, beside their lines: the keys, the kinds and each interval kind's numbers."""
+    from cablesus.output.events import DATA_KEYS, EventKind
+
+    numbers = "; ".join(f"{kind}: " + ", ".join(f"`{key}`" for key in keys) for kind, keys in DATA_KEYS.items())
+    return ("The events as data, entry for entry with `events`: `event_kind` (str, one of "
+            + ", ".join(f"`{kind}`" for kind in EventKind) + "), `event_t` (float, s: the instant, or the "
+            "interval's first record) and `event_data` (str: one JSON object per event, its numbers). An "
+            f"interval's object gives its last record `t_end`, and its minimum and when (`t_min`): {numbers}. "
+            "Release, impact and mpc events carry the numbers of their message. A file written before these "
+            "three keys has `events` alone; `cablesus view` still reads it.")
+
+
 def _cell(text: str) -> str:
     """Text for a Markdown table cell: its pipes escaped (|mu_i| would end the cell)."""
     return text.replace("|", "\\|")
 
 
 def _settings_table(cls, where: str) -> list[str]:
-    """The rows of a declared settings table (cablesus.settings, cablesus.control): key, default, unit, rule,
-    meaning."""
+    """The rows of a declared settings table (cablesus.scenario.settings, cablesus.scenario.control): key,
+    default, unit, rule, meaning."""
     from dataclasses import fields
 
     rows = ["| key | default | unit | rule | meaning |", "|---|---|---|---|---|"]
@@ -94,8 +107,8 @@ def _settings_table(cls, where: str) -> list[str]:
 
 def _scenario_section() -> list[str]:
     """Scenario files: the keys beyond the parameters' and gains' (their keys are in the tables above)."""
-    from cablesus.control import CONTROLLERS, MPCOptions
-    from cablesus.settings import Settings
+    from cablesus.scenario.control import CONTROLLERS, MPCOptions
+    from cablesus.scenario.settings import Settings
 
     return ["## Scenario files", "",
             "A scenario is a TOML file; `cablesus config` prints the default one (the paper's simulation) and "
@@ -149,10 +162,12 @@ def render() -> str:
             "", f"Trajectory files (`cablesus simulate --out`) hold, for n records: `t` (n), `x` (n x {sizes['nx']}), "
             f"`u` (n x {sizes['nu']}), `tension` (n x {n3}, the desired mu_i), `thrust` (n x {n3}), `cable_tension` "
             f"(n x {sizes['n']}, actual), `e_R`, `e_W` (n x {n3}), `min_quad_distance` (n), `scenario` (the TOML it "
-            f"ran), `p` ({sizes['np']}) and `k` ({sizes['nk']}) it ran with, `complete`, `stop_reason` and `events`; "
+            f"ran), `p` ({sizes['np']}) and `k` ({sizes['nk']}) it ran with, `complete`, `stop_reason`, `events` "
+            "(one line per event), `event_kind`, `event_t` and `event_data` (the same events as data, below); "
             "with `cable_model = \"slack\"` also `cable_taut` and "
             f"`distance` (n x {sizes['n']}); with `[controller] kind = \"mpc\"` also `reference` (n x 3), `mpc_t`, "
-            "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md).", ""]
+            "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md).", "",
+            _event_keys(), ""]
     out += _scenario_section()
     out += ["## Using them from C", "", C_EXAMPLE.format(**sizes), "", "## From plain CasADi (Python)", "",
             PY_EXAMPLE.format(**sizes), "", "## From MATLAB with CasADi", "", MATLAB_EXAMPLE.format(**sizes), ""]

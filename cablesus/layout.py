@@ -41,7 +41,7 @@ the linearization's tangent basis are all read off these kinds.
 
 
 RULES = ("positive", "nonnegative", "finite", "inertia")
-"""What a declared value must satisfy (cablesus.config checks each, one line per failure):
+"""What a declared value must satisfy (cablesus.scenario.config checks each, one line per failure):
 
 * ``positive``: every entry finite and > 0;
 * ``nonnegative``: every entry finite and >= 0;

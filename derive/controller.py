@@ -1,9 +1,11 @@
 """Section III: the PFL controller, tension allocation, cable and attitude loops.
 
 Built in CasADi SX on top of the derived plant functions (``derive.plant``):
-the controller's model blocks are the derived M11, M12, M22, N1, N2 and its
-closed loop is the derived ``full_dynamics``, so nothing here re-states the
-plant.  Layers (docs/controller.md):
+the controller's model blocks are the derived M11, M12, M22, N1, N2, its PFL
+terms and allocation are ``derive.allocation`` (shared with the predictive
+controller's model), and its closed loops with the derived plants are
+assembled in ``derive.closed_loop``, so nothing here re-states the plant.
+Layers (docs/controller.md):
 
 1. PFL: U2 = -k2 eta - k1 W_p, U1 as in (21) with the height error
    o_p - z_d e3; [F; tau] from the linearizing feedback.
@@ -40,8 +42,9 @@ from math import comb
 import casadi as ca
 
 from cablesus.layout import N_QUAD, command_size, layouts
+from cablesus.so3 import fields, hat, mat, vee
+from derive.allocation import Allocation, allocation_matrix, ideal_rates, pfl_terms
 from derive.plant import quadrotor_loads
-from derive.so3 import fields, flat, hat, mat, vee
 
 E3 = ca.DM([0, 0, 1])
 E1 = ca.DM([1, 0, 0])
@@ -71,9 +74,7 @@ class ControllerBuilder:
         """``commanded``: the outer law is replaced by an input ``v = [U1; U2; lam_null]`` (6 + 3N; the
         predictive controller's command, docs/transport.md): the desired plate accelerations and internal
         tensions (plate frame, projected on null(A) here, so they never change the wrench)."""
-        from derive.to_casadi import ldl_solve
-
-        self.plant, self.feedforward, self.solve = plant, feedforward, ldl_solve
+        self.plant, self.feedforward = plant, feedforward
         self.lay = lay = layouts(n)
         self.x, self.p, self.k = ca.SX.sym("x", lay.x.size), ca.SX.sym("p", lay.p.size), ca.SX.sym("k", lay.k.size)
         self.v = self.c = None
@@ -96,7 +97,8 @@ class ControllerBuilder:
     def pfl(self, x_bp: ca.SX) -> PFL:
         s, ps, ks = fields(self.lay.x_bp, x_bp), self.ps, self.ks
         R, W = mat(s["R_p"]), s["W_p"]
-        M11, M12, M22, N1, N2 = self.plant["ball_plate_blocks"](x_bp, self.p)
+        blocks = self.plant["ball_plate_blocks"](x_bp, self.p)
+        M11, N1 = blocks[0], blocks[3]
         eta = vee(R - R.T) / 2
         if self.v is None:
             U2 = -ks["k2"] * eta - ks["k1"] * W
@@ -107,32 +109,22 @@ class ControllerBuilder:
         else:
             U1, U2 = self.v[0:3], self.v[3:6]
         U = ca.vertcat(U1, U2)
-        M11_inv_N1 = self.solve(M11, N1)
-        M11_inv_M12 = self.solve(M11, M12)
-        wrench = N2 - ca.mtimes(M12.T, M11_inv_N1) + ca.mtimes(M22 - ca.mtimes(M12.T, M11_inv_M12), U)
+        wrench, rddot = pfl_terms(blocks, U)
         F, tau = wrench[:3], wrench[3:]
-        A = self.allocation_matrix()
-        AAt = ca.mtimes(A, A.T)
-        lam = ca.mtimes(A.T, self.solve(AAt, ca.vertcat(ca.mtimes(R.T, F), tau)))
+        alloc = Allocation(self.lay.n, self.p)
+        lam = alloc.minimum_norm(R, wrench)
         d = self.spread_direction()
-        lam = lam + ks["k_int"] * (d - ca.mtimes(A.T, self.solve(AAt, ca.mtimes(A, d))))
+        lam = lam + ks["k_int"] * (d - alloc.range_part(d))
         if self.v is not None:
             extra = self.v[6:]
-            lam = lam + extra - ca.mtimes(A.T, self.solve(AAt, ca.mtimes(A, extra)))
-        mu = [ca.mtimes(R, lam[3 * i:3 * i + 3]) for i in self.lay.quadrotors()]
-        rddot = -(M11_inv_N1 + ca.mtimes(M11_inv_M12, U))
-        return PFL(U1, U2, F, tau, mu, rddot)
+            lam = lam + extra - alloc.range_part(extra)
+        return PFL(U1, U2, F, tau, alloc.inertial(R, lam), rddot)
 
     def _along(self, expr: ca.SX, state: ca.SX, rate: ca.SX) -> ca.SX:
         """d expr/dt along ``rate`` of ``state``, plus, for a commanded builder, along the command filter's
         own rate."""
         out = ca.jtimes(expr, state, rate)
         return out if self.c is None else out + ca.jtimes(expr, self.c, self.c_rate)
-
-    def allocation_matrix(self) -> ca.SX:
-        top = ca.horzcat(*[ca.SX.eye(3)] * self.lay.n)
-        bottom = ca.horzcat(*[hat(self.ps[f"x_{i}"]) for i in self.lay.quadrotors()])
-        return ca.vertcat(top, bottom)
 
     def spread_direction(self) -> ca.SX:
         """d: for each cable, the unit in-plane vector from the attachments' centroid to x_i (plate frame)."""
@@ -145,10 +137,8 @@ class ControllerBuilder:
         return ca.vertcat(*out)
 
     def nominal_field(self, x_bp: ca.SX, law: PFL) -> ca.SX:
-        s = fields(self.lay.x_bp, x_bp)
-        parts = {"o_p": s["v_p"], "v_p": law.U1, "R_p": flat(ca.mtimes(mat(s["R_p"]), hat(s["W_p"]))),
-                 "W_p": law.U2, "r_b": s["v_b"], "v_b": law.rddot}
-        return ca.vertcat(*[parts[n] for n in self.lay.x_bp.names])
+        """N(x_bp): the ball-plate system's rate under the ideal PFL of ``law`` (module doc)."""
+        return ideal_rates(self.lay.x_bp, x_bp, law.U1, law.U2, law.rddot)
 
     # -- layers 3-4: thrust vectors, a function of (x_bp, q_i, w_i) ----------------------
     def thrusts(self) -> tuple[list[ca.SX], PFL, dict]:
@@ -241,112 +231,5 @@ class ControllerBuilder:
         u = ca.vertcat(*controls)
         return {"u": u, "thrust": u_stack, "tension": ca.vertcat(*law.mu), "e_R": ca.vertcat(*e_R_all),
                 "e_W": ca.vertcat(*e_W_all), "mu_norm": ca.vertcat(*[ca.norm_2(m) for m in law.mu]),
-                "U1": law.U1, "U2": law.U2, "A": self.allocation_matrix(), "info": info, "du": du,
+                "U1": law.U1, "U2": law.U2, "A": allocation_matrix(self.lay.n, self.p), "info": info, "du": du,
                 "ddu": ddu}
-
-
-def _cond_frobenius(B: ca.SX) -> ca.SX:
-    """||B||_F ||B^{-1}||_F: an upper bound of the 2-norm condition number (within n)."""
-    from derive.to_casadi import ldl_solve
-
-    inv = ldl_solve(B, ca.SX.eye(B.shape[0]))
-    return ca.norm_fro(B) * ca.norm_fro(inv)
-
-
-SIGNALS = ("xdot", "min_mu", "u", "thrust", "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt",
-           "e_R", "e_W")
-"""Outputs of ``closed_loop_signals``, the one heavy body every closed-loop function calls."""
-
-
-def _wrapper(name: str, body: ca.Function, outputs: list[str]) -> ca.Function:
-    """A thin MX function returning some outputs of ``body``: C and ``.casadi`` carry the body once."""
-    args = [ca.MX.sym(body.name_in(j), body.sparsity_in(j)) for j in range(body.n_in())]
-    res = body.call(dict(zip(body.name_in(), args)))
-    return ca.Function(name, args, [res[o] for o in outputs], body.name_in(), outputs)
-
-
-def _signals_function(name: str, builder: ControllerBuilder, plant: dict[str, ca.Function]) -> ca.Function:
-    """The heavy closed-loop body of ``builder`` (the paper's outer law, or the commanded one): SIGNALS."""
-    g = builder.build()
-    x, p, k = builder.x, builder.p, builder.k
-    xdot = plant["full_dynamics"](x, g["u"], p)
-    tension = plant["cable_tension"](x, g["u"], p)
-    A = g["A"]
-    values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
-              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
-              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
-              "e_R": g["e_R"], "e_W": g["e_W"]}
-    outs = list(SIGNALS)
-    if builder.c is None:
-        args, names = [x, p, k], ["x", "p", "k"]
-    else:
-        args, names = [x, p, k, builder.c, builder.target, builder.omega], ["x", "p", "k", "c", "target", "omega"]
-        values["c_rate"] = builder.c_rate
-        outs.append("c_rate")
-    return ca.Function(name, args, ca.cse([values[s] for s in outs]), names, outs)
-
-
-def commanded_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict[str, ca.Function]:
-    """The closed loop under the predictive controller's command (docs/transport.md).
-
-    ``closed_loop_mpc_signals(x, p, k, c, target, omega)``: ``closed_loop_signals`` with the outer law
-    replaced by the command v = [U1; U2; lam_null]. v is the output of a critically damped filter of order
-    FILTER_ORDER (a pole of that order at -omega) driven by the plan's ``target``, with state
-    c = [v; v'; ...] (its rate is the extra output ``c_rate``); so the cable and attitude commands'
-    derivatives, taken along the plant (or the nominal flow) and along the filter, are exact and continuous.
-    The PFL wrench, allocation, u_par, cable and attitude loops are the paper's.
-
-    ``closed_loop_mpc(x, p, k, target, omega)``: the same on the commanded state x = [x; c] (what the
-    integrator carries), giving xdot = [xdot; c_rate] and min |mu_i|.
-    """
-    signals = _signals_function("closed_loop_mpc_signals", ControllerBuilder(plant, True, n, commanded=True), plant)
-    return {"closed_loop_mpc_signals": signals, "closed_loop_mpc": commanded_state_function(signals, n)}
-
-
-def commanded_state_function(signals: ca.Function, n: int, name: str = "closed_loop_mpc") -> ca.Function:
-    """(x = [x; c], p, k, target, omega) -> (xdot = [xdot; c_rate], min_mu) of a commanded signals body."""
-    nx, nc = layouts(n).x.size, FILTER_ORDER * command_size(n)
-    xc, p, k = ca.MX.sym("x", nx + nc), ca.MX.sym("p", layouts(n).p.size), ca.MX.sym("k", signals.sparsity_in(2))
-    target, omega = ca.MX.sym("target", command_size(n)), ca.MX.sym("omega")
-    out = signals.call({"x": xc[:nx], "p": p, "k": k, "c": xc[nx:], "target": target, "omega": omega})
-    return ca.Function(name, [xc, p, k, target, omega], [ca.vertcat(out["xdot"], out["c_rate"]), out["min_mu"]],
-                       ["x", "p", "k", "target", "omega"], ["xdot", "min_mu"])
-
-
-def controller_functions(plant: dict[str, ca.Function], n: int = N_QUAD) -> dict[str, ca.Function]:
-    """The Section III closed loop: one heavy SX body and the contract's functions as views of it.
-
-    ``closed_loop_signals(x, p, k)`` computes, with one CSE pass, the closed-loop
-    xdot (paper eqs. (10)-(14) driven by the controller of (23)-(35)), the
-    smallest desired tension norm (the integrator's singular-command stop),
-    u, the thrust vectors, mu_i, the actual tensions, cond(A A^T) and the
-    attitude errors.  ``controller``, ``closed_loop``, ``controller_health``
-    and ``attitude_errors`` are views of it, so the generated C holds the
-    fourth-order command derivatives once instead of four times.
-    """
-    full = ControllerBuilder(plant, feedforward=True, n=n)
-    signals = _signals_function("closed_loop_signals", full, plant)
-    g = full.build()
-    x, p, k = full.x, full.p, full.k
-    values = {"min_mu": ca.mmin(g["mu_norm"])}
-    bare = ControllerBuilder(plant, feedforward=False, n=n)
-    g0 = bare.build()
-    xdot0 = plant["full_dynamics"](bare.x, g0["u"], bare.p)
-    # model mismatch: the controller keeps its nominal parameters, the plant has its own
-    p_plant = ca.SX.sym("p_plant", full.lay.p.size)
-    mismatch = ca.Function("closed_loop_mismatch_signals", [x, p_plant, p, k],
-                           ca.cse([plant["full_dynamics"](x, g["u"], p_plant), values["min_mu"],
-                                   plant["cable_tension"](x, g["u"], p_plant)]),
-                           ["x", "p_plant", "p_nominal", "k"], ["xdot", "min_mu", "cable_tension"])
-    return {
-        "closed_loop_signals": signals,
-        "controller": _wrapper("controller", signals, ["u", "thrust", "tension"]),
-        "closed_loop": _wrapper("closed_loop", signals, ["xdot"]),
-        "closed_loop_no_feedforward": ca.Function("closed_loop_no_feedforward", [bare.x, bare.p, bare.k],
-                                                  [ca.cse(xdot0)], ["x", "p", "k"], ["xdot"]),
-        "controller_health": _wrapper("controller_health", signals,
-                                      ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
-        "attitude_errors": _wrapper("attitude_errors", signals, ["e_R", "e_W"]),
-        "closed_loop_mismatch_signals": mismatch,
-        "closed_loop_mismatch": _wrapper("closed_loop_mismatch", mismatch, ["xdot"]),
-    }

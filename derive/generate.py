@@ -24,8 +24,9 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import MIN_QUADROTORS, N_QUAD, layouts, slack_state
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, command_size, layouts, slack_state
 from derive import toolchain
+from derive.controller import FILTER_ORDER
 from derive.sources import ROOT, SOURCES, sources_hash  # noqa: F401 (re-exported)
 
 DEFAULT_OUT = ROOT / "generated"
@@ -43,11 +44,13 @@ C_UNITS = {
             "mpc_prediction_step_jac", "mpc_tensions", "mpc_path_constraints", "mpc_path_constraints_jac"],
 }
 DOCS = {
-    "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14)",
+    "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads "
+                     "(aerodynamic drag in the wind, derive/loads.py)",
     "ball_plate_blocks": "M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); "
                          "accelerations ordered [ddot o_p; dot W_p]",
     "energy": "kinetic energy T and potential energy U",
-    "cable_tension": "actual scalar tension of each cable from the plant, positive when taut",
+    "cable_tension": "actual scalar tension of each cable from the plant (Newton's law on quadrotor i with its "
+                     "declared loads), positive when taut",
     "controller": "Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i",
     "closed_loop": "full_dynamics(x, controller(x, p, k).u, p)",
     "closed_loop_no_feedforward": "closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0",
@@ -67,16 +70,21 @@ DOCS = {
     "slack_impact": "inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses",
     "slack_energy": "kinetic and potential energy of the slack-cable model",
     "closed_loop_mpc_signals": "closed_loop_signals with the outer law replaced by the predictive controller's "
-                               "command v = [U1; U2; lam_null] moving at vdot (docs/transport.md)",
-    "closed_loop_mpc": "closed_loop_mpc_signals on the commanded state [x; v]: xdot = [xdot; vdot], min |mu_i|",
+                               "command v = [U1; U2; lam_null], the first block of the command filter's state "
+                               f"c = [v; v'; ...] ({FILTER_ORDER} blocks of 6 + 3N: {FILTER_ORDER * command_size(3)} "
+                               "for N = 3), a critically damped filter driven towards target with its pole at "
+                               "-omega; c_rate is dc/dt (docs/transport.md)",
+    "closed_loop_mpc": "closed_loop_mpc_signals on the commanded state [x; c], with target and omega: "
+                       "xdot = [xdot; c_rate], min |mu_i|",
     "closed_loop_slack_mpc": "closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded "
-                             "state [x_slack; v]",
+                             "state [x_slack; c] with target and omega: xdot = [xdot of x_slack; c_rate]",
     "mpc_prediction_step": "the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system "
                            "with U held (docs/transport.md)",
     "mpc_prediction_step_jac": "A = d x_next/d x_bp, B = d x_next/d U of mpc_prediction_step",
-    "mpc_tensions": "the desired tensions mu_i of the PFL for U, plus lam_null (plate frame) projected on null(A)",
-    "mpc_path_constraints": "per cable |mu_i|, mu_i . e3 - cos_cone |mu_i|; per pair the distance of the quadrotors "
-                            "placed along mu_i",
+    "mpc_tensions": "the desired tensions mu_i (inertial) of the PFL for U: the minimum-norm ones plus lam_null "
+                    "(plate frame) projected on null(A); no k_int pull",
+    "mpc_path_constraints": "per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) "
+                            "distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p)",
     "mpc_path_constraints_jac": "H_x, H_U, H_lam: the Jacobians of mpc_path_constraints",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
@@ -88,22 +96,18 @@ ARG_LAYOUT = {"x": "x", "u": "u", "p": "p", "k": "k", "x_bp": "x_bp"}  # inputs 
 
 def build_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every function of the family for n quadrotors."""
-    from derive.controller import commanded_functions, controller_functions
+    from derive.closed_loop import closed_loop_functions
     from derive.jacobians import jacobian_functions
     from derive.mpc_model import model_functions
     from derive.plant import plant_functions
-    from derive.slack import closed_loop_slack, slack_functions
+    from derive.slack import slack_functions
 
     plant = plant_functions(n)
-    control = controller_functions(plant, n)
-    fns = {**plant, **control, **jacobian_functions(plant["full_dynamics"], control["closed_loop"], n)}
     slack = slack_functions(n)
+    loops = closed_loop_functions(plant, slack, n)  # every closed loop, assembled in one place
+    fns = {**plant, **loops, **jacobian_functions(plant["full_dynamics"], loops["closed_loop"], n)}
     fns.update({name: slack[name] for name in ("slack_dynamics", "slack_impact", "slack_energy")})
-    fns["closed_loop_slack"] = closed_loop_slack(slack, control["closed_loop_signals"], n)
-    fns.update(commanded_functions(plant, n))
     fns.update(model_functions(n, plant["ball_plate_blocks"]))
-    fns["closed_loop_slack_mpc"] = closed_loop_slack(slack, fns["closed_loop_mpc_signals"], n,
-                                                     "closed_loop_slack_mpc")
     in_units = [n for names in C_UNITS.values() for n in names]
     assert sorted(in_units + sorted(NOT_IN_C)) == sorted(fns), "every function is in one C unit or NOT_IN_C"
     return fns

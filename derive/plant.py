@@ -18,8 +18,8 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts
+from cablesus.so3 import state_rates
 from derive import loads
-from derive.so3 import state_rates
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure
 from derive.to_casadi import SympyToSX, ldl_solve
@@ -124,6 +124,12 @@ def ball_plate_function(n: int = N_QUAD) -> tuple[list[ca.SX], list[ca.SX]]:
     return [x_bp, p], outs
 
 
+def ball_plate_blocks(n: int = N_QUAD) -> ca.Function:
+    """``ball_plate_blocks(x_bp, p) -> (M11, M12, M22, N1, N2)``, derived alone (no full plant)."""
+    ins, outs = ball_plate_function(n)
+    return ca.Function("ball_plate_blocks", ins, ca.cse(outs), ["x_bp", "p"], ["M11", "M12", "M22", "N1", "N2"])
+
+
 def plant_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every plant function of the interface for n quadrotors, as SX functions after CSE."""
     pl = Plant(n)
@@ -136,7 +142,5 @@ def plant_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
                                      ["x", "u", "p"], ["tension"]),
         "energy": ca.Function("energy", [x, p], ca.cse([T, V]), ["x", "p"], ["T", "U"]),
     }
-    ins, outs = ball_plate_function(n)
-    fns["ball_plate_blocks"] = ca.Function("ball_plate_blocks", ins, ca.cse(outs), ["x_bp", "p"],
-                                           ["M11", "M12", "M22", "N1", "N2"])
+    fns["ball_plate_blocks"] = ball_plate_blocks(n)
     return fns

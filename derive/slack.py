@@ -21,7 +21,7 @@ T, U and the virtual work by ``derive.mechanics``, as for the rigid model.
   internal, so momentum and angular momentum are conserved, and the kinetic
   energy cannot grow (an inelastic impact).
 
-This module only derives; cablesus/hybrid.py runs the modes, events and
+This module only derives; cablesus/run/hybrid.py runs the modes, events and
 impacts (docs/slack.md).
 """
 
@@ -33,8 +33,8 @@ from functools import cache
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import N_QUAD, layouts, slack_state
-from derive import so3
+from cablesus import so3
+from cablesus.layout import N_QUAD, Field, VectorLayout, layouts, slack_state
 from derive.mechanics import MechanicalSystem
 from derive.model import Accelerations, Kinematics, actuator_work, coordinates, energies, load_work, state_rates
 from derive.symbolic import E3, Symbols, hat, jacobian, vector_symbols
@@ -95,8 +95,25 @@ def slack_system(n: int = N_QUAD) -> SlackSystem:
     return SlackSystem(n, x, p, u, acc, ddrho, tension, kin, system, T, V, system.equations(T, V, dW))
 
 
+def unknowns_layout(n: int) -> VectorLayout:
+    """The mode system's unknowns z: the rate of each velocity field of x_slack (under the field's name), in
+    the paper's ball-plate order first, then the cable tensions."""
+    xl = slack_state(n)
+    names = ["v_b", "v_p", "W_p", *[f"w_{i}" for i in range(n)], "rho_dot", *[f"W_{i}" for i in range(n)]]
+    return VectorLayout("z", [Field(name, xl.field(name).shape, "-", f"d/dt {name}") for name in names]
+                        + [Field("tension", (n,), "N", "cable tensions")], "unknowns of a mode")
+
+
+def velocities_layout(n: int) -> VectorLayout:
+    """nu, the generalized velocities of the impact map: x_slack's velocity fields."""
+    xl = slack_state(n)
+    names = ["v_p", "W_p", "v_b", *[f"w_{i}" for i in range(n)], "rho_dot", *[f"W_{i}" for i in range(n)]]
+    return VectorLayout("nu", [xl.field(name) for name in names], "generalized velocities")
+
+
 def _unknowns(s: SlackSystem) -> sp.Matrix:
-    return sp.Matrix.vstack(s.acc.ball_plate, *s.acc.dw, s.ddrho, *s.acc.dW, s.tension)
+    by_name = {**s.acc.by_velocity(), "rho_dot": s.ddrho, "tension": s.tension}
+    return sp.Matrix.vstack(*[by_name[name] for name in unknowns_layout(s.n).names])
 
 
 def mode_residuals(s: SlackSystem, taut: sp.Matrix) -> sp.Matrix:
@@ -126,99 +143,110 @@ def _converter(s: SlackSystem, x, u, p, taut_sym: sp.Matrix, taut) -> SympyToSX:
     return conv
 
 
-def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
-    """``slack_mode_system``, ``slack_dynamics``, ``slack_impact`` and ``slack_energy`` for n quadrotors."""
-    s = slack_system(n)
-    taut_sym = vector_symbols("taut", n)
+def mode_system_function(s: SlackSystem) -> ca.Function:
+    """``slack_mode_system(x, u, p, taut) -> A, b``: the mode's linear system A z = b (``mode_residuals``) in
+    the unknowns z of ``unknowns_layout``."""
+    taut_sym = vector_symbols("taut", s.n)
     res = mode_residuals(s, taut_sym)
     z = _unknowns(s)
     A_sym = jacobian(res, z)
     b_sym = -res.xreplace({v: 0 for v in z})
-    x, u, p, taut = _inputs(n)
+    x, u, p, taut = _inputs(s.n)
     conv = _converter(s, x, u, p, taut_sym, taut)
     A, b = conv.matrix(A_sym), conv.matrix(b_sym)
-    mode_system = ca.Function("slack_mode_system", [x, u, p, taut], ca.cse([A, b]), ["x", "u", "p", "taut"],
-                              ["A", "b"])
+    return ca.Function("slack_mode_system", [x, u, p, taut], ca.cse([A, b]), ["x", "u", "p", "taut"], ["A", "b"])
 
-    # the solved mode: xdot of x_slack and the tensions
-    xm, um, pm, tm = (ca.MX.sym(name, v.sparsity()) for name, v in zip(("x", "u", "p", "taut"), (x, u, p, taut)))
-    Am, bm = mode_system(xm, um, pm, tm)
-    sol = ca.solve(Am, bm, "qr")
-    xl = slack_state(n)
-    k = {"a_b": 2, "a_p": 3, "dW_p": 3}
-    off = 0
-    part: dict[str, ca.MX] = {}
-    for name, size in k.items():
-        part[name] = sol[off:off + size]
-        off += size
-    dw = [sol[off + 3 * i: off + 3 * i + 3] for i in range(n)]
-    off += 3 * n
-    ddrho = sol[off:off + n]
-    off += n
-    dW = [sol[off + 3 * i: off + 3 * i + 3] for i in range(n)]
-    off += 3 * n
-    tension = sol[off:off + n]
-    acc = {"v_p": part["a_p"], "W_p": part["dW_p"], "v_b": part["a_b"], "rho_dot": ddrho}
-    for i in range(n):
-        acc[f"w_{i}"], acc[f"W_{i}"] = dw[i], dW[i]
-    xdot = so3.state_rates(xl, xm, acc)
-    dynamics = ca.Function("slack_dynamics", [xm, um, pm, tm], [xdot, tension], ["x", "u", "p", "taut"],
-                           ["xdot", "tension"])
 
-    # the impact map on the generalized velocities nu = [v_p, W_p, v_b, w_i, rho_dot_i, W_i]
-    X = s.x
-    nu_blocks = [X["v_p"], X["W_p"], X["v_b"], *[X[f"w_{i}"] for i in range(n)],
-                 *[sp.Matrix([X["rho_dot"][i]]) for i in range(n)], *[X[f"W_{i}"] for i in range(n)]]
-    nu = sp.Matrix.vstack(*nu_blocks)
-    T_vel = s.system.on_velocities(sp.Matrix([s.T]))[0]
-    M_sym = sp.hessian(T_vel, nu)
-    xs, _, ps, ts = _inputs(n)
-    conv = _converter(s, xs, ca.SX.zeros(layouts(n).u.size), ps, taut_sym, ts)
-    M = conv.matrix(M_sym)
-    nu_sx = conv.matrix(nu)
-    n_nu = nu.rows
-    rho_rows = [8 + 3 * n + i for i in range(n)]
-    w_rows = [8 + 3 * i for i in range(n)]
-    G = ca.SX(2 * n, n_nu)
+def mode_dynamics_function(mode_system: ca.Function, n: int) -> ca.Function:
+    """``slack_dynamics(x, u, p, taut) -> xdot, tension``: the mode's system solved (sparse QR), xdot of
+    x_slack by the layout's kinematics (``cablesus.so3.state_rates``)."""
+    x, u, p, taut = (ca.MX.sym(name, mode_system.sparsity_in(j)) for j, name in enumerate(("x", "u", "p", "taut")))
+    A, b = mode_system(x, u, p, taut)
+    sol = ca.solve(A, b, "qr")
+    Z = unknowns_layout(n)
+    z = {f.name: sol[Z.slice(f.name)] for f in Z}
+    tension = z.pop("tension")
+    xdot = so3.state_rates(slack_state(n), x, z)
+    return ca.Function("slack_dynamics", [x, u, p, taut], [xdot, tension], ["x", "u", "p", "taut"],
+                       ["xdot", "tension"])
+
+
+@dataclass
+class ImpactTerms:
+    """The kinetic energy T on the velocities, nu (``velocities_layout``) and the SX converter bound to
+    fresh inputs (x, p, taut): what the impact and the energy are built from."""
+
+    conv: SympyToSX
+    x: ca.SX
+    p: ca.SX
+    taut: ca.SX
+    T: sp.Expr
+    nu: sp.Matrix
+
+    @classmethod
+    def of(cls, s: SlackSystem) -> ImpactTerms:
+        nu = sp.Matrix.vstack(*[s.x[name] for name in velocities_layout(s.n).names])
+        T_vel = s.system.on_velocities(sp.Matrix([s.T]))[0]
+        x, _, p, taut = _inputs(s.n)
+        # the actuators do no work in an impact: u = 0
+        conv = _converter(s, x, ca.SX.zeros(layouts(s.n).u.size), p, vector_symbols("taut", s.n), taut)
+        return cls(conv, x, p, taut, T_vel, nu)
+
+
+def impact_system_function(s: SlackSystem, t: ImpactTerms) -> ca.Function:
+    """``slack_impact_system(x, p, taut) -> K, rhs, M, nu``: the KKT system of the impact (module doc) on
+    the generalized velocities nu, M the kinetic energy's Hessian in them."""
+    n, V = s.n, velocities_layout(s.n)
+    conv, taut = t.conv, t.taut
+    M = conv.matrix(sp.hessian(t.T, t.nu))
+    nu_sx = conv.matrix(t.nu)
+    G = ca.SX(2 * n, V.size)
     for i in range(n):
-        G[i, rho_rows[i]] = ts[i]          # taut after the impact: rho_dot_i+ = 0
-        for j in range(3):                 # every cable: q_i . w_i+ = 0
-            G[n + i, w_rows[i] + j] = conv.matrix(X[f"q_{i}"])[j]
+        G[i, V.slice("rho_dot").start + i] = taut[i]  # taut after the impact: rho_dot_i+ = 0
+        for j in range(3):                              # every cable: q_i . w_i+ = 0
+            G[n + i, V.slice(f"w_{i}").start + j] = conv.matrix(s.x[f"q_{i}"])[j]
     # slack rows carry a zero constraint: give them an identity in the multiplier block to keep KKT regular
-    reg = ca.diag(ca.vertcat(1 - ts, ca.SX.zeros(n)))
+    reg = ca.diag(ca.vertcat(1 - taut, ca.SX.zeros(n)))
     K = ca.blockcat([[M, G.T], [G, -reg]])
     rhs = ca.vertcat(ca.mtimes(M, nu_sx), ca.SX.zeros(2 * n))
-    impact_fn = ca.Function("slack_impact_system", [xs, ps, ts], ca.cse([K, rhs, M, nu_sx]),
-                            ["x", "p", "taut"], ["K", "rhs", "M", "nu"])
-    xm2, pm2, tm2 = (ca.MX.sym(name, v.sparsity()) for name, v in zip(("x", "p", "taut"), (xs, ps, ts)))
-    Km, rm, _, _ = impact_fn(xm2, pm2, tm2)
-    solk = ca.solve(Km, rm, "qr")
-    nu_plus, lam = solk[:n_nu], solk[n_nu:n_nu + n]
-    # write nu+ back into the state
-    x_plus = xm2
-    slices = [xl.slice("v_p"), xl.slice("W_p"), xl.slice("v_b"), *[xl.slice(f"w_{i}") for i in range(n)],
-              *[slice(xl.slice("rho_dot").start + i, xl.slice("rho_dot").start + i + 1) for i in range(n)],
-              *[xl.slice(f"W_{i}") for i in range(n)]]
-    pieces, cursor, ordered = [], 0, sorted(zip(slices, range(len(slices))), key=lambda t: t[0].start)
-    offsets = []
-    acc_off = 0
-    for blk in nu_blocks:
-        offsets.append(acc_off)
-        acc_off += blk.rows
-    for sl, j in ordered:
-        if sl.start > cursor:
-            pieces.append(x_plus[cursor:sl.start])
-        pieces.append(nu_plus[offsets[j]:offsets[j] + (sl.stop - sl.start)])
-        cursor = sl.stop
-    if cursor < xl.size:
-        pieces.append(x_plus[cursor:xl.size])
-    x_new = ca.vertcat(*pieces)
-    impact = ca.Function("slack_impact", [xm2, pm2, tm2], [x_new, lam], ["x", "p", "taut"], ["x_plus", "impulse"])
+    return ca.Function("slack_impact_system", [t.x, t.p, taut], ca.cse([K, rhs, M, nu_sx]), ["x", "p", "taut"],
+                       ["K", "rhs", "M", "nu"])
 
-    T_sx, U_sx = conv(T_vel), conv(s.U)
-    energy = ca.Function("slack_energy", [xs, ps], ca.cse([T_sx, U_sx]), ["x", "p"], ["T", "U"])
-    return {"slack_mode_system": mode_system, "slack_dynamics": dynamics, "slack_impact": impact,
-            "slack_energy": energy}
+
+def impact_function(impact_system: ca.Function, n: int) -> ca.Function:
+    """``slack_impact(x, p, taut) -> x_plus, impulse``: the KKT system solved (sparse QR), nu+ written back
+    into x_slack."""
+    x, p, taut = (ca.MX.sym(name, impact_system.sparsity_in(j)) for j, name in enumerate(("x", "p", "taut")))
+    K, rhs, _, _ = impact_system(x, p, taut)
+    sol = ca.solve(K, rhs, "qr")
+    V, xl = velocities_layout(n), slack_state(n)
+    nu_plus, impulse = sol[:V.size], sol[V.size:V.size + n]
+    pieces = []
+    for f in xl:
+        if f.name not in V:
+            pieces.append(x[xl.slice(f.name)])
+        elif f.name == "rho_dot":  # cable by cable, as the committed artifacts were generated
+            start = V.slice(f.name).start
+            pieces += [nu_plus[start + i:start + i + 1] for i in range(n)]
+        else:
+            pieces.append(nu_plus[V.slice(f.name)])
+    return ca.Function("slack_impact", [x, p, taut], [ca.vertcat(*pieces), impulse], ["x", "p", "taut"],
+                       ["x_plus", "impulse"])
+
+
+def energy_function(s: SlackSystem, t: ImpactTerms) -> ca.Function:
+    """``slack_energy(x, p) -> T, U``: the kinetic and potential energy of the slack-cable model."""
+    return ca.Function("slack_energy", [t.x, t.p], ca.cse([t.conv(t.T), t.conv(s.U)]), ["x", "p"], ["T", "U"])
+
+
+def slack_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
+    """``slack_mode_system``, ``slack_dynamics``, ``slack_impact`` and ``slack_energy`` for n quadrotors."""
+    s = slack_system(n)
+    mode_system = mode_system_function(s)
+    terms = ImpactTerms.of(s)
+    impact_system = impact_system_function(s, terms)
+    return {"slack_mode_system": mode_system, "slack_dynamics": mode_dynamics_function(mode_system, n),
+            "slack_impact": impact_function(impact_system, n), "slack_energy": energy_function(s, terms)}
 
 
 def guards(x: ca.MX, tension: ca.MX, p: ca.MX, taut: ca.MX, n: int) -> ca.MX:
@@ -226,31 +254,3 @@ def guards(x: ca.MX, tension: ca.MX, p: ca.MX, taut: ca.MX, n: int) -> ca.MX:
     lay, xl = layouts(n), slack_state(n)
     lengths = ca.vertcat(*[p[lay.p.slice(f"l_{i}")] for i in range(n)])
     return taut * tension + (1 - taut) * (lengths - x[xl.slice("rho")])
-
-
-
-def closed_loop_slack(slack: dict[str, ca.Function], signals: ca.Function, n: int = N_QUAD,
-                      name: str = "closed_loop_slack") -> ca.Function:
-    """The closed loop of ``signals`` (it reads q_i, w_i of x) on the slack-cable plant.
-
-    closed_loop_slack(x_slack, p, k, taut) -> xdot (of x_slack), tension (0 while slack), guard, min_mu.
-    guard_i is the tension while taut and l_i - rho_i while slack: an event is a guard turning negative.
-    A commanded body (``closed_loop_mpc_signals``) takes the commanded state x = [x_slack; c] and the
-    command filter's ``target`` and ``omega`` as its last inputs: xdot = [xdot_slack; c_rate].
-    """
-    nx, ns = layouts(n).x.size, slack_state(n).size
-    commanded = "c" in signals.name_in()
-    nc = signals.sparsity_in("c").nnz() if commanded else 0
-    x, p = ca.MX.sym("x", ns + nc), ca.MX.sym("p", layouts(n).p.size)
-    k, taut = ca.MX.sym("k", signals.sparsity_in(2)), ca.MX.sym("taut", n)
-    extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
-    command = {"c": x[ns:], "target": extra[0], "omega": extra[1]} if commanded else {}
-    out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
-    xdot, tension = slack["slack_dynamics"](x[:ns], out["u"], p, taut)
-    tension = taut * tension  # exactly 0 while slack
-    if commanded:
-        xdot = ca.vertcat(xdot, out["c_rate"])
-    return ca.Function(name, [x, p, k, taut, *extra], [xdot, tension, guards(x[:ns], tension, p, taut, n),
-                                                      out["min_mu"]],
-                       ["x", "p", "k", "taut", *(["target", "omega"] if commanded else [])],
-                       ["xdot", "tension", "guard", "min_mu"])

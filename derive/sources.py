@@ -10,9 +10,11 @@ import hashlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# paper.py is only checked against, and toolchain.py only guards the versions: neither shapes the output
+# derive/ derives and generates only, and imports nothing of the runtime but the layout contract
+# (cablesus/layout.py, cablesus/so3.py); paper.py is only checked against, and toolchain.py only guards the
+# versions: neither shapes the output
 SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name not in ("paper.py", "toolchain.py")),
-                  ROOT / "cablesus" / "layout.py"])
+                  ROOT / "cablesus" / "layout.py", ROOT / "cablesus" / "so3.py"])
 
 
 def sources_hash() -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from cablesus import artifacts, build, loader
+from cablesus.model import artifacts, build, loader
 from tests import reference as ref
 from tests import samples
 
@@ -150,8 +150,10 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     import casadi as ca
     from scipy.integrate import solve_ivp
 
-    from cablesus import config, readouts, simulate
     from cablesus.layout import K, P, X
+    from cablesus.output import readouts
+    from cablesus.run import simulate
+    from cablesus.scenario import config
 
     sc = config.load(None, t_final=t_sim)
     tol = sc.settings.rtol
@@ -234,7 +236,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
         print(f"  whole `cablesus simulate` (20 s simulated), {label}: {time.perf_counter() - t0:.2f} s "
               f"(exit {proc.returncode})")
         if cache:  # let its background optimized build finish, so it does not slow what follows
-            subprocess.run([sys.executable, "-m", "cablesus.build"], env={**env, "CABLESUS_BUILD": "optimized"},
+            subprocess.run([sys.executable, "-m", "cablesus.model.build"], env={**env, "CABLESUS_BUILD": "optimized"},
                            capture_output=True)
             shutil.rmtree(cache, ignore_errors=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -272,7 +274,8 @@ def bench_sweep(n_runs: int, t_sim: float) -> None:
     """A sweep of the paper's scenario at its full horizon: per-run cost on 1 and 2 threads, and Dask."""
     from scipy.integrate import solve_ivp
 
-    from cablesus import config, sweep
+    from cablesus import sweep
+    from cablesus.scenario import config
 
     print(f"\nsweep of the paper's scenario: {n_runs} runs of {t_sim:g} s (initial r_b[0] within 1 %):")
     one = config.load(None, t_final=t_sim)
@@ -329,33 +332,50 @@ def bench_startup(runs: int = 5) -> None:
     print(f"  ratio {whole / bare:.2f} (goal <= 1.5)")
 
 
-def bench_mpc(ipopt_samples: int = 25) -> None:
+def bench_mpc(ipopt_samples: int = 25, runs: int = 3) -> None:
     """The predictive controller on examples/scenarios/hold.toml (the paper's plate and ball, slack cables,
-    20 s at 50 Hz): solve times, the whole warm run, and ipopt solving the same OCP to convergence at
-    states of that run (every k-th sample), as the baseline a user would pick instead."""
+    20 s at 50 Hz): a new process's first sample (median of ``runs`` warm processes; goal <= 1.5 s), solve
+    times, the whole warm run, and ipopt solving the same OCP to convergence at states of that run (every
+    k-th sample), as the baseline a user would pick instead."""
     from pathlib import Path
 
-    from cablesus import config, mpc, simulate
+    from cablesus.mpc import planner
+    from cablesus.run import simulate
+    from cablesus.scenario import config
 
     path = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "hold.toml"
+    script = Path(sys.executable).parent / "cablesus"
+    cli = [str(script)] if script.is_file() else [sys.executable, "-m", "cablesus.cli"]
+    first = []
+    with tempfile.TemporaryDirectory() as tmp:  # the working folder: it stays empty
+        for rep in range(runs + 1):  # the first warms the caches (the planner's library, the OS file cache)
+            t0 = time.perf_counter()
+            subprocess.run([*cli, "simulate", str(path), "--t-final", "0.02", "--quiet"], cwd=tmp, check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            if rep:
+                first.append(time.perf_counter() - t0)
+        left = os.listdir(tmp)
+    print(f"\nMPC: a new process running one 0.02 s sample of {path.name} (warm cache): median "
+          f"{statistics.median(first):.2f} s wall (runs: {', '.join(f'{t:.2f}' for t in first)}; goal <= 1.5 s); "
+          f"left in the working folder: {left or 'nothing'}")
     sc = config.load(path)
     t = time.perf_counter()
-    mpc.Planner(sc)  # builds both RTIs (the OCP and its fallback without the clearance constraint)
+    planner.Planner(sc)  # builds both RTIs (the OCP and its fallback without the clearance constraint)
     build = time.perf_counter() - t
     t = time.perf_counter()
     traj = simulate.run(sc)
     wall = time.perf_counter() - t
     st = traj.mpc.solve_time * 1e3
-    print(f"\nMPC (RTI, HPIPM) on {path.name}: {sc.settings.t_final:g} s at {sc.control.mpc.rate:g} Hz, "
+    print(f"MPC (RTI, HPIPM) on {path.name}: {sc.settings.t_final:g} s at {sc.control.mpc.rate:g} Hz, "
           f"{sc.settings.cable_model} cables; build {build:.2f} s (once per process)")
     print(f"  solve: median {np.median(st):.2f} ms, 99th percentile {np.percentile(st, 99):.2f} ms, "
           f"max {st.max():.2f} ms over {len(st)} samples; QP iterations median {np.median(traj.mpc.iterations):.0f}")
     print(f"  whole run (warm): {wall:.2f} s wall, of which solves {st.sum() / 1e3:.2f} s and the compiled driver "
           f"{traj.wall_s:.2f} s ({len(st)} restarts); complete: {traj.complete}")
     # ipopt to convergence on the same OCP, at every k-th sample's state of this run
-    from derive.mpc_ipopt import build_ipopt
+    from cablesus.mpc.ipopt import build_ipopt
 
-    rti = mpc.solver(sc)[0]
+    rti = planner.solver(sc)[0]
     ipopt = build_ipopt(rti.ocp)
     lay = sc.layouts
     idx = np.linspace(0, len(traj.mpc.t) - 1, ipopt_samples).astype(int)
@@ -364,7 +384,7 @@ def bench_mpc(ipopt_samples: int = 25) -> None:
         tj = traj.mpc.t[j]
         row = int(np.argmin(np.abs(traj.t - tj)))
         x_bp = traj.x[row, :lay.x_bp.size]
-        ref = mpc.reference_nodes(sc, tj + rti.ocp.settings.dt_node * np.arange(rti.ocp.settings.nodes + 1))
+        ref = planner.reference_nodes(sc, tj + rti.ocp.settings.dt_node * np.arange(rti.ocp.settings.nodes + 1))
         X, W = rti.initial_guess(x_bp)
         t = time.perf_counter()
         res = ipopt.solve(x_bp, sc.p, ref, X, W)

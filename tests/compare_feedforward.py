@@ -13,9 +13,9 @@ import argparse
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cablesus import loader
-from cablesus.config import load
 from cablesus.layout import X
+from cablesus.model import loader
+from cablesus.scenario.config import load
 
 
 def attitude_deg(R: np.ndarray) -> np.ndarray:

@@ -21,9 +21,13 @@ import reference as ref
 import samples
 from helpers import EXAMPLES
 
-from cablesus import artifacts, cli, config, linearize, loader, readouts, simulate, values
-from cablesus.family import family_dir
+from cablesus import cli
 from cablesus.layout import layouts
+from cablesus.model import artifacts, loader
+from cablesus.model.family import family_dir
+from cablesus.output import readouts
+from cablesus.run import linearize, simulate
+from cablesus.scenario import config, values
 
 
 def _gains(rng, k_int=0.0):

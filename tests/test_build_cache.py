@@ -1,5 +1,5 @@
 """The build cache and the backend choice: verified libraries, tiered levels, a private folder, racing builders,
-and the serialized fallback without a compiler (cablesus/build.py, cablesus/loader.py)."""
+and the serialized fallback without a compiler (cablesus/model/build.py, cablesus/model/loader.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cablesus import artifacts, build, loader
+from cablesus.model import artifacts, build, loader
 
 # A real compile of the generated C takes most of a minute, so the cache logic is
 # exercised with a stand-in compiler that copies the library the default cache
@@ -90,7 +90,7 @@ def test_loader_refuses_a_shared_cache_folder(private_cache):
 _SNIPPET = """
 import warnings, numpy as np
 warnings.simplefilter("always")
-from cablesus import loader
+from cablesus.model import loader
 f = loader.load("full_dynamics")
 print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(65)))[3, 0]))
 """

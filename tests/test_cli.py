@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import tomllib
 
-from cablesus import cli, config
+from cablesus import cli
 from cablesus.layout import K, P, X
+from cablesus.scenario import config
 
 QUAD = """
 [[quadrotor]]
@@ -83,6 +84,8 @@ BAD = {
     "mpc with SciPy's integrator": (MPC + "[simulation]\nintegrator = \"dop853\"\n", "simulation.integrator",
                                     "compiled driver"),
     "mpc short horizon": (MPC + "[mpc]\nhorizon = 0.01\n", "mpc.horizon", "two samples"),
+    # the planner's mpc_tensions carry no k_int pull: the plan would bound tensions never applied
+    "mpc with k_int": (MPC + "[gains]\nk_int = 2.0\n", "gains.k_int", 'must be 0 with controller.kind = "mpc"'),
     "reference position": (MPC + "[reference]\nposition = [1.0, 2.0]\n", "reference.position", "shape"),
     "reference both": (MPC + "[reference]\nposition = [0.0, 0.0, 0.0]\n[[reference.waypoint]]\nt = 0.0\n"
                        "position = [0.0, 0.0, 0.0]\n", "reference", "not both"),

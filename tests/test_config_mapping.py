@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import tomlkit
 
-from cablesus import config, sweep, values
+from cablesus import sweep
 from cablesus.layout import K, P, X
+from cablesus.scenario import config, values
 
 N = 3  # the contract's sizes below are written out for N = 3
 

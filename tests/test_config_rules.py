@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import tomlkit
 
-from cablesus import cli, config, sweep
-from cablesus.values import ScenarioError
+from cablesus import cli, sweep
+from cablesus.scenario import config
+from cablesus.scenario.values import ScenarioError
 
 # The table is generated from the default scenario document (what ``cablesus config`` prints), so a
 # key added later gets its cases without an edit here.  Every scalar is positive except these:
@@ -144,6 +145,8 @@ def scenario_cases() -> dict[str, tuple[dict, str, str]]:
     n = len(base["quadrotor"])
     cases["quadrotor: too few"] = ({"quadrotor": [{}] * 2}, "quadrotor", "at least 3")
     cases["gains.k_int: -1"] = ({"gains": {"k_int": -1.0}}, "gains.k_int", ">= 0")
+    cases["gains.k_int: > 0 with the predictive controller"] = (
+        {"controller": {"kind": "mpc"}, "gains": {"k_int": 0.5}}, "gains.k_int", "must be 0 with controller.kind")
     # coincident attachments make A A^T singular (collinear ones are in test_any_n.py)
     cases["quadrotor[*].attachment: coincident"] = (
         {"quadrotor": [{"attachment": [0.1, 0.1, 0.0]}] * n}, "quadrotor[*].attachment", "coincident")

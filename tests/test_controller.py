@@ -15,8 +15,8 @@ import reference as ref
 import samples
 from helpers import gains
 
-from cablesus import loader
 from cablesus.layout import N_QUAD, X_BP, K, P, X
+from cablesus.model import loader
 
 E_PLANE = np.array([[1.0, 0], [0, 1], [0, 0]])
 

@@ -14,9 +14,12 @@ import pytest
 import reference as ref
 import samples
 
-from cablesus import config, loader, simulate, sweep, values
-from cablesus.family import family_of
+from cablesus import sweep
 from cablesus.layout import layouts, slack_state
+from cablesus.model import loader
+from cablesus.model.family import family_of
+from cablesus.run import simulate
+from cablesus.scenario import config, values
 
 WINDY = {"wind": [3.0, 0.0, 0.0], "plate": {"drag": [0.05, 0.02]},
          "quadrotor": [{"drag": [0.1, 0.03]}, {"drag": [0.08, 0.0]}, {"drag": [0.0, 0.05]}]}

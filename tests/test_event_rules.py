@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 from helpers import EXAMPLES
 
-from cablesus import config, hybrid, integrate, simulate, values
-from cablesus.events import clearance_intervals
 from cablesus.layout import slack_state
+from cablesus.output.events import clearance_intervals
+from cablesus.run import hybrid, integrate, simulate
+from cablesus.scenario import config, values
 
 
 def test_the_located_event_is_a_root_of_its_guard():
@@ -64,7 +65,7 @@ def test_the_clearance_event_reports_the_smallest_distance():
 
 def test_the_family_key_follows_the_derivation(monkeypatch):
     """An edited derivation (another sources hash) must key a new family for N != 3, never reuse a stale one."""
-    from cablesus import family
+    from cablesus.model import family
     from derive import sources
 
     before = family._key(4)  # noqa: SLF001

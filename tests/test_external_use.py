@@ -12,8 +12,9 @@ import numpy as np
 import samples
 from helpers import GENERATED, ROOT, gains
 
-from cablesus import artifacts, build, interface_doc, loader
+from cablesus import interface_doc
 from cablesus.layout import X
+from cablesus.model import artifacts, build, loader
 
 
 def test_generated_c_compiles_cleanly(tmp_path):

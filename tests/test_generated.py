@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from helpers import GENERATED, ROOT
 
-from cablesus import loader
 from cablesus.layout import X_BP, K, P, U, X
+from cablesus.model import loader
 
 CONTRACT = {  # docs/interface.md, the functions table
     "full_dynamics": (["x", "u", "p"], [76, 12, 65], ["xdot"], [(76, 1)]),

@@ -1,4 +1,4 @@
-"""The taut/slack hybrid run (cablesus/hybrid.py, docs/slack.md).
+"""The taut/slack hybrid run (cablesus/run/hybrid.py, docs/slack.md).
 
 Kinds of check: *independent reference* (a run whose cables stay taut equals
 the rigid model's run), *property* (taut means distance = l and tension >= 0,
@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from helpers import EXAMPLES
 
-from cablesus import cli, config, simulate, values
+from cablesus import cli
+from cablesus.run import simulate
+from cablesus.scenario import config, values
 
 
 def _slack(doc: dict) -> dict:
@@ -44,12 +46,15 @@ def test_paper_scenario_with_real_cables_reports_its_events(paper_slack):
     sc, traj = paper_slack
     kinds = [e.kind for e in traj.events]
     assert "slack" in kinds and "impact" in kinds
-    assert all("kinetic energy lost" in e.message for e in traj.events if e.kind == "impact")
-    impacts = [e.message.rsplit("lost ", 1)[1].split() for e in traj.events if e.kind == "impact"]
-    for lost, _, _, before, _ in impacts:  # "<lost> J of <before> J"
+    impacts = [e for e in traj.events if e.kind == "impact"]
+    for e in impacts:  # the numbers of the line are its data
+        d = e.data
+        assert f"kinetic energy lost {d['energy_lost']:.4g} J of {d['energy_before']:.4g} J" in e.message
+        assert f"cable {d['cable']} snapped taut" in e.message and f"impact on cables {d['cables']}" in e.message
+        assert len(d["impulses"]) == len(d["cables"]) and min(d["impulses"]) >= -1e-12
         # inelastic: never a gain, beyond the rounding of the energies involved (a near-zero impact loses
         # +-3e-11 J from one build to another: a fixed -1e-12 J bound sat inside that noise)
-        assert float(lost) >= -1e-10 * float(before), (lost, before)
+        assert d["energy_lost"] >= -1e-10 * d["energy_before"], d
     assert traj.complete or traj.stop_reason.startswith(("diverged", "singular", "chattering"))
 
 
@@ -97,7 +102,7 @@ def test_tension_only_springs_converge_to_the_hybrid_run():
     import spring_reference as sr
     from scipy.integrate import solve_ivp
 
-    from cablesus import loader
+    from cablesus.model import loader
 
     t_end = 0.04
     sc = config.from_document(_slack({"simulation": {"t_final": t_end, "rtol": 1e-10, "atol": 1e-10,

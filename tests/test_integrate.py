@@ -1,4 +1,5 @@
-"""The compiled integration driver (cablesus/integrate.py, csrc/lie_rk.c).
+"""The compiled integration driver (cablesus/run/integrate.py, csrc/lie_rk.c) and the segmented runner over it
+(cablesus/run/segments.py: one result for every run, the stall window across samples).
 
 Kinds of check: *independent* (SciPy's DOP853 on the same closed loop is the
 reference for accuracy and dense output; convergence orders are measured,
@@ -14,8 +15,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cablesus import build, config, driver_contract, integrate, loader, readouts, simulate
+from cablesus import driver_contract
 from cablesus.layout import DIRECTION, ROTATION, VECTOR, K, X
+from cablesus.model import build, loader
+from cablesus.output import readouts
+from cablesus.run import integrate, simulate
+from cablesus.scenario import config
 
 
 @pytest.fixture(scope="module")
@@ -187,7 +192,8 @@ def test_quick_and_optimized_builds_give_the_same_bits(tmp_path):
     import subprocess
     import sys
 
-    code = ("import numpy as np, sys; from cablesus import build, config, simulate;"
+    code = ("import numpy as np, sys; from cablesus.model import build; from cablesus.scenario import config;"
+            "from cablesus.run import simulate;"
             "tr = simulate.run(config.load(None, t_final=1.0));"
             "print(build.unit_library('closed_loop')); np.save(sys.argv[1], tr.x)")
     paths = {}
@@ -212,3 +218,80 @@ def test_bad_arguments_are_refused_before_the_c_reads_them():
     bad[0] = np.nan
     res = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], bad, X, method_name="lie-dop853", **kw)
     assert res.status == "nonfinite" and res.n_accept == 0  # at once, not after a stall window
+
+
+def _mpc_scenario(t_final: float, model: str = "rigid") -> config.Loaded:
+    """A short predictive-control run (the plate level, moving to a nearby target) at 50 Hz."""
+    level = {"R_p": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "W_p": [0.0, 0.0, 0.0],
+             "r_b": [0.08, -0.05], "v_b": [0.0, 0.0], **{f"q_{i}": "commanded" for i in range(3)}}
+    return config.from_document({"controller": {"kind": "mpc"}, "reference": {"position": [0.3, -0.2, 0.0]},
+                                 "initial": level, "simulation": {"t_final": t_final, "cable_model": model}})
+
+
+def test_every_run_reports_the_one_result():
+    """One result type for every run: a driver call, the rigid run, the slack model's hybrid run and the
+    predictive controller's sampled run, each with its records, the mode and sample at each, its events."""
+    from cablesus.mpc import closed_loop
+    from cablesus.output.events import Event
+    from cablesus.run import hybrid, segments
+
+    sc = config.load(None, t_final=0.3)
+    one = integrate.integrate("closed_loop_signals", [None, sc.p, sc.k], sc.x0, X, method_name="lie-dop853",
+                              **sc.settings.driver())
+    rigid = segments.run(segments.Loop("closed_loop_signals", (sc.p, sc.k), X), sc.x0, sc.settings.driver(),
+                         method="lie-dop853")
+    for res in (one, rigid):
+        assert type(res) is integrate.Result and res.mode is None and res.sample is None and res.events == []
+    assert np.array_equal(rigid.t, one.t) and np.array_equal(rigid.x, one.x)
+    assert (rigid.n_eval, rigid.n_accept, rigid.n_reject) == (one.n_eval, one.n_accept, one.n_reject)
+
+    sc = config.from_document({"simulation": {"cable_model": "slack", "t_final": 0.1}})
+    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
+    slack = hybrid.run(x0, sc.p, sc.k, sc.layouts, sc.family, sc.settings.driver())
+    assert type(slack) is integrate.Result and slack.sample is None and slack.status == "done"
+    assert slack.mode.shape == (len(slack.t), sc.n) == (len(slack.x), 3) and set(np.unique(slack.mode)) == {0.0, 1.0}
+    assert slack.n_eval > slack.n_accept > 0 and slack.wall_s > 0 and slack.stall_window is not None
+    releases = [e for e in slack.events if e.kind == "release"]
+    assert releases and all(isinstance(e, Event) for e in slack.events)
+    for e in releases:  # the cable named is slack from the event's record on
+        row = np.flatnonzero(slack.t == e.t)[-1]
+        assert e.data == {"cable": e.data["cable"]} and slack.mode[row, e.data["cable"]] == 0.0
+    assert any(e.kind == "impact" and set(e.data) == {"cable", "cables", "impulses", "energy_lost",
+                                                       "energy_before"} for e in slack.events)
+
+    sc = _mpc_scenario(0.1)
+    sampled, log = closed_loop.run(sc)
+    assert type(sampled) is integrate.Result and sampled.mode is None and sampled.status == "done"
+    assert sampled.x.shape == (len(sampled.t), sc.layouts.x.size) and len(sampled.sample) == len(sampled.t)
+    assert np.array_equal(np.unique(sampled.sample), np.arange(5)) and (np.diff(sampled.sample) >= 0).all()
+    start = log.t[sampled.sample]  # each record lies in the sample it is attributed to
+    assert (sampled.t >= start).all() and (sampled.t <= start + 1 / 50 + 1e-12).all()
+    assert np.array_equal(log.target, log.command[sampled.sample]) and len(log.filter) == len(sampled.t)
+
+
+WINDOW = 40  # attempts: this run's samples take 8-16 each (measured), so no sample alone fills a window
+
+
+@pytest.mark.timeout(120)
+def test_the_stall_window_spans_the_predictive_controllers_samples(monkeypatch):
+    """The stall budget's window carries across samples: samples that each take fewer attempts than a window
+    still stall when together they crawl.  (Each sample used to open a fresh window, which a 0.02 s sample
+    never filled: a run could spend 1e5 attempts per simulated second against a budget of 5e4.)"""
+    from cablesus.mpc import closed_loop
+
+    attempts = []
+    real = integrate.integrate
+
+    def counted(*args, **kw):
+        res = real(*args, **kw)
+        attempts.append(res.n_accept + res.n_reject)
+        return res
+
+    monkeypatch.setattr(integrate, "integrate", counted)
+    monkeypatch.setattr(integrate, "STALL_WINDOW", WINDOW)
+    sc = _mpc_scenario(0.4)
+    sc.settings.max_steps_per_second = WINDOW / 0.2  # a window's attempts must cover 0.2 s: 10 samples
+    res, log = closed_loop.run(sc)
+    assert res.status == "stalled" and len(log.t) < 20, (res.status, len(log.t))
+    assert len(attempts) == len(log.t) >= 2 and max(attempts) < WINDOW, attempts  # no sample alone fills one
+    assert res.stop_t == res.t[-1] < 0.4 and np.isfinite(res.x).all()

@@ -8,7 +8,9 @@ import pytest
 import samples
 from helpers import central_differences, gains
 
-from cablesus import config, linearize, loader
+from cablesus.model import loader
+from cablesus.run import linearize
+from cablesus.scenario import config
 
 
 @pytest.mark.parametrize("seed", range(3))

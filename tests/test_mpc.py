@@ -1,4 +1,4 @@
-"""The predictive controller (derive/mpc.py and its model and solvers, cablesus/mpc.py, docs/transport.md).
+"""The predictive controller (cablesus/mpc/: the OCP, its model and solvers, the closed loop; docs/transport.md).
 
 Kinds of check: *independent reference* (the prediction model against the generated ball-plate blocks,
 solved here in NumPy), *property* (the PFL identity of the commanded closed loop, the plan's
@@ -13,9 +13,12 @@ import pytest
 import samples
 from helpers import central_differences
 
-from cablesus import config, loader, mpc, simulate
-from cablesus.family import family_of
 from cablesus.layout import command_size, layouts
+from cablesus.model import loader
+from cablesus.model.family import family_of
+from cablesus.mpc import closed_loop as mpc
+from cablesus.run import simulate
+from cablesus.scenario import config
 
 LEVEL = {"R_p": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "W_p": [0.0, 0.0, 0.0],
          "r_b": [0.08, -0.05], "v_b": [0.0, 0.0]}
@@ -35,7 +38,8 @@ def _doc(n: int = 3, model: str = "rigid", t_final: float = 2.0, target=(0.3, -0
 @pytest.mark.parametrize("n", [3, 4])
 @pytest.mark.parametrize("seed", range(3))
 def test_prediction_model_is_the_ideal_pfl_of_the_generated_blocks(n, seed):
-    from derive.mpc_model import n_input, prediction_model
+    from cablesus.mpc.model import n_input
+    from derive.mpc_model import prediction_model
 
     x, _, p = samples.problem(seed, n=n, aero=seed == 2)
     lay = layouts(n)
@@ -92,18 +96,22 @@ def paper_rti():
     the proximal term of the run's RTI vanishes at a converged plan, so both have the same fixed points)."""
     import dataclasses
 
-    from derive.mpc_rti import build_rti
+    from cablesus.mpc import planner
+    from cablesus.mpc.rti import build_rti
 
     sc = config.from_document(_doc())
-    undamped = build_rti(sc.n, dataclasses.replace(mpc.solver_settings(sc), lm_w=0.0), sc.p)
-    return sc, mpc.solver(sc)[0], undamped
+    undamped = build_rti(sc.n, dataclasses.replace(planner.solver_settings(sc), lm_w=0.0), sc.p)
+    return sc, planner.solver(sc)[0], undamped
 
 
 def _converge(rti, sc, x_bp, X, W, iterations: int = 40):
-    ref = mpc.reference_nodes(sc, rti.ocp.settings.dt_node * np.arange(rti.ocp.settings.nodes + 1))
+    from cablesus.mpc.planner import reference_nodes
+
+    ref = reference_nodes(sc, rti.ocp.settings.dt_node * np.arange(rti.ocp.settings.nodes + 1))
+    duals = None
     for _ in range(iterations):
-        r = rti.step(x_bp, sc.p, ref, X, W, shift=0.0)
-        X, W = r.X, r.W
+        r = rti.step(x_bp, sc.p, ref, X, W, shift=0.0, duals=duals)
+        X, W, duals = r.X, r.W, r.duals
     return r
 
 
@@ -153,6 +161,9 @@ def test_an_infeasible_plan_falls_back_and_is_reported():
     assert set(np.unique(traj.mpc.status)) <= set(mpc.STATUS)
     failures = [e for e in traj.events if e.kind == "mpc"]
     assert len(failures) == int((traj.mpc.status != 0).sum())
+    failed = traj.mpc.status != 0  # each event carries its sample's time and status code
+    assert [(e.data["t_sample"], e.data["status"]) for e in failures] == list(zip(traj.mpc.t[failed].tolist(),
+                                                                                  traj.mpc.status[failed].tolist()))
 
 
 def test_trajectory_file_keys_and_plots(tmp_path):
@@ -181,7 +192,7 @@ def test_generated_model_functions(n):
     internal part, and the generated Jacobians equal central differences of the generated functions."""
     import reference as ref
 
-    from derive.mpc_model import generated
+    from cablesus.mpc.model import generated
 
     x, _, p = samples.problem(20 + n, n=n)
     lay = layouts(n)

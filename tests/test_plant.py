@@ -8,8 +8,8 @@ import pytest
 import reference as ref
 import samples
 
-from cablesus import artifacts, loader
 from cablesus.layout import N_QUAD, P, U, X
+from cablesus.model import artifacts, loader
 
 N_RANDOM = 200
 

@@ -14,8 +14,11 @@ import pytest
 import tomllib
 from helpers import ROOT
 
-from cablesus import cli, config, readouts, simulate
+from cablesus import cli
 from cablesus.layout import X
+from cablesus.output import readouts
+from cablesus.run import simulate
+from cablesus.scenario import config
 
 T_CHECK = 10.0  # covers the whole violent transient of the paper's scenario (docs/scenario.md)
 
@@ -52,7 +55,7 @@ def test_transient_matches_the_independent_model():
     import reference as ref
     from scipy.integrate import solve_ivp
 
-    from cablesus import loader
+    from cablesus.model import loader
 
     sc = config.load(None, t_final=0.5)
     traj = simulate.run(sc)
@@ -112,7 +115,7 @@ def test_without_bounds_the_same_run_goes_non_finite(tmp_path, capsys):
 
 
 def test_gif_frames_do_not_depend_on_the_worker_count(tmp_path):
-    from cablesus.animate import animate
+    from cablesus.output.animate import animate
 
     traj = simulate.run(config.load(None, t_final=0.2))
     sc = config.load(None)
@@ -176,7 +179,7 @@ def test_installed_package_runs_from_another_folder(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     py = venv / "bin" / "python"
-    where = subprocess.run([str(py), "-c", "import cablesus, cablesus.artifacts as a; print(cablesus.__file__);"
+    where = subprocess.run([str(py), "-c", "import cablesus, cablesus.model.artifacts as a; print(cablesus.__file__);"
                             "print(a.generated_dir())"], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert where.returncode == 0, where.stderr
     assert all(str(venv) in line for line in where.stdout.split()), where.stdout
@@ -222,8 +225,8 @@ def test_adaptive_divergence_is_reported_as_non_finite():
 def test_the_viewer_reads_p_and_k_from_the_file(tmp_path):
     """A trajectory file holds the p and k it ran with; the viewer takes them from there, and a file
     written before (no p, k) gives the same page through its scenario."""
-    from cablesus.outputs import run_arrays
-    from cablesus.view import page_data
+    from cablesus.output.outputs import run_arrays
+    from cablesus.output.view import page_data
 
     sc = config.load(None, t_final=0.05)
     traj = simulate.run(sc)

@@ -13,8 +13,8 @@ import pytest
 import reference as ref
 import samples
 
-from cablesus import loader
 from cablesus.layout import layouts, slack_state
+from cablesus.model import loader
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -70,7 +70,7 @@ def _ddt(fn, xs, xdot, h=1e-6):
 
 def test_all_taut_is_the_rigid_model(slack):
     n, f = slack
-    fam = None if n == 3 else __import__("cablesus.family", fromlist=["family_dir"]).family_dir(n)
+    fam = None if n == 3 else __import__("cablesus.model.family", fromlist=["family_dir"]).family_dir(n)
     fd, ct = loader.load("full_dynamics", family=fam), loader.load("cable_tension", family=fam)
     nx = layouts(n).x.size
     for seed in range(4):

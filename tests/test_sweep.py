@@ -10,7 +10,8 @@ import pyarrow.parquet as pq
 import pytest
 import samples
 
-from cablesus import cli, loader, sweep
+from cablesus import cli, sweep
+from cablesus.model import loader
 
 SMALL = """
 [sweep]
@@ -116,6 +117,23 @@ def test_mismatch_function():
     other = np.asarray(loader.load("closed_loop_mismatch")(x, p2, p, k)).ravel()
     assert np.allclose(other, np.asarray(loader.load("full_dynamics")(x, u, p2)).ravel(), rtol=1e-12, atol=1e-12)
     assert not np.allclose(other, same.ravel())
+
+
+def test_a_row_is_validated_once_unless_the_plant_differs(tmp_path, monkeypatch):
+    """prepare validates the controller's scenario, and the plant's only when a [[sweep.mismatch]] makes it
+    another one."""
+    from cablesus.scenario import config
+
+    real, calls = config.from_document, []
+    monkeypatch.setattr(config, "from_document", lambda doc, *a, **kw: calls.append(doc) or real(doc, *a, **kw))
+    vary_only = sweep.load_spec(_file(tmp_path, SMALL.split("[[sweep.mismatch]]")[0], "vary.toml"))
+    calls.clear()
+    sc, p_plant = sweep.prepare(vary_only, np.array([0.5]))
+    assert len(calls) == 1 and p_plant is sc.p
+    mismatched = sweep.load_spec(_file(tmp_path, SMALL))
+    calls.clear()
+    sc, p_plant = sweep.prepare(mismatched, np.array([0.5, 0.11]))
+    assert len(calls) == 2 and not np.array_equal(p_plant, sc.p)
 
 
 def test_singular_runs_are_classified(tmp_path):

@@ -11,7 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 import tomlkit
 
-from cablesus import config, sweep
+from cablesus import sweep
+from cablesus.scenario import config
 
 # The paper's scenario, and the hover equilibrium (plate level at z_d = 0, ball centred, cables
 # vertical: for the default's symmetric attachment triangle the equilibrium tensions are vertical).
@@ -112,7 +113,7 @@ def test_run_is_classified_exactly(name, tmp_path):
 
 def test_the_singular_case_has_a_vanishing_desired_tension():
     """The hand computation of _singular_ball_position against the controller: |mu_0| < 1 mN at x0."""
-    from cablesus import loader
+    from cablesus.model import loader
 
     sc = config.from_document(CASES["singular"][0])
     mu = np.asarray(loader.load("controller")(sc.x0, sc.p, sc.k)[2]).reshape(3, 3)

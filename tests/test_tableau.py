@@ -1,13 +1,13 @@
-"""Independent reference: cablesus/tableau.py holds SciPy's DOP853 tableau exactly, bit for bit.
+"""Independent reference: cablesus/run/tableau.py holds SciPy's DOP853 tableau exactly, bit for bit.
 
-``cablesus.integrate`` reads the tableau from there (importing ``scipy.integrate`` would dominate a short
+``cablesus.run.integrate`` reads the tableau from there (importing ``scipy.integrate`` would dominate a short
 run's start-up), so SciPy's DOP853 stays a like-for-like reference only while these equal SciPy's.
 """
 
 import numpy as np
 import pytest
 
-from cablesus import integrate, tableau
+from cablesus.run import integrate, tableau
 
 DOP853 = pytest.importorskip("scipy.integrate").DOP853
 

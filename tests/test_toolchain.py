@@ -19,7 +19,7 @@ from helpers import GENERATED, ROOT
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 
-from cablesus import artifacts, loader, serialized
+from cablesus.model import artifacts, loader, serialized
 from derive import toolchain
 
 try:

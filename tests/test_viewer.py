@@ -1,4 +1,4 @@
-"""The interactive viewer in a real headless Chromium (cablesus/view.py, docs/viewer.md).
+"""The interactive viewer in a real headless Chromium (cablesus/output/view.py, docs/viewer.md).
 
 Kinds of check: *contract* (one self-contained file, nothing fetched, the test hook
 ``window.cablesusViewer``, the CLI) and *independent reference* (the poses the page
@@ -61,7 +61,7 @@ def _open(browser, html: Path):
 
 
 def _expected_pose(run: dict, j: int) -> dict:
-    """From the file's x and scenario, by the contract's offsets (not through cablesus.view)."""
+    """From the file's x and scenario, by the contract's offsets (not through cablesus.output.view)."""
     import tomllib
 
     x, n = run["x"][j], run["cable_tension"].shape[1]
@@ -138,6 +138,105 @@ def test_mpc_run_draws_its_reference_path(tmp_path, browser):
     drawn = np.asarray(page.evaluate("window.cablesusViewer.reference()")).reshape(-1, 3)
     assert drawn.shape == run["reference"].shape and np.allclose(drawn, run["reference"], atol=1e-5)
     assert np.abs(drawn[-1] - drawn[0]).max() > 0.01 and errors == []  # the path moves in the first second
+    page.close()
+
+
+SLACK_SCENARIO = '[simulation]\ncable_model = "slack"\n'  # the paper's: slack, impact, clearance by 0.15 s
+MPC_FALLBACK = """[controller]
+kind = "mpc"
+[reference]
+position = [0.3, -0.2, 0.0]
+[initial]
+R_p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+W_p = [0.0, 0.0, 0.0]
+q_0 = "commanded"
+q_1 = "commanded"
+q_2 = "commanded"
+[mpc]
+tension_min = 25.0
+"""  # tension_min far above hover's: the plan is infeasible, the controller falls back (an "mpc" event)
+
+
+@pytest.fixture(scope="module")
+def slack_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("slack")
+    (tmp / "slack.toml").write_text(SLACK_SCENARIO)
+    return _run(tmp, str(tmp / "slack.toml"), "0.15", "slack")
+
+
+def _file_marks(run: dict) -> list[tuple[str, float, float]]:
+    """The marks a page should show for a file with its events as data: (kind, t0, t1), read here from the
+    file's own keys (an instant's t1 is its t0), with the stop of a partial run at its last record."""
+    import json
+
+    marks = [(k, t, json.loads(d).get("t_end", t))
+             for k, t, d in zip(run["event_kind"].tolist(), run["event_t"].tolist(), run["event_data"].tolist())]
+    if not bool(run["complete"]):
+        marks.append(("stop", float(run["t"][-1]), float(run["t"][-1])))
+    return sorted(marks)
+
+
+def _check_marks_are_drawn(page, run: dict) -> list[dict]:
+    """The timeline's marks as laid out: each in its kind's lane, at its times' pixels, one colour per kind."""
+    marks = page.evaluate("window.cablesusViewer.timeline()")
+    t0, t1 = float(run["t"][0]), float(run["t"][-1])
+
+    def px(t, track):  # a time's pixel on a lane's track (a run of one record: its left end)
+        return track[0] + (track[1] - track[0]) * (t - t0) / max(t1 - t0, 1e-12)
+
+    for m in marks:
+        assert m["lane"] == m["kind"]
+        if m["t1"] > m["t0"]:  # an interval: a bar from t0 to t1 (2 px at least)
+            assert abs(m["left"] - px(m["t0"], m["track"])) <= 1, m
+            assert abs(m["right"] - max(px(m["t1"], m["track"]), m["left"] + 2)) <= 1, m
+        else:  # an instant: a tick centred on it
+            assert abs((m["left"] + m["right"]) / 2 - px(m["t0"], m["track"])) <= 1 and m["right"] - m["left"] <= 4, m
+    colour = {}
+    for m in marks:
+        colour.setdefault(m["kind"], set()).add(m["color"])
+    assert all(len(c) == 1 for c in colour.values())
+    assert len({c.pop() for c in colour.values()}) == len(colour)  # each kind its own colour
+    return marks
+
+
+@pytest.mark.parametrize("case", ["slack", "mpc"])
+def test_the_timeline_marks_every_event_of_the_file(case, slack_run, browser, tmp_path):
+    """Read back from the page: one mark per event of the file (kind, times), its message on hover and in
+    the list."""
+    if case == "slack":
+        html, run = slack_run
+        kinds = {"slack", "impact", "clearance"}
+    else:
+        (tmp_path / "fallback.toml").write_text(MPC_FALLBACK)
+        html, run = _run(tmp_path, str(tmp_path / "fallback.toml"), "0.1", "fallback")
+        kinds = {"mpc"}
+    assert kinds <= set(run["event_kind"].tolist())
+    page, errors, _ = _open(browser, html)
+    marks = _check_marks_are_drawn(page, run)
+    assert sorted((m["kind"], m["t0"], m["t1"]) for m in marks) == _file_marks(run)
+    messages = run["events"].tolist() + ([] if bool(run["complete"]) else [str(run["stop_reason"])])
+    assert sorted(m["title"].split(": ", 1)[1] for m in marks) == sorted(messages)  # the hover text
+    items = page.locator("#eventlist li").all_inner_texts()
+    assert len(items) == len(messages) and all(any(msg in item for item in items) for msg in messages)
+    assert errors == []
+    page.close()
+
+
+@pytest.mark.parametrize("case", ["paper", "slack"])
+def test_an_older_file_without_event_data_still_views(case, paper, slack_run, browser, tmp_path):
+    """A file written before the events were data (``events`` text alone): `cablesus view` opens it and marks
+    what its records hold (pushing or slack, clearance), as the file with the data does; its impacts are
+    instants the records do not hold."""
+    _, run = paper if case == "paper" else slack_run
+    old = {k: v for k, v in run.items() if k not in ("event_kind", "event_t", "event_data")}
+    np.savez_compressed(tmp_path / "old.npz", **old)
+    assert cli.main(["view", str(tmp_path / "old.npz"), "--out", str(tmp_path / "old.html")]) == 0
+    page, errors, _ = _open(browser, tmp_path / "old.html")
+    marks = _check_marks_are_drawn(page, old)
+    want = [m for m in _file_marks(run) if m[0] != "impact"]
+    assert sorted((m["kind"], m["t0"], m["t1"]) for m in marks) == want
+    assert {m[0] for m in want} == ({"pushing", "clearance"} if case == "paper" else {"slack", "clearance"})
+    assert errors == []
     page.close()
 
 

@@ -1,4 +1,4 @@
-"""Measure the RTI MPC of ``derive.mpc`` in closed loop and its solve times; compare with ipopt.
+"""Measure the RTI MPC of ``cablesus.mpc.ocp`` in closed loop and its solve times; compare with ipopt.
 
 The plant is the ideal-PFL prediction model itself (what the inner loops realize when the cables carry
 the desired tensions), integrated by RK4 at 1 ms; the MPC samples at 50 Hz and its command is held
@@ -29,14 +29,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cablesus.layout import layouts  # noqa: E402
-from derive import mpc, mpc_ipopt, mpc_model, mpc_rti  # noqa: E402
+from cablesus.mpc import ipopt as mpc_ipopt  # noqa: E402
+from cablesus.mpc import model as mpc_model  # noqa: E402
+from cablesus.mpc import ocp as mpc  # noqa: E402
+from cablesus.mpc import rti as mpc_rti  # noqa: E402
 
 TS = 0.02
 
 
 def paper_initial(n: int) -> np.ndarray:
-    """The paper's ball-plate initial state (cablesus.scenario.INITIAL), plate at the origin."""
-    from cablesus.scenario import INITIAL
+    """The paper's ball-plate initial state (cablesus.scenario.initial.INITIAL), plate at the origin."""
+    from cablesus.scenario.initial import INITIAL
 
     return layouts(n).x_bp.pack(o_p=np.zeros(3), v_p=np.zeros(3), R_p=np.array(INITIAL["R_p"], float),
                                 W_p=INITIAL["W_p"], r_b=INITIAL["r_b"], v_b=INITIAL["v_b"])
@@ -83,14 +86,15 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
     node_t = np.arange(K + 1) * s.dt_node
     x = np.asarray(x0, float).copy()
     X, W = rti.initial_guess(x)
+    duals = None  # the QP's multipliers, passed from each RTI to the next (the OSQP run's warm start)
     t_init = time.perf_counter()
     if init == "ipopt":
         res = mpc_ipopt.build_ipopt(rti.ocp).solve(x, p, ref_of_t(node_t), X, W)
         X, W = res.X, res.W
     else:
         for _ in range(5):  # a few iterations at the first sample, not timed as samples
-            r = rti.step(x, p, ref_of_t(node_t), X, W, shift=0.0)
-            X, W = r.X, r.W
+            r = rti.step(x, p, ref_of_t(node_t), X, W, shift=0.0, duals=duals)
+            X, W, duals = r.X, r.W, r.duals
     t_init = time.perf_counter() - t_init
     steps = int(round(t_end / TS))
     times, iters, fails, viol, rb_max, mu_min, mu_max, cone_max = [], [], 0, 0.0, 0.0, np.inf, 0.0, 0.0
@@ -101,7 +105,8 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
         t = k * TS
         ref = ref_of_t(t + node_t)
         t0 = time.perf_counter()
-        r = rti.step(x, p, ref, X, W, shift=shift)
+        r = rti.step(x, p, ref, X, W, shift=shift, duals=duals)
+        duals = r.duals
         times.append(time.perf_counter() - t0)
         shift = TS / s.dt_node
         iters.append(r.qp_iter)
@@ -176,10 +181,10 @@ def ipopt_compare(settings: mpc.MPCSettings, transport_run: dict | None) -> list
             x = transport_run["log"][idx][1]
             ref = min_jerk(tt + node_t, goal, 8.0)
             Xg, Wg = rti.initial_guess(x)
-            r = None
+            r = duals = None
             for _ in range(30):  # RTI iterated to convergence at this state gives the plan it tracks
-                r = rti.step(x, p, ref, Xg, Wg, shift=0.0)
-                Xg, Wg = r.X, r.W
+                r = rti.step(x, p, ref, Xg, Wg, shift=0.0, duals=duals)
+                Xg, Wg, duals = r.X, r.W, r.duals
             rti_cost = plan_cost(ocp, p, ref, Xg, Wg)
             t = time.perf_counter()
             res = ip.solve(x, p, ref, Xg, Wg)

@@ -32,7 +32,7 @@ The row of a run also holds its sampled values, its final errors, its settle
 time (the last time any error was above tolerance), and its min/max actual
 tension and min |mu_i|.
 
-Each run is integrated by the simulator's driver (cablesus.integrate), on
+Each run is integrated by the simulator's driver (cablesus.run.integrate), on
 ``closed_loop_signals``, or on ``closed_loop_mismatch_signals`` when its plant
 differs from the controller's model; the runs of a batch share the batch's
 threads, and each keeps its own steps, so a run's result does not depend on
@@ -46,7 +46,7 @@ The modules: ``spec`` (the sweep file), ``keys`` (scenario keys),
 ``sampling`` (the sampled values), ``status`` (the classification above),
 ``runner`` (running and summarizing a batch), ``store`` (the Parquet parts,
 resume, reading the results back) and ``dispatch`` (threads or Dask).  The
-sweep's figures are in cablesus.plots.
+sweep's figures are in cablesus.output.plots.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from cablesus import values
-from cablesus.values import ScenarioError
+from cablesus.scenario import values
+from cablesus.scenario.values import ScenarioError
 
 
 def set_key(doc: dict[str, Any], key: str, value: float) -> None:

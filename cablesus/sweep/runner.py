@@ -8,15 +8,16 @@ from typing import Any
 
 import numpy as np
 
-from cablesus import config, integrators
-from cablesus.events import EventKind
 from cablesus.layout import for_state
-from cablesus.readouts import regulation_errors, target_height
+from cablesus.output.events import EventKind
+from cablesus.output.readouts import regulation_errors, target_height
+from cablesus.run import integrators
+from cablesus.scenario import config
+from cablesus.scenario.values import ScenarioError
 from cablesus.sweep.keys import set_key
 from cablesus.sweep.sampling import sample_table
 from cablesus.sweep.spec import SweepSpec
 from cablesus.sweep.status import RunStatus, failure_kind
-from cablesus.values import ScenarioError
 
 
 def prepare(spec: SweepSpec, values: np.ndarray) -> tuple[config.Loaded, np.ndarray]:
@@ -27,8 +28,9 @@ def prepare(spec: SweepSpec, values: np.ndarray) -> tuple[config.Loaded, np.ndar
         if ax.target == "both":
             set_key(nominal, ax.key, v)
     sc = config.from_document(nominal)
-    p_plant = config.from_document(plant).p
-    return sc, p_plant
+    if all(ax.target == "both" for ax in spec.axes):  # no mismatch: the plant is the controller's scenario
+        return sc, sc.p
+    return sc, config.from_document(plant).p
 
 
 def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -38,8 +40,10 @@ def _errors(x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str, Any]:
-    """Integrate one run with the simulator's driver and summarize it (status, errors, tensions)."""
-    from cablesus import integrate, loader, simulate
+    """Integrate one run with the simulator's runner (cablesus.run.segments) and summarize it (status, errors,
+    tensions)."""
+    from cablesus.model import loader
+    from cablesus.run import segments, simulate
 
     t0 = time.perf_counter()
     if (sc.settings.cable_model == "slack" or sc.control.kind == "mpc"
@@ -47,12 +51,11 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
         return _run_one_simulated(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
     name = "closed_loop_mismatch_signals" if mismatch else "closed_loop_signals"
-    args = [None, p_plant, sc.p, sc.k] if mismatch else [None, sc.p, sc.k]
-    res = integrate.integrate(name, args, sc.x0, sc.layouts.x, method_name=sc.settings.integrator, family=sc.family,
-                              **sc.settings.driver())
+    inputs = (p_plant, sc.p, sc.k) if mismatch else (sc.p, sc.k)
+    res = segments.run(segments.Loop(name, inputs, sc.layouts.x), sc.x0, sc.settings.driver(),
+                       method=sc.settings.integrator, family=sc.family)
     f = loader.load(name, family=sc.family).map(len(res.t))
-    out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"],
-                          [res.x.T, *args[1:]])))
+    out = f.call(dict(zip(["x", "p_plant", "p_nominal", "k"] if mismatch else ["x", "p", "k"], [res.x.T, *inputs])))
     T, min_mu = np.asarray(out["cable_tension"]), np.asarray(out["min_mu"]).ravel()
     x_end, z_d = res.x[-1], sc.z_d
     ang, rb, hz = _errors(res.x, z_d)
@@ -69,7 +72,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
 def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, t0: float) -> dict[str, Any]:
     """A run through simulate.run: the slack-cable model (its time spent slack and its impacts too) or the
     predictive controller (its final position error too)."""
-    from cablesus import simulate
+    from cablesus.run import simulate
 
     if not np.array_equal(p_plant, sc.p):
         what = ("the slack cable model" if sc.settings.cable_model == "slack" else "the predictive controller"

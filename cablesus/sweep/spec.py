@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cablesus import config, values
+from cablesus.scenario import config, values
+from cablesus.scenario.values import ScenarioError
 from cablesus.sweep.keys import set_key
-from cablesus.values import ScenarioError
 
 TOLERANCES = {"attitude_deg": 0.5, "r_b": 0.01, "height": 0.01, "position": 0.05}
 SWEEP_KEYS = {"scenario", "sweep"}
@@ -93,30 +93,32 @@ def _axis(entry: Any, where: str, target: str, base: dict) -> Axis:
     return ax
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and check a sweep file; any bad value raises a ScenarioError naming its key."""
-    path = Path(path)
-    doc = values.read_toml(path, "sweep")
-    values.check_keys(doc, SWEEP_KEYS, "")
-    if "sweep" not in doc or not isinstance(doc["sweep"], dict):
-        raise ScenarioError("sweep", "missing [sweep] table")
-    sec = doc["sweep"]
-    values.check_keys(sec, SECTION_KEYS, "sweep.")
+def _count(sec: dict, name: str, default: int, minimum: int) -> int:
+    """An integer setting of [sweep] (a bool is not one), at least ``minimum``."""
+    v = sec.get(name, default)
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        what = "a positive integer" if minimum == 1 else "a non-negative integer"
+        raise ScenarioError(f"sweep.{name}", f"must be {what}, got {v!r}")
+    return v
+
+
+def _base(doc: dict, sec: dict, path: Path) -> dict:
+    """The merged base scenario document: ``scenario`` (relative to the sweep file) or the default, validated
+    once, with sweep.t_final applied."""
     if "scenario" in doc:
         if not isinstance(doc["scenario"], str):
             raise ScenarioError("scenario", f"must be a file name, got {doc['scenario']!r}")
         scen = Path(doc["scenario"])
-        scen = scen if scen.is_absolute() else path.parent / scen
-        base_loaded = config.load(scen)
+        base = config.load(scen if scen.is_absolute() else path.parent / scen).document
     else:
-        base_loaded = config.load(None)
-    base = base_loaded.document
+        base = config.load(None).document
     if "t_final" in sec:
         base["simulation"]["t_final"] = values.read_number(sec["t_final"], "sweep.t_final", positive=True)
-    method = sec.get("method", "sobol")
-    if method not in METHODS:
-        raise ScenarioError("sweep.method", f"must be one of {', '.join(METHODS)}, got {method!r}"
-                            + values.suggestion(str(method), METHODS))
+    return base
+
+
+def _axes(sec: dict, base: dict) -> list[Axis]:
+    """[[sweep.vary]] then [[sweep.mismatch]]: at least one, each column once."""
     for name in ("vary", "mismatch"):
         if not isinstance(sec.get(name, []), list):
             raise ScenarioError(f"sweep.{name}", f"must be an array of tables ([[sweep.{name}]])")
@@ -129,23 +131,34 @@ def load_spec(path: str | Path) -> SweepSpec:
         seen.add(ax.column)
     if not axes:
         raise ScenarioError("sweep.vary", "nothing to sweep: give at least one [[sweep.vary]] or [[sweep.mismatch]]")
-    n = sec.get("samples", 16)
-    if method != "grid" and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-        raise ScenarioError("sweep.samples", f"must be a positive integer, got {n!r}")
+    return axes
+
+
+def _method(sec: dict) -> str:
+    method = sec.get("method", "sobol")
+    if method not in METHODS:
+        raise ScenarioError("sweep.method", f"must be one of {', '.join(METHODS)}, got {method!r}"
+                            + values.suggestion(str(method), METHODS))
+    return method
+
+
+def _samples(sec: dict, method: str, axes: list[Axis]) -> int:
+    """The samples a method draws (a grid's come from its axes: ``samples`` is then unused), each axis fitting
+    the method."""
     if method == "grid":
-        for j, ax in enumerate(axes):
+        for ax in axes:
             if ax.values is None and ax.count is None:
                 raise ScenarioError(f"sweep axis {ax.key}", "a grid needs values = [...] or count")
-    else:
-        for ax in axes:
-            if ax.values is not None:
-                raise ScenarioError(f"sweep axis {ax.key}", f"{method} samples a range: give low and high")
-    seed = sec.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError("sweep.seed", f"must be a non-negative integer, got {seed!r}")
-    batch = sec.get("batch", 8)
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ScenarioError("sweep.batch", f"must be a positive integer, got {batch!r}")
+        return sec.get("samples", 16)
+    n = _count(sec, "samples", 16, 1)
+    for ax in axes:
+        if ax.values is not None:
+            raise ScenarioError(f"sweep axis {ax.key}", f"{method} samples a range: give low and high")
+    return n
+
+
+def _tolerances(sec: dict) -> dict[str, float]:
+    """TOLERANCES, with [sweep.tolerances]' values."""
     tol = dict(TOLERANCES)
     if not isinstance(sec.get("tolerances", {}), dict):
         raise ScenarioError("sweep.tolerances", "must be a table")
@@ -153,8 +166,30 @@ def load_spec(path: str | Path) -> SweepSpec:
         if k_ not in TOLERANCES:
             raise ScenarioError(f"sweep.tolerances.{k_}", "unknown key" + values.suggestion(k_, TOLERANCES))
         tol[k_] = values.read_number(v, f"sweep.tolerances.{k_}", positive=True)
+    return tol
+
+
+def _plot(sec: dict, axes: list[Axis]) -> list[str]:
+    """The one or two swept columns the convergence map draws (default: the first two)."""
     plot = sec.get("plot", [a.column for a in axes[:2]])
     columns = [a.column for a in axes]
     if not isinstance(plot, list) or len(plot) not in (1, 2) or any(c not in columns for c in plot):
         raise ScenarioError("sweep.plot", f"must name one or two swept columns out of {columns}")
-    return SweepSpec(base, axes, method, n, seed, batch, tol, plot)
+    return plot
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and check a sweep file; any bad value raises a ScenarioError naming its key."""
+    path = Path(path)
+    doc = values.read_toml(path, "sweep")
+    values.check_keys(doc, SWEEP_KEYS, "")
+    if "sweep" not in doc or not isinstance(doc["sweep"], dict):
+        raise ScenarioError("sweep", "missing [sweep] table")
+    sec = doc["sweep"]
+    values.check_keys(sec, SECTION_KEYS, "sweep.")
+    base = _base(doc, sec, path)
+    method = _method(sec)
+    axes = _axes(sec, base)
+    n = _samples(sec, method, axes)
+    return SweepSpec(base, axes, method, n, _count(sec, "seed", 0, 0), _count(sec, "batch", 8, 1),
+                     _tolerances(sec), _plot(sec, axes))

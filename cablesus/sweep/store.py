@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from cablesus.scenario.values import ScenarioError
 from cablesus.sweep.spec import SweepSpec
-from cablesus.values import ScenarioError
 
 SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool"), ("pushing", "bool"),
                 ("t_end", "float64"), ("final_attitude_deg", "float64"), ("final_r_b", "float64"),
@@ -38,7 +38,7 @@ def open_results(out: Path, spec: SweepSpec) -> Path:
     Refuses a folder that holds the results of a different sweep, or rows with other columns: resuming it
     would mix two sweeps' rows, or two layouts of a row.
     """
-    from cablesus.outputs import atomic_write_bytes
+    from cablesus.output.outputs import atomic_write_bytes
 
     out = Path(out)
     record = json.dumps(spec.to_dict(), sort_keys=True, indent=1)
@@ -67,7 +67,7 @@ def write_part(folder: Path, rows: list[dict[str, Any]], spec: SweepSpec) -> Non
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from cablesus.outputs import atomic_write_bytes
+    from cablesus.output.outputs import atomic_write_bytes
 
     sch = schema(spec)
     cols = {f.name: [row.get(f.name) for row in rows] for f in sch}

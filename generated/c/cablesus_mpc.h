@@ -7,19 +7,19 @@
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   closed_loop_mpc_signals(x[76], p[65], k[13], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
- *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null] moving at vdot (docs/transport.md); 73777 instructions
+ *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 73777 instructions
  *   closed_loop_mpc(x[151], p[65], k[13], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
- *     closed_loop_mpc_signals on the commanded state [x; v]: xdot = [xdot; vdot], min |mu_i|; 11 instructions
+ *     closed_loop_mpc_signals on the commanded state [x; c], with target and omega: xdot = [xdot; c_rate], min |mu_i|; 11 instructions
  *   closed_loop_slack_mpc(x[157], p[65], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
- *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; v]; 28 instructions
+ *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; c] with target and omega: xdot = [xdot of x_slack; c_rate]; 28 instructions
  *   mpc_prediction_step(x_bp[22], U[6], p[65], dt[1]) -> x_next[22x1]
  *     the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system with U held (docs/transport.md); 604 instructions
  *   mpc_prediction_step_jac(x_bp[22], U[6], p[65], dt[1]) -> A[22x22], B[22x6]
  *     A = d x_next/d x_bp, B = d x_next/d U of mpc_prediction_step; 4247 instructions
  *   mpc_tensions(x_bp[22], U[6], lam_null[9], p[65]) -> mu[9x1]
- *     the desired tensions mu_i of the PFL for U, plus lam_null (plate frame) projected on null(A); 976 instructions
+ *     the desired tensions mu_i (inertial) of the PFL for U: the minimum-norm ones plus lam_null (plate frame) projected on null(A); no k_int pull; 976 instructions
  *   mpc_path_constraints(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> h[9x1]
- *     per cable |mu_i|, mu_i . e3 - cos_cone |mu_i|; per pair the distance of the quadrotors placed along mu_i; 1111 instructions
+ *     per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p); 1111 instructions
  *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
  *     H_x, H_U, H_lam: the Jacobians of mpc_path_constraints; 13095 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.

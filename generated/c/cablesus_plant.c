@@ -7,13 +7,13 @@
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   full_dynamics(x[76], u[12], p[65]) -> xdot[76x1]
- *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14); 3547 instructions
+ *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads (aerodynamic drag in the wind, derive/loads.py); 3547 instructions
  *   ball_plate_blocks(x_bp[22], p[65]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 530 instructions
  *   energy(x[76], p[65]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
  *   cable_tension(x[76], u[12], p[65]) -> tension[3x1]
- *     actual scalar tension of each cable from the plant, positive when taut; 3320 instructions
+ *     actual scalar tension of each cable from the plant (Newton's law on quadrotor i with its declared loads), positive when taut; 3320 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.

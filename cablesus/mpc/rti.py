@@ -1,0 +1,325 @@
+"""The real-time iteration (Diehl's RTI, as acados SQP-RTI) of the OCP of cablesus/mpc/ocp.py.
+
+Each sample linearizes the OCP along the previous plan shifted by one sample,
+solves the structured QP once (HPIPM) and takes the full step, in three calls:
+a CasADi Function that shifts, linearizes and assembles the QP, the CasADi
+conic, and a CasADi Function that applies the step (cablesus/mpc/ocp.py says why).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from cablesus.layout import layouts
+from cablesus.mpc.ocp import DEFAULT_HPIPM, OCP, REF_SIZE, MPCSettings, build_ocp
+from cablesus.so3 import flat, hat, mat
+
+
+def _reorthonormalize(Rflat):
+    """One Newton step of the polar projection, R <- R (3 I - R^T R) / 2: the plan's R_p stays on SO(3)."""
+    R = mat(Rflat)
+    return flat(ca.mtimes(R, 3 * ca.DM.eye(3) - ca.mtimes(R.T, R)) / 2)
+
+
+def _shift(M, s, last_hold: bool):
+    """Columns moved left by s (fraction of a node, 0 <= s <= 1) by linear interpolation; the last one
+    extrapolated from its neighbour (states) or held (inputs)."""
+    K = M.shape[1]
+    nxt = ca.horzcat(M[:, 1:], M[:, K - 1] if last_hold else 2 * M[:, K - 1] - M[:, K - 2])
+    return (1 - s) * M + s * nxt
+
+
+# ----------------------------------------------------------------------------- RTI
+RTI_PREPARE_INPUTS = ["x_hat", "p", "ref", "X", "W", "shift"]
+RTI_PREPARE_OUTPUTS = ["h", "g", "a", "lba", "uba", "lbx", "ubx", "X_guess", "W_guess"]
+RTI_FINISH_INPUTS = ["x_hat", "p", "X_guess", "W_guess", "d"]
+RTI_FINISH_OUTPUTS = ["w0", "mu0", "X_plan", "W_plan", "step_norm", "max_viol"]
+
+
+@dataclass
+class RTIStep:
+    """What one real-time iteration returns (``RTI.step``)."""
+
+    w0: np.ndarray
+    """[U (6); z (3N-6)] to apply now."""
+    mu0: np.ndarray
+    """The desired tensions w0 means at x_hat (3N, inertial, cable i's force on the plate)."""
+    X: np.ndarray
+    W: np.ndarray
+    """The new plan (nx x nodes+1, nw x nodes): pass it back next sample."""
+    status: str
+    """The QP solver's return status (HPIPM: 0 = converged, 1 = max iterations, 2/3 = NaN/inf)."""
+    success: bool
+    qp_iter: int
+    step_norm: float
+    """max |QP step|: how far this iteration moved the plan (repeated iterations converge when small)."""
+    max_viol: float
+    """Largest violation of the *nonlinear* path constraints and input bounds along the new plan."""
+    duals: tuple[np.ndarray, np.ndarray]
+    """The QP's multipliers (lam_a, lam_x): pass them back with the plan next step (a warm start)."""
+
+
+def tangent_maps(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The QP's local coordinates of x_bp (16: 3 per rotation, as ``VectorLayout.tangent_size``).
+
+    * ``plus(x_bar, d) -> x``: x_bar moved by d; R_p <- R_p exp(hat(d_R)) (Rodrigues, stays on SO(3));
+    * ``minus(x, x_bar) -> d``: its inverse to first order; d_R = vee(R_bar^T R - R^T R_bar) / 2;
+    * ``basis(x_bar) -> E`` (22 x 16): d plus(x_bar, d) / dd at d = 0.
+
+    Planning in these coordinates removes the 6 directions of the 9 rotation entries that only leave
+    SO(3): the QP has 16 states instead of 22 (its IPM iteration costs ~(nx + nu)^3 per node).
+    """
+    X = layouts(n).x_bp
+    nt = X.tangent_size
+    xb, xs, d = ca.SX.sym("x_bar", X.size), ca.SX.sym("x", X.size), ca.SX.sym("d", nt)
+    plus, minus = [], []
+    off = 0
+    for f in X:
+        sl = X.slice(f.name)
+        if f.kind == "rotation":
+            Rb, R = mat(xb[sl]), mat(xs[sl])
+            dth = d[off:off + 3]
+            th = ca.sqrt(ca.sumsqr(dth) + 1e-24)
+            K_ = hat(dth)
+            expm = ca.SX.eye(3) + ca.sin(th) / th * K_ + (1 - ca.cos(th)) / th ** 2 * ca.mtimes(K_, K_)
+            plus.append(flat(ca.mtimes(Rb, expm)))
+            S = ca.mtimes(Rb.T, R)
+            minus.append(ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]) / 2)
+            off += 3
+        elif f.kind == "vector":
+            plus.append(xb[sl] + d[off:off + f.size])
+            minus.append(xs[sl] - xb[sl])
+            off += f.size
+        else:
+            raise NotImplementedError(f"tangent map of a {f.kind} field")
+    plus_f = ca.Function("mpc_plus", [xb, d], [ca.vertcat(*plus)], ["x_bar", "d"], ["x"])
+    minus_f = ca.Function("mpc_minus", [xs, xb], [ca.vertcat(*minus)], ["x", "x_bar"], ["d"])
+    # E from the first-order part of plus (the Rodrigues coefficients' derivatives vanish at d = 0)
+    lin = []
+    off = 0
+    for f in X:
+        sl = X.slice(f.name)
+        if f.kind == "rotation":
+            lin.append(flat(ca.mtimes(mat(xb[sl]), hat(d[off:off + 3]))))
+            off += 3
+        else:
+            lin.append(d[off:off + f.size])
+            off += f.size
+    E = ca.jacobian(ca.vertcat(*lin), d)
+    basis_f = ca.Function("mpc_tangent_basis", [xb], [ca.densify(E)], ["x_bar"], ["E"])
+    return plus_f, minus_f, basis_f
+
+
+class RTI:
+    """The sample step: ``prepare`` (CasADi Function) -> QP (CasADi conic) -> ``finish`` (CasADi Function).
+
+    * ``prepare(x_hat, p, ref, X, W, shift) -> (h, g, a, lba, uba, lbx, ubx, X_guess, W_guess)``: shift the
+      previous plan by ``shift`` nodes (ts / dt_node for a new sample, 0 to iterate again at the same
+      sample), linearize the dynamics, the path constraints and the Gauss-Newton residuals along it and
+      assemble the structured QP in the step d = [dx0 dw0 dx1 dw1 ... dxN], dx in the 16 local
+      coordinates of ``tangent_maps`` (dx0 = x_hat (-) X_guess[:, 0] by equal bounds);
+    * ``qp(h, g, a, lba, uba, lbx, ubx, lam_a0, lam_x0) -> (x = d, lam_a, lam_x, cost)``;
+    * ``finish(x_hat, p, X_guess, W_guess, d) -> (w0, mu0, X_plan, W_plan, step_norm, max_viol)``: the
+      full step (X_plan = X_guess (+) dX), the tensions of w0 and the nonlinear violations.
+
+    Three calls, not one: CasADi 3.8.2 segfaults when the HPIPM conic is embedded in an MX Function
+    (measured here, with and without x0/lam inputs), and calling it directly also gives its stats.
+    The two model-heavy Functions are plain CasADi Functions (``.save``, codegen).  The per-node
+    linearization ``stage``, most of the sample time otherwise, is compiled C (``cablesus.mpc.cache``:
+    built once per machine, loaded from the private cache) unless ``compile=False``.
+
+    An RTI holds no state between steps (the plan and the QP's duals are passed in and out of ``step``), so
+    one serves every planner of the process, on any thread.
+    """
+
+    def __init__(self, ocp: OCP, compile: bool = True, stage: ca.Function | None = None) -> None:
+        self.ocp = ocp
+        plus, minus, basis = tangent_maps(ocp.n)
+        if stage is None:
+            stage = stage_linearization(ocp, minus, basis)
+            if compile:
+                from cablesus.mpc.cache import compiled
+
+                stage = compiled(stage)
+        self.stage = stage
+        self.prepare = qp_assembly(ocp, stage, minus, basis)
+        self.qp = qp_solver(ocp, self.prepare)
+        self.finish = step_application(ocp, plus)
+        self.na = self.prepare.size1_out("a")
+        self.nv = self.prepare.size1_out("g")
+        self._qp_lock = threading.Lock()
+
+    def initial_guess(self, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A plan to start from: hold x_hat, w = 0 (zero accelerations, minimum-norm tensions)."""
+        K = self.ocp.settings.nodes
+        return np.tile(np.asarray(x_hat, float).reshape(-1, 1), (1, K + 1)), np.zeros((self.ocp.nw, K))
+
+    def step(self, x_hat, p, ref, X, W, shift: float | None = None,
+             duals: tuple[np.ndarray, np.ndarray] | None = None) -> RTIStep:
+        """One RTI from the previous plan (X, W) and the previous QP's ``duals`` (``RTIStep.duals``; None:
+        zeros); shift defaults to ts / dt_node (a new sample)."""
+        s = self.ocp.settings
+        sh = s.ts / s.dt_node if shift is None else shift
+        lam_a, lam_x = (np.zeros(self.na), np.zeros(self.nv)) if duals is None else duals
+        H, g, A, lba, uba, lbx, ubx, Xg, Wg = self.prepare(x_hat, p, ref, X, W, sh)
+        # the duals warm-start the active-set / ADMM solvers; HPIPM's IPM ignores them.  The lock keeps the
+        # stats read with the solve they belong to when planners on several threads share this QP solver.
+        with self._qp_lock:
+            sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, lam_a0=lam_a, lam_x0=lam_x)
+            st = self.qp.stats()
+        w0, mu0, Xn, Wn, sn, mv = self.finish(x_hat, p, Xg, Wg, sol["x"])
+        return RTIStep(np.array(w0).ravel(), np.array(mu0).ravel(), np.array(Xn), np.array(Wn),
+                       str(st.get("return_status")),
+                       bool(st.get("success")), int(st.get("iter_count", -1) or -1), float(sn), float(mv),
+                       (np.array(sol["lam_a"]).ravel(), np.array(sol["lam_x"]).ravel()))
+
+
+def stage_linearization(o: OCP, minus: ca.Function, basis: ca.Function) -> ca.Function:
+    """``mpc_stage_lin(x, w, x_next, ref, p) -> (A, B, b, C, D, h, H, g)``: one node's part of the QP, an SX
+    Function mapped over the nodes.  A, B: the dynamics in the local coordinates, b = x_next (-) F(x, w);
+    C, D, h: the path constraints and their Jacobians; H, g: the Gauss-Newton Hessian and gradient of the
+    stage cost in (dx, dw).  It depends on the model, the path functions and the cost, not on any bound."""
+    nx, nw = o.nx, o.nw
+    x, w, xn, ref, p = (ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("xn", nx),
+                        ca.SX.sym("ref", REF_SIZE), ca.SX.sym("p", o.np_))
+    xs = ca.SX.sym("xs", nx)
+    jm = ca.Function("jm", [xs, xn], [ca.jacobian(minus(xs, xn), xs)])
+    E = basis(x)
+    F = o.step(x, w, p)
+    Jm = jm(F, xn)
+    hv = o.h(x, w, p)
+    r = o.residual(x, w, ref)
+    Jrx, Jrw = ca.mtimes(ca.jacobian(r, x), E), ca.jacobian(r, w)
+    Hs = ca.blockcat([[ca.mtimes(Jrx.T, Jrx), ca.mtimes(Jrx.T, Jrw)],
+                      [ca.mtimes(Jrw.T, Jrx), ca.mtimes(Jrw.T, Jrw)]])
+    gs = ca.vertcat(ca.mtimes(Jrx.T, r), ca.mtimes(Jrw.T, r))
+    return ca.Function(
+        "mpc_stage_lin", [x, w, xn, ref, p],
+        ca.cse([ca.densify(ca.mtimes(Jm, ca.mtimes(ca.jacobian(F, x), E))),
+                ca.densify(ca.mtimes(Jm, ca.jacobian(F, w))), -minus(F, xn),
+                ca.densify(ca.mtimes(ca.jacobian(hv, x), E)), ca.densify(ca.jacobian(hv, w)), hv,
+                ca.densify(Hs), gs]),
+        ["x", "w", "x_next", "ref", "p"], ["A", "B", "b", "C", "D", "h", "H", "g"])
+
+
+def terminal_linearization(o: OCP, basis: ca.Function) -> ca.Function:
+    """``mpc_terminal_lin(x, ref) -> (H, g)``: the Gauss-Newton Hessian and gradient of the terminal cost."""
+    x, ref = ca.SX.sym("x", o.nx), ca.SX.sym("ref", REF_SIZE)
+    t = o.terminal(x, ref)
+    Jt = ca.mtimes(ca.jacobian(t, x), basis(x))
+    return ca.Function("mpc_terminal_lin", [x, ref], [ca.densify(ca.mtimes(Jt.T, Jt)), ca.mtimes(Jt.T, t)],
+                       ["x", "ref"], ["H", "g"])
+
+
+def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Function) -> ca.Function:
+    """``prepare`` (``RTI``): the previous plan shifted, the per-node ``stage`` mapped along it and the
+    structured QP assembled, in HPIPM's [x0 u0 x1 u1 ...] / [gap0 con0 gap1 con1 ...] layout."""
+    s = o.settings
+    K, nx, nw, nh = s.nodes, o.nx, o.nw, o.h.size1_out(0)
+    nt = basis.size2_out(0)
+    term = terminal_linearization(o, basis)
+    stages = stage.map(K, "serial")
+    x_hat, p_in = ca.MX.sym("x_hat", nx), ca.MX.sym("p", o.np_)
+    REF, Xp, Wp = ca.MX.sym("ref", REF_SIZE, K + 1), ca.MX.sym("X", nx, K + 1), ca.MX.sym("W", nw, K)
+    sh = ca.MX.sym("shift")
+    nv = (K + 1) * nt + K * nw
+    sR = layouts(o.n).x_bp.slice("R_p")
+    Xg = _shift(Xp, sh, last_hold=False)
+    Xg = ca.vertcat(Xg[:sR.start, :], ca.horzcat(*[_reorthonormalize(Xg[sR, k]) for k in range(K + 1)]),
+                    Xg[sR.stop:, :])
+    Wg = _shift(Wp, sh, last_hold=True)
+    A_, B_, b_, C_, D_, h_, H_, g_ = stages(Xg[:, :K], Wg, Xg[:, 1:], REF[:, :K], ca.repmat(p_in, 1, K))
+    HN, gN = term(Xg[:, K], REF[:, K])
+    As, Bs, Cs, Ds = (ca.horzsplit(M, M.shape[1] // K) for M in (A_, B_, C_, D_))
+    lm = ca.DM(np.diag(np.r_[np.full(nt, s.lm_x), np.full(nw, s.lm_w)]))
+    H = ca.diagcat(*[Hk + lm for Hk in ca.horzsplit(H_, nt + nw)], HN + ca.DM(np.eye(nt) * s.lm_x))
+    g = ca.vertcat(ca.vec(g_), gN)
+    lh, uh = ca.DM(o.lh), ca.DM(np.where(np.isinf(o.uh), BIG, o.uh))
+    rows, lba, uba, off = [], [], [], 0
+    for k in range(K):
+        right = nv - off - 2 * nt - nw
+        rows.append(ca.horzcat(*([ca.MX(nt, off)] if off else []), As[k], Bs[k], -ca.MX.eye(nt),
+                               *([ca.MX(nt, right)] if right else [])))
+        rows.append(ca.horzcat(*([ca.MX(nh, off)] if off else []), Cs[k], Ds[k], ca.MX(nh, nv - off - nt - nw)))
+        # A dx + B dw - dx' = x_bar' (-) F(x_bar, w_bar): the gap the step closes
+        lba += [b_[:, k], lh - h_[:, k]]
+        uba += [b_[:, k], uh - h_[:, k]]
+        off += nt + nw
+    Aqp = ca.vertcat(*rows)
+    d0 = minus(x_hat, Xg[:, 0])
+    lbx, ubx = [d0], [d0]
+    for k in range(K):
+        lbx += [ca.DM(o.wmin) - Wg[:, k], -BIG * ca.DM.ones(nt)]
+        ubx += [ca.DM(o.wmax) - Wg[:, k], BIG * ca.DM.ones(nt)]
+    return ca.Function("mpc_rti_prepare", [x_hat, p_in, REF, Xp, Wp, sh],
+                       [H, g, Aqp, ca.vertcat(*lba), ca.vertcat(*uba), ca.vertcat(*lbx), ca.vertcat(*ubx), Xg, Wg],
+                       RTI_PREPARE_INPUTS, RTI_PREPARE_OUTPUTS)
+
+
+def qp_solver(o: OCP, prepare: ca.Function) -> ca.Function:
+    """The CasADi conic of the QP that ``prepare`` assembles (its sparsity), with ``_qp_options``."""
+    s = o.settings
+    nt = layouts(o.n).x_bp.tangent_size
+    return ca.conic("mpc_qp", s.qp_solver, {"h": prepare.sparsity_out("h"), "a": prepare.sparsity_out("a")},
+                    _qp_options(s, s.nodes, nt, o.nw, o.h.size1_out(0)))
+
+
+def step_application(o: OCP, plus: ca.Function) -> ca.Function:
+    """``finish`` (``RTI``): the full step applied to the guess, the tensions of w0 and the largest violation
+    of the nonlinear path constraints and input bounds along the new plan."""
+    K, nx, nw = o.settings.nodes, o.nx, o.nw
+    nt = plus.size1_in("d")
+    nv = (K + 1) * nt + K * nw
+    x_hat, p_in = ca.MX.sym("x_hat", nx), ca.MX.sym("p", o.np_)
+    Xg_in, Wg_in, d = ca.MX.sym("X_guess", nx, K + 1), ca.MX.sym("W_guess", nw, K), ca.MX.sym("d", nv)
+    dX = ca.horzcat(*[d[k * (nt + nw):k * (nt + nw) + nt] for k in range(K + 1)])
+    dW = ca.horzcat(*[d[k * (nt + nw) + nt:(k + 1) * (nt + nw)] for k in range(K)])
+    Xn = plus.map(K + 1)(Xg_in, dX)
+    Wn = Wg_in + dW
+    w0 = Wn[:, 0]
+    uh = ca.DM(np.where(np.isinf(o.uh), BIG, o.uh))
+    hv_new = o.h.map(K, "serial")(Xn[:, :K], Wn, ca.repmat(p_in, 1, K))
+    viol = ca.vertcat(ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.lh), 1, K) - hv_new)),
+                      ca.vec(ca.fmax(0, hv_new - ca.repmat(uh, 1, K))),
+                      ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.wmin), 1, K) - Wn)),
+                      ca.vec(ca.fmax(0, Wn - ca.repmat(ca.DM(o.wmax), 1, K))))
+    return ca.Function("mpc_rti_finish", [x_hat, p_in, Xg_in, Wg_in, d],
+                       [w0, o.tensions(x_hat, w0, p_in), Xn, Wn, ca.mmax(ca.fabs(d)), ca.mmax(viol)],
+                       RTI_FINISH_INPUTS, RTI_FINISH_OUTPUTS)
+
+
+BIG = 1e8
+"""Stands for an infinite bound in the QP (HPIPM's interface replaces inf by 1e8 anyway)."""
+
+
+def build_rti(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray | None = None,
+              ocp: OCP | None = None, compile: bool = True, stage: ca.Function | None = None) -> RTI:
+    """The real-time-iteration sample step for n quadrotors (see ``RTI``); ``stage``: the per-node
+    linearization of an RTI whose OCP has the same model, path functions and cost, and differs at most in
+    its bounds (it depends on nothing else), so that its compiled code serves both."""
+    return RTI(ocp or build_ocp(n, settings, p_nominal), compile=compile, stage=stage)
+
+
+def _qp_options(s: MPCSettings, K: int, nx: int, nw: int, nh: int) -> dict:
+    """Options of the QP solver: HPIPM gets its OCP structure (no detection, no guessing)."""
+    if s.qp_solver == "hpipm":
+        base = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULT_HPIPM.items()}
+        base.update({"N": K, "nx": [nx] * (K + 1), "nu": [nw] * K + [0], "ng": [nh] * K + [0]})
+    elif s.qp_solver == "osqp":
+        # (CasADi 3.8 refuses OSQP's own warm_start: its warm_start_primal/dual start from the x0/lam inputs)
+        base = {"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": 4000, "polish": False},
+                "warm_start_primal": True, "warm_start_dual": True, "error_on_fail": False}
+    elif s.qp_solver == "qrqp":
+        base = {"print_iter": False, "print_header": False, "error_on_fail": False, "max_iter": 200}
+    else:  # daqp and any other conic: their defaults
+        base = {"error_on_fail": False}
+    for k, v in s.qp_options.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            base[k] = {**base[k], **v}
+        else:
+            base[k] = v
+    return base

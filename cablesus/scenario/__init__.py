@@ -1,0 +1,2 @@
+"""Scenario files: the document and its validation, the [simulation] and controller tables, the value
+readers (one line per mistake) and the paper's initial state."""

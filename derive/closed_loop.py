@@ -1,0 +1,148 @@
+"""Every generated closed loop, assembled in one place: the controller, a plant, the command filter.
+
+``closed_loop_functions`` builds them all from the controller (``derive.controller``), the rigid plant
+(``derive.plant``) and the slack-cable plant (``derive.slack``):
+
+* the SX bodies, each one CSE pass: ``closed_loop_signals`` (the paper's outer law),
+  ``closed_loop_mpc_signals`` (the predictive controller's filtered command), ``closed_loop_mismatch_signals``
+  (the controller on p_nominal, the plant on p_plant) and ``closed_loop_no_feedforward``;
+* thin MX views of a body: ``controller``, ``closed_loop``, ``controller_health``, ``attitude_errors``,
+  ``closed_loop_mismatch``, so the generated C holds the fourth-order command derivatives once;
+* a body on the state the integrator carries: ``closed_loop_mpc`` ([x; c]), ``closed_loop_slack``
+  (x_slack) and ``closed_loop_slack_mpc`` ([x_slack; c]).
+
+The controller's input u = [f_0; M_0; ...; f_{N-1}; M_{N-1}] reaches a plant only through ``drive``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from cablesus.layout import N_QUAD, layouts, slack_state
+from derive.controller import ControllerBuilder
+from derive.slack import guards
+from derive.to_casadi import ldl_solve
+
+SIGNALS = ("xdot", "min_mu", "u", "thrust", "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt",
+           "e_R", "e_W")
+"""Outputs of ``closed_loop_signals``, the one heavy body every closed-loop function calls."""
+MISMATCH = ("xdot", "min_mu", "cable_tension")
+"""Outputs of ``closed_loop_mismatch_signals``."""
+
+
+def drive(plant: ca.Function, x, u, p, *rest):
+    """``plant(x, u, p, *rest)`` under the controller's u = [f_i; M_i]: the one place where every generated
+    closed loop (``closed_loop_functions``) hands the controller's (f_i, M_i) to a plant (``full_dynamics``,
+    ``cable_tension``, ``slack_dynamics``).  A stage between them (rotor limits, motor lag) is an edit here;
+    a stage with a state of its own also appends that state where ``on_state`` appends the command
+    filter's c.  (The controller's own feedforward field, ``ControllerBuilder.build``, is its model of the
+    plant, not the loop.)"""
+    return plant(x, u, p, *rest)
+
+
+def _cond_frobenius(B: ca.SX) -> ca.SX:
+    """||B||_F ||B^{-1}||_F: an upper bound of the 2-norm condition number (within n)."""
+    inv = ldl_solve(B, ca.SX.eye(B.shape[0]))
+    return ca.norm_fro(B) * ca.norm_fro(inv)
+
+
+def loop_body(name: str, builder: ControllerBuilder, g: dict, plant: dict[str, ca.Function], outputs: tuple[str, ...],
+         mismatch: bool = False) -> ca.Function:
+    """An SX closed-loop body: the controller ``g = builder.build()`` driving the rigid plant, with ``outputs``
+    (of SIGNALS, plus ``c_rate`` for a commanded builder).  ``mismatch``: the plant on its own parameters,
+    the input ``p_plant`` (the controller keeps ``p_nominal``)."""
+    x, p, k = builder.x, builder.p, builder.k
+    p_plant = ca.SX.sym("p_plant", builder.lay.p.size) if mismatch else p
+    xdot = drive(plant["full_dynamics"], x, g["u"], p_plant)
+    tension = drive(plant["cable_tension"], x, g["u"], p_plant)
+    A = g["A"]
+    values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
+              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
+              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
+              "e_R": g["e_R"], "e_W": g["e_W"]}
+    if mismatch:
+        args, names = [x, p_plant, p, k], ["x", "p_plant", "p_nominal", "k"]
+    elif builder.c is None:
+        args, names = [x, p, k], ["x", "p", "k"]
+    else:
+        args, names = [x, p, k, builder.c, builder.target, builder.omega], ["x", "p", "k", "c", "target", "omega"]
+        values["c_rate"] = builder.c_rate
+    return ca.Function(name, args, ca.cse([values[s] for s in outputs]), names, list(outputs))
+
+
+def view(name: str, of: ca.Function, outputs: list[str]) -> ca.Function:
+    """A thin MX function returning some outputs of the body ``of``: C and ``.casadi`` carry the body once."""
+    args = [ca.MX.sym(of.name_in(j), of.sparsity_in(j)) for j in range(of.n_in())]
+    res = of.call(dict(zip(of.name_in(), args)))
+    return ca.Function(name, args, [res[o] for o in outputs], of.name_in(), outputs)
+
+
+def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None = None) -> ca.Function:
+    """The body ``signals`` on the state the integrator carries.
+
+    ``slack`` None: the rigid plant of the body itself, on x; else the slack-cable plant ``slack_dynamics``
+    on x_slack, with the active set ``taut``, giving also the tensions (exactly 0 while slack) and the
+    guards (``derive.slack.guards``: an event is a guard turning negative).  A commanded body
+    (``closed_loop_mpc_signals``) takes the command filter's state c after the plant's, and its ``target``
+    and ``omega`` as the last inputs: xdot = [xdot; c_rate].
+    """
+    lay = layouts(n)
+    nx = lay.x.size
+    ns = nx if slack is None else slack_state(n).size
+    commanded = "c" in signals.name_in()
+    nc = signals.sparsity_in("c").nnz() if commanded else 0
+    x, p = ca.MX.sym("x", ns + nc), ca.MX.sym("p", lay.p.size)
+    k = ca.MX.sym("k", signals.sparsity_in(2))
+    taut = [ca.MX.sym("taut", n)] if slack is not None else []
+    extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
+    command = {"c": x[ns:], "target": extra[0], "omega": extra[1]} if commanded else {}
+    out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
+    if slack is None:
+        xdot, plant_outs, plant_names = out["xdot"], [], []
+    else:
+        xdot, tension = drive(slack, x[:ns], out["u"], p, taut[0])
+        tension = taut[0] * tension  # exactly 0 while slack
+        plant_outs, plant_names = [tension, guards(x[:ns], tension, p, taut[0], n)], ["tension", "guard"]
+    if commanded:
+        xdot = ca.vertcat(xdot, out["c_rate"])
+    return ca.Function(name, [x, p, k, *taut, *extra], [xdot, *plant_outs, out["min_mu"]],
+                       ["x", "p", "k", *(["taut"] if taut else []), *(["target", "omega"] if commanded else [])],
+                       ["xdot", *plant_names, "min_mu"])
+
+
+def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Function], n: int = N_QUAD
+                          ) -> dict[str, ca.Function]:
+    """Every closed loop of the family (module doc), each controller built once; the controller's
+    (f_i, M_i) reach the plants through ``drive``, the one place for a stage between them.
+
+    ``closed_loop_signals(x, p, k)`` computes, with one CSE pass, the closed-loop xdot (paper eqs.
+    (10)-(14) driven by the controller of (23)-(35)), the smallest desired tension norm (the integrator's
+    singular-command stop), u, the thrust vectors, mu_i, the actual tensions, cond(A A^T) and the attitude
+    errors.  ``closed_loop_mpc_signals(x, p, k, c, target, omega)`` is the same with the outer law replaced
+    by the command v = [U1; U2; lam_null], the output of a critically damped filter of order FILTER_ORDER
+    (a pole of that order at -omega) driven by the plan's ``target``, with state c = [v; v'; ...] (its rate
+    is the extra output ``c_rate``); so the cable and attitude commands' derivatives, taken along the plant
+    (or the nominal flow) and along the filter, are exact and continuous (docs/transport.md).
+    """
+    full = ControllerBuilder(plant, feedforward=True, n=n)
+    g = full.build()
+    signals = loop_body("closed_loop_signals", full, g, plant, SIGNALS)
+    mismatch = loop_body("closed_loop_mismatch_signals", full, g, plant, MISMATCH, mismatch=True)
+    bare = ControllerBuilder(plant, feedforward=False, n=n)
+    commanded = ControllerBuilder(plant, True, n, commanded=True)
+    mpc_signals = loop_body("closed_loop_mpc_signals", commanded, commanded.build(), plant, (*SIGNALS, "c_rate"))
+    return {
+        "closed_loop_signals": signals,
+        "controller": view("controller", signals, ["u", "thrust", "tension"]),
+        "closed_loop": view("closed_loop", signals, ["xdot"]),
+        "closed_loop_no_feedforward": loop_body("closed_loop_no_feedforward", bare, bare.build(), plant, ("xdot",)),
+        "controller_health": view("controller_health", signals,
+                                  ["min_mu", "cond_AAt", "min_tension", "mu_norm", "cable_tension"]),
+        "attitude_errors": view("attitude_errors", signals, ["e_R", "e_W"]),
+        "closed_loop_mismatch_signals": mismatch,
+        "closed_loop_mismatch": view("closed_loop_mismatch", mismatch, ["xdot"]),
+        "closed_loop_slack": on_state("closed_loop_slack", signals, n, slack["slack_dynamics"]),
+        "closed_loop_mpc_signals": mpc_signals,
+        "closed_loop_mpc": on_state("closed_loop_mpc", mpc_signals, n),
+        "closed_loop_slack_mpc": on_state("closed_loop_slack_mpc", mpc_signals, n, slack["slack_dynamics"]),
+    }
