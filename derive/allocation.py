@@ -6,7 +6,7 @@ these pieces, so the two cannot drift:
 
 * ``pfl_terms``: from the derived ball-plate blocks, the wrench c + S U on the plate that realizes the
   plate accelerations U = [U1; U2], and the ball's acceleration under them (ideal PFL);
-* ``ideal_rates``: the ball-plate state's rate under the ideal PFL (``cablesus.so3.state_rates``);
+* ``ideal_rates``: the ball-plate state's rate under the ideal PFL (``cablesus.layout.so3.state_rates``);
 * ``Allocation``: A = [I ... I; hat(x_0) ... hat(x_{N-1})], the minimum-norm tensions
   A^T (A A^T)^{-1} [R_p^T F; tau] and the part A^T (A A^T)^{-1} A v of v that changes the wrench (v minus
   it lies in null(A)).
@@ -20,7 +20,7 @@ from __future__ import annotations
 import casadi as ca
 
 from cablesus.layout import VectorLayout, layouts
-from cablesus.so3 import fields, hat, state_rates
+from cablesus.layout.so3 import fields, hat, state_rates
 from derive.to_casadi import ldl_solve
 
 

@@ -42,7 +42,7 @@ from math import comb
 import casadi as ca
 
 from cablesus.layout import N_QUAD, command_size, layouts
-from cablesus.so3 import fields, hat, mat, vee
+from cablesus.layout.so3 import fields, hat, mat, vee
 from derive.allocation import Allocation, allocation_matrix, ideal_rates, pfl_terms
 from derive.plant import quadrotor_loads
 

@@ -152,7 +152,7 @@ def coordinates(x: Symbols, qdot: list[sp.Matrix]) -> list[Coordinate]:
 
 
 def state_rates(x: Symbols, accelerations: dict[str, sp.Matrix]) -> dict[sp.Symbol, sp.Expr]:
-    """d/dt of every state symbol, read off the layout's kinds (the SymPy twin of ``cablesus.so3.state_rates``):
+    """d/dt of every state symbol, read off the layout's kinds (the SymPy twin of ``cablesus.layout.so3.state_rates``):
     R hat(W) for a rotation, w x q for a direction, the velocity for a coordinate, and
     ``accelerations[name]`` (the unknowns) for each velocity field."""
     rates: dict[sp.Symbol, sp.Expr] = {}

@@ -14,7 +14,7 @@ from __future__ import annotations
 import casadi as ca
 
 from cablesus.layout import layouts
-from cablesus.so3 import mat
+from cablesus.layout.so3 import mat
 from derive.allocation import Allocation, ideal_rates, pfl_terms
 
 

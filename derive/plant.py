@@ -18,7 +18,7 @@ import casadi as ca
 import sympy as sp
 
 from cablesus.layout import N_QUAD, layouts
-from cablesus.so3 import state_rates
+from cablesus.layout.so3 import state_rates
 from derive import loads
 from derive.structure import ball_plate_blocks as bp_blocks
 from derive.structure import full_structure

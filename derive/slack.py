@@ -33,8 +33,7 @@ from functools import cache
 import casadi as ca
 import sympy as sp
 
-from cablesus import so3
-from cablesus.layout import N_QUAD, Field, VectorLayout, layouts, slack_state
+from cablesus.layout import N_QUAD, Field, VectorLayout, layouts, slack_state, so3
 from derive.mechanics import MechanicalSystem
 from derive.model import Accelerations, Kinematics, actuator_work, coordinates, energies, load_work, state_rates
 from derive.symbolic import E3, Symbols, hat, jacobian, vector_symbols
@@ -159,7 +158,7 @@ def mode_system_function(s: SlackSystem) -> ca.Function:
 
 def mode_dynamics_function(mode_system: ca.Function, n: int) -> ca.Function:
     """``slack_dynamics(x, u, p, taut) -> xdot, tension``: the mode's system solved (sparse QR), xdot of
-    x_slack by the layout's kinematics (``cablesus.so3.state_rates``)."""
+    x_slack by the layout's kinematics (``cablesus.layout.so3.state_rates``)."""
     x, u, p, taut = (ca.MX.sym(name, mode_system.sparsity_in(j)) for j, name in enumerate(("x", "u", "p", "taut")))
     A, b = mode_system(x, u, p, taut)
     sol = ca.solve(A, b, "qr")

@@ -11,10 +11,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # derive/ derives and generates only, and imports nothing of the runtime but the layout contract
-# (cablesus/layout.py, cablesus/so3.py); paper.py is only checked against, and toolchain.py only guards the
-# versions: neither shapes the output
+# (the package cablesus/layout/: the layouts and their kinds in CasADi); paper.py is only checked against, and
+# toolchain.py only guards the versions: neither shapes the output
 SOURCES = sorted([*(p for p in (ROOT / "derive").glob("*.py") if p.name not in ("paper.py", "toolchain.py")),
-                  ROOT / "cablesus" / "layout.py", ROOT / "cablesus" / "so3.py"])
+                  *(ROOT / "cablesus" / "layout").glob("*.py")])
 
 
 def sources_hash() -> str:

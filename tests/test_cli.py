@@ -66,7 +66,7 @@ BAD = {
     "malformed TOML": ("[plate\nmass = 1\n", "scenario.toml", "malformed TOML"),
     "table expected": ("plate = 3\n", "plate", "must be a table"),
     "huge integer": ("gravity = " + "1" * 400 + "\n", "gravity", "finite"),
-    # wind and drag (declared in cablesus/layout.py)
+    # wind and drag (declared in cablesus/layout/)
     "negative plate drag": ("[plate]\ndrag = [-0.1, 0.0]\n", "plate.drag", ">= 0"),
     "wind of 2 numbers": ("wind = [1.0, 2.0]\n", "wind", "shape"),
     "wind not finite": ("wind = [1.0, inf, 0.0]\n", "wind", "finite"),

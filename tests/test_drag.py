@@ -1,4 +1,4 @@
-"""Wind and aerodynamic drag, declared once (derive/loads.py, cablesus/layout.py) and reaching every model.
+"""Wind and aerodynamic drag, declared once (derive/loads.py, cablesus/layout/) and reaching every model.
 
 Kinds of check: *independent reference* (the rigid and the slack plant against the Newton-Euler model of
 tests/reference.py, which shares no code with derive/), *property* (the energy balance with the drag's

@@ -68,8 +68,8 @@ import casadi as ca
 import numpy as np
 
 from cablesus.layout import layouts
+from cablesus.layout.so3 import flat, hat, mat
 from cablesus.mpc.model import generated, n_input, n_internal, null_basis, prediction_step, tensions
-from cablesus.so3 import flat, hat, mat
 
 E3 = ca.DM([0, 0, 1])
 

@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 
 from cablesus.layout import layouts
+from cablesus.layout.so3 import flat, hat, mat
 from cablesus.mpc.ocp import DEFAULT_HPIPM, OCP, REF_SIZE, MPCSettings, build_ocp
-from cablesus.so3 import flat, hat, mat
 
 
 def _reorthonormalize(Rflat):
