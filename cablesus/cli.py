@@ -135,7 +135,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.plots:
         from cablesus.output.plots import write_plots
 
-        write_plots(Path(args.plots), traj.t, traj.x, sig, traj.mpc, traj.reference)
+        write_plots(Path(args.plots), traj.t, traj.x, sig, traj.mpc, traj.reference, p=sc.p)
     if gif is not None:
         gif.result()
     elif args.animate:

@@ -5,8 +5,9 @@
 
 from __future__ import annotations
 
-from cablesus.layout import LAYOUTS, N_QUAD
+from cablesus.layout import LAYOUTS, N_QUAD, rotor_state
 from cablesus.model import artifacts
+from cablesus.run.rotors import SATURATION_TOL
 from cablesus.scenario.config import toml_value
 
 
@@ -15,7 +16,7 @@ def _sizes() -> dict[str, int]:
     X = LAYOUTS["x"]
     r = X.slice("R_p")
     return {"nx": X.size, "nu": LAYOUTS["u"].size, "np": LAYOUTS["p"].size, "nk": LAYOUTS["k"].size,
-            "n": N_QUAD, "r0": r.start + 1, "r1": r.stop}
+            "n": N_QUAD, "r0": r.start + 1, "r1": r.stop, "nr": rotor_state(X, N_QUAD).field("rotor_thrust").size}
 
 
 UNITS_NOTE = "SI units; the inertial z axis points up, gravity is -g e3; matrices are flattened row by row."
@@ -81,7 +82,8 @@ def _event_keys() -> str:
     return ("The events as data, entry for entry with `events`: `event_kind` (str, one of "
             + ", ".join(f"`{kind}`" for kind in EventKind) + "), `event_t` (float, s: the instant, or the "
             "interval's first record) and `event_data` (str: one JSON object per event, its numbers). An "
-            f"interval's object gives its last record `t_end`, and its minimum and when (`t_min`): {numbers}. "
+            "interval's object gives its last record `t_end`, and its extreme and when (`t_min`, or `t_max` "
+            f"for a saturation's largest shortfall): {numbers}. "
             "Release, impact and mpc events carry the numbers of their message. A file written before these "
             "three keys has `events` alone; `cablesus view` still reads it.")
 
@@ -166,7 +168,12 @@ def render() -> str:
             "(one line per event), `event_kind`, `event_t` and `event_data` (the same events as data, below); "
             "with `cable_model = \"slack\"` also `cable_taut` and "
             f"`distance` (n x {sizes['n']}); with `[controller] kind = \"mpc\"` also `reference` (n x 3), `mpc_t`, "
-            "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md).", "",
+            "`mpc_solve_time`, `mpc_iterations` and `mpc_status` (one per sample; docs/transport.md); with "
+            f"`[quadrotor.rotors]` also `rotor_thrust` (n x {sizes['nr']}, the actual thrust of each rotor, "
+            f"quadrotor i's rotor j at 4 i + j), `rotor_command` (n x {sizes['nr']}, what the motors are asked "
+            f"for after desaturation and clipping) and `saturated` (n x {sizes['n']}, bool: the shortfall "
+            f"max_j |command_j - demand_j| of quadrotor i is above {SATURATION_TOL:g} N), and `u` is the "
+            "controller's command (the applied wrench is that of `rotor_thrust`).", "",
             _event_keys(), ""]
     out += _scenario_section()
     out += ["## Using them from C", "", C_EXAMPLE.format(**sizes), "", "## From plain CasADi (Python)", "",

@@ -9,7 +9,12 @@
 * thin MX views of a body: ``controller``, ``closed_loop``, ``controller_health``, ``attitude_errors``,
   ``closed_loop_mismatch``, so the generated C holds the fourth-order command derivatives once;
 * a body on the state the integrator carries: ``closed_loop_mpc`` ([x; c]), ``closed_loop_slack``
-  (x_slack) and ``closed_loop_slack_mpc`` ([x_slack; c]).
+  (x_slack) and ``closed_loop_slack_mpc`` ([x_slack; c]);
+* the same loops with the rotors (derive/rotors.py) between the controller and the plant, on
+  ``rotor_state`` (the rotors' thrusts after the plant's state, before c): ``rotor_allocation``, the MX
+  bodies ``closed_loop_rotors_signals`` and ``closed_loop_mpc_rotors_signals`` (each calls the heavy body of
+  its controller once and the plant on the applied wrench) and ``closed_loop_rotors``,
+  ``closed_loop_slack_rotors``, ``closed_loop_mpc_rotors``, ``closed_loop_slack_mpc_rotors``.
 
 The controller's input u = [f_0; M_0; ...; f_{N-1}; M_{N-1}] reaches a plant only through ``drive``.
 """
@@ -18,8 +23,9 @@ from __future__ import annotations
 
 import casadi as ca
 
-from cablesus.layout import N_QUAD, layouts, slack_state
+from cablesus.layout import N_QUAD, ROTORS_PER_QUADROTOR, layouts, rotor_state, slack_state
 from derive.controller import ControllerBuilder
+from derive.rotors import Actuation, RotorStage
 from derive.slack import guards
 from derive.to_casadi import ldl_solve
 
@@ -28,16 +34,26 @@ SIGNALS = ("xdot", "min_mu", "u", "thrust", "tension", "mu_norm", "cable_tension
 """Outputs of ``closed_loop_signals``, the one heavy body every closed-loop function calls."""
 MISMATCH = ("xdot", "min_mu", "cable_tension")
 """Outputs of ``closed_loop_mismatch_signals``."""
+ROTOR_SIGNALS = ("xdot", "min_mu", "u", "rotor_command", "rotor_thrust", "u_applied", "shortfall", "thrust",
+                 "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt", "e_R", "e_W")
+"""Outputs of ``closed_loop_rotors_signals`` (and, with ``c_rate``, of ``closed_loop_mpc_rotors_signals``):
+xdot of rotor_state(x), rotor_thrust the applied thrusts, u_applied their wrench; xdot, cable_tension and
+min_tension under the applied wrench, the rest the controller's."""
 
 
-def drive(plant: ca.Function, x, u, p, *rest):
+def drive(plant: ca.Function, x, u, p, *rest, rotors: Actuation | None = None):
     """``plant(x, u, p, *rest)`` under the controller's u = [f_i; M_i]: the one place where every generated
     closed loop (``closed_loop_functions``) hands the controller's (f_i, M_i) to a plant (``full_dynamics``,
-    ``cable_tension``, ``slack_dynamics``).  A stage between them (rotor limits, motor lag) is an edit here;
-    a stage with a state of its own also appends that state where ``on_state`` appends the command
-    filter's c.  (The controller's own feedforward field, ``ControllerBuilder.build``, is its model of the
-    plant, not the loop.)"""
-    return plant(x, u, p, *rest)
+    ``cable_tension``, ``slack_dynamics``).  ``rotors``: the rotor stage under this u
+    (``RotorStage.actuate``, derive/rotors.py): the plant receives the wrench of the rotors' applied thrusts
+    instead; the stage's state, the thrusts, follows the plant's (``rotor_state``) and its rate the plant's
+    xdot.  (The controller's own feedforward field, ``ControllerBuilder.build``, is its model of the plant,
+    not the loop: it assumes the ideal actuators.)"""
+    if rotors is None:
+        return plant(x, u, p, *rest)
+    if rotors.u is not u:
+        raise ValueError("drive: the rotor stage was built for another u")
+    return plant(x, rotors.u_applied, p, *rest)
 
 
 def _cond_frobenius(B: ca.SX) -> ca.SX:
@@ -77,37 +93,66 @@ def view(name: str, of: ca.Function, outputs: list[str]) -> ca.Function:
     return ca.Function(name, args, [res[o] for o in outputs], of.name_in(), outputs)
 
 
-def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None = None) -> ca.Function:
+def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None = None,
+             rotors: tuple[RotorStage, ca.Function] | None = None) -> ca.Function:
     """The body ``signals`` on the state the integrator carries.
 
     ``slack`` None: the rigid plant of the body itself, on x; else the slack-cable plant ``slack_dynamics``
     on x_slack, with the active set ``taut``, giving also the tensions (exactly 0 while slack) and the
-    guards (``derive.slack.guards``: an event is a guard turning negative).  A commanded body
-    (``closed_loop_mpc_signals``) takes the command filter's state c after the plant's, and its ``target``
-    and ``omega`` as the last inputs: xdot = [xdot; c_rate].
+    guards (``derive.slack.guards``: an event is a guard turning negative).  ``rotors`` (the stage and the
+    rigid plant ``full_dynamics``): the rotors between the body's controller and the plant, their thrusts
+    appended to the plant's state (``rotor_state``) and their rate to its xdot.  A commanded body
+    (``closed_loop_mpc_signals``) takes the command filter's state c after the plant's (and the rotors'),
+    and its ``target`` and ``omega`` as the last inputs: xdot = [xdot; c_rate].
     """
     lay = layouts(n)
     nx = lay.x.size
     ns = nx if slack is None else slack_state(n).size
+    nr = ROTORS_PER_QUADROTOR * n if rotors is not None else 0
     commanded = "c" in signals.name_in()
     nc = signals.sparsity_in("c").nnz() if commanded else 0
-    x, p = ca.MX.sym("x", ns + nc), ca.MX.sym("p", lay.p.size)
+    x, p = ca.MX.sym("x", ns + nr + nc), ca.MX.sym("p", lay.p.size)
     k = ca.MX.sym("k", signals.sparsity_in(2))
     taut = [ca.MX.sym("taut", n)] if slack is not None else []
     extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
-    command = {"c": x[ns:], "target": extra[0], "omega": extra[1]} if commanded else {}
+    command = {"c": x[ns + nr:], "target": extra[0], "omega": extra[1]} if commanded else {}
     out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
+    stage = None if rotors is None else rotors[0].actuate(out["u"], x[ns:ns + nr], p)
     if slack is None:
-        xdot, plant_outs, plant_names = out["xdot"], [], []
+        xdot = out["xdot"] if rotors is None else drive(rotors[1], x[:nx], out["u"], p, rotors=stage)
+        plant_outs, plant_names = [], []
     else:
-        xdot, tension = drive(slack, x[:ns], out["u"], p, taut[0])
+        xdot, tension = drive(slack, x[:ns], out["u"], p, taut[0], rotors=stage)
         tension = taut[0] * tension  # exactly 0 while slack
         plant_outs, plant_names = [tension, guards(x[:ns], tension, p, taut[0], n)], ["tension", "guard"]
+    if stage is not None:
+        xdot = ca.vertcat(xdot, stage.rate)
     if commanded:
         xdot = ca.vertcat(xdot, out["c_rate"])
     return ca.Function(name, [x, p, k, *taut, *extra], [xdot, *plant_outs, out["min_mu"]],
                        ["x", "p", "k", *(["taut"] if taut else []), *(["target", "omega"] if commanded else [])],
                        ["xdot", *plant_names, "min_mu"])
+
+
+def rotor_body(name: str, signals: ca.Function, n: int, stage: RotorStage, plant: dict[str, ca.Function]
+               ) -> ca.Function:
+    """The heavy body ``signals`` (``closed_loop_signals`` or ``closed_loop_mpc_signals``) with the rotors
+    between its controller and the rigid plant, on rotor_state(x) (the command filter's c, ``target`` and
+    ``omega`` stay separate inputs, as in the body): ROTOR_SIGNALS (and ``c_rate``).  It calls the body once,
+    so the C holds the controller once; the plant is evaluated again on the applied wrench."""
+    nx, nr = layouts(n).x.size, ROTORS_PER_QUADROTOR * n
+    args = [ca.MX.sym(signals.name_in(j), signals.sparsity_in(j)) for j in range(signals.n_in())]
+    args[0] = ca.MX.sym("x", rotor_state(layouts(n).x, n).size)
+    ins = dict(zip(signals.name_in(), args))
+    x, p = ins["x"], ins["p"]
+    out = signals.call({**ins, "x": x[:nx]})
+    act = stage.actuate(out["u"], x[nx:nx + nr], p)
+    tension = drive(plant["cable_tension"], x[:nx], out["u"], p, rotors=act)
+    values = {**out, "xdot": ca.vertcat(drive(plant["full_dynamics"], x[:nx], out["u"], p, rotors=act), act.rate),
+              "rotor_command": act.command, "rotor_thrust": act.applied, "u_applied": act.u_applied,
+              "shortfall": act.shortfall, "cable_tension": tension, "min_tension": ca.mmin(tension)}
+    outputs = [*ROTOR_SIGNALS, *(["c_rate"] if "c_rate" in signals.name_out() else [])]
+    return ca.Function(name, args, [values[o] for o in outputs], signals.name_in(), outputs)
 
 
 def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Function], n: int = N_QUAD
@@ -131,6 +176,8 @@ def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Fun
     bare = ControllerBuilder(plant, feedforward=False, n=n)
     commanded = ControllerBuilder(plant, True, n, commanded=True)
     mpc_signals = loop_body("closed_loop_mpc_signals", commanded, commanded.build(), plant, (*SIGNALS, "c_rate"))
+    stage = RotorStage.build(n)
+    rotors = (stage, plant["full_dynamics"])
     return {
         "closed_loop_signals": signals,
         "controller": view("controller", signals, ["u", "thrust", "tension"]),
@@ -145,4 +192,13 @@ def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Fun
         "closed_loop_mpc_signals": mpc_signals,
         "closed_loop_mpc": on_state("closed_loop_mpc", mpc_signals, n),
         "closed_loop_slack_mpc": on_state("closed_loop_slack_mpc", mpc_signals, n, slack["slack_dynamics"]),
+        "rotor_allocation": stage.allocation,
+        "closed_loop_rotors_signals": rotor_body("closed_loop_rotors_signals", signals, n, stage, plant),
+        "closed_loop_rotors": on_state("closed_loop_rotors", signals, n, rotors=rotors),
+        "closed_loop_slack_rotors": on_state("closed_loop_slack_rotors", signals, n, slack["slack_dynamics"],
+                                             rotors),
+        "closed_loop_mpc_rotors_signals": rotor_body("closed_loop_mpc_rotors_signals", mpc_signals, n, stage, plant),
+        "closed_loop_mpc_rotors": on_state("closed_loop_mpc_rotors", mpc_signals, n, rotors=rotors),
+        "closed_loop_slack_mpc_rotors": on_state("closed_loop_slack_mpc_rotors", mpc_signals, n,
+                                                 slack["slack_dynamics"], rotors),
     }

@@ -24,7 +24,7 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from cablesus.layout import MIN_QUADROTORS, N_QUAD, command_size, layouts, slack_state
+from cablesus.layout import MIN_QUADROTORS, N_QUAD, command_size, layouts, rotor_state, slack_state
 from derive import toolchain
 from derive.controller import FILTER_ORDER
 from derive.sources import ROOT, SOURCES, sources_hash  # noqa: F401 (re-exported)
@@ -33,15 +33,19 @@ DEFAULT_OUT = ROOT / "generated"
 GENERATED_BY = "python -m derive.generate"  # the mark in a family's manifest, by which a folder is known as one
 C_NAME = "cablesus_generated"
 # One C file per unit, compiled separately (in parallel, and only the units a
-# command needs): the plant is small, the closed loop holds the heavy body.
+# command needs): the plant is small, the closed loop holds the heavy body.  A unit
+# carries its own copy of every function its functions call, so each rotor loop sits
+# in the unit of the heavy body it calls (a unit of their own would copy the bodies:
+# 3.3 MB more C, measured, against 0.4 MB here).
 C_UNITS = {
-    "plant": ["full_dynamics", "ball_plate_blocks", "energy", "cable_tension"],
+    "plant": ["full_dynamics", "ball_plate_blocks", "energy", "cable_tension", "rotor_allocation"],
     "closed_loop": ["closed_loop_signals", "controller", "closed_loop", "closed_loop_no_feedforward",
-                    "controller_health", "attitude_errors"],
+                    "controller_health", "attitude_errors", "closed_loop_rotors_signals", "closed_loop_rotors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
-    "slack": ["closed_loop_slack", "slack_dynamics", "slack_impact", "slack_energy"],
+    "slack": ["closed_loop_slack", "slack_dynamics", "slack_impact", "slack_energy", "closed_loop_slack_rotors"],
     "mpc": ["closed_loop_mpc_signals", "closed_loop_mpc", "closed_loop_slack_mpc", "mpc_prediction_step",
-            "mpc_prediction_step_jac", "mpc_tensions", "mpc_path_constraints", "mpc_path_constraints_jac"],
+            "mpc_prediction_step_jac", "mpc_tensions", "mpc_path_constraints", "mpc_path_constraints_jac",
+            "closed_loop_mpc_rotors_signals", "closed_loop_mpc_rotors", "closed_loop_slack_mpc_rotors"],
 }
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads "
@@ -86,6 +90,30 @@ DOCS = {
     "mpc_path_constraints": "per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) "
                             "distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p)",
     "mpc_path_constraints_jac": "H_x, H_U, H_lam: the Jacobians of mpc_path_constraints",
+    "rotor_allocation": "the rotors' commands (4 per quadrotor, rotor j of quadrotor i at 4 i + j) for the "
+                        "controller's u: the mixer's demand B^{-1} [f_i; M_i], untouched where it fits inside "
+                        "[thrust_min_i, thrust_max_i], else desaturated by priority (roll/pitch scaled only to fit "
+                        "the range, then the collective as near f_i/4 as they allow, then yaw in what is left, "
+                        "never costing the collective more than roll/pitch did), every min/max/clamp/|.| "
+                        "smoothed (1e-4 N); the demand; the shortfall max_j |command_j - demand_j| "
+                        "(docs/derivation.md)",
+    "closed_loop_rotors_signals": "closed_loop_signals with the rotors between the controller and the plant, on "
+                                  "rotor_state(x) = [x; rotor_thrust]: xdot (the thrusts' first-order lag toward "
+                                  "rotor_allocation's command; none for time_constant 0), min |mu_i|, u, the "
+                                  "rotors' command, the applied thrusts, their wrench u_applied, shortfall, thrust "
+                                  "vectors, mu_i, |mu_i|, actual tensions (under u_applied), their min, "
+                                  "cond(A A^T), e_R, e_W",
+    "closed_loop_rotors": "full_dynamics under the rotors' wrench with the thrusts' lag, on [x; rotor_thrust]: "
+                          "xdot, min |mu_i|",
+    "closed_loop_slack_rotors": "closed_loop_slack with the rotors, on [x_slack; rotor_thrust]: xdot, tensions, "
+                                "guards, min |mu_i|",
+    "closed_loop_mpc_rotors_signals": "closed_loop_mpc_signals with the rotors, on [x; rotor_thrust] (c, target, "
+                                      "omega as in closed_loop_mpc_signals): the outputs of "
+                                      "closed_loop_rotors_signals and c_rate",
+    "closed_loop_mpc_rotors": "closed_loop_mpc with the rotors, on [x; rotor_thrust; c]: xdot = [xdot; thrusts' "
+                              "rate; c_rate], min |mu_i|",
+    "closed_loop_slack_mpc_rotors": "closed_loop_slack_mpc with the rotors, on [x_slack; rotor_thrust; c]: xdot, "
+                                    "tensions, guards, min |mu_i|",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
@@ -124,9 +152,17 @@ def _io(f: ca.Function, kind: str, lay) -> list[dict]:
             layout = lay.as_dict()[name]
             if name == "x" and sp_.size1() == slack_state(lay.n).size:
                 layout = slack_state(lay.n)
+            rotors = [rotor_state(base, lay.n) for base in (lay.x, slack_state(lay.n))]
+            if name == "x" and "rotors" in f.name():  # the rotor loops' states, without the command filter's c
+                layout = next(r for r in rotors if r.size == sp_.size1() - _filter_size(f, lay.n))
             entry["layout"] = [[fl.name, layout.slice(fl.name).start, fl.size] for fl in layout]
         out.append(entry)
     return out
+
+
+def _filter_size(f: ca.Function, n: int) -> int:
+    """Size of the command filter's state in f's x (0 unless f takes its target and keeps c in x)."""
+    return FILTER_ORDER * command_size(n) if "target" in f.name_in() and "c" not in f.name_in() else 0
 
 
 def _banner(fns: dict[str, ca.Function], unit: str) -> str:

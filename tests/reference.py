@@ -41,6 +41,18 @@ The gains vector k has the interface's 12 entries, optionally followed by a
 tensions become lambda = A^+ [R_p^T F; tau] + k_int N_A d, see
 :func:`internal_tension_direction` and :func:`internal_tensions`.
 
+Rotors (issue 24, written from its shared specification, not from derive/): p of 17 + 21 N
+entries carries five rotor entries per quadrotor after the drag's (:func:`rotor_params` reads them
+by name through cablesus.layout, the one import from the package). :func:`mixer` and
+:func:`demand_parts` are B and B^-1 of the X layout; :func:`allocate` is the exact (hard)
+desaturation by priority, v3 of the specification (roll/pitch scaled only when their spread cannot
+fit; the collective m* nearest f/4 at which they fit, e = |m* - f/4| its error; yaw the largest
+that fits beside them with a collective within e of f/4; the collective moved as little as that
+needs, the clamp; a demand that fits passes untouched); :func:`rotor_allocation` the team's;
+:func:`motor_lag_rate` the first-order lag; :func:`closed_loop_rotors` and
+:func:`closed_loop_slack_rotors` the plant driven by the wrench of the actual thrusts, on
+rotor_state(x) = [x; rotor_thrust (4N)].
+
 Typos of the printed equations that are corrected here (see the report in the
 docstrings of the functions that use them):
 
@@ -72,20 +84,42 @@ def input_size(n: int) -> int:
     return 4 * n
 
 
-def param_size(n: int, drag: bool = False) -> int:
-    """len(p) = 12 + 14 N (the paper), or 17 + 16 N with ``drag`` (wind and drag entries appended)."""
+def param_size(n: int, drag: bool = False, rotors: bool = False) -> int:
+    """len(p) = 12 + 14 N (the paper), 17 + 16 N with ``drag`` (wind and drag entries appended), or
+    17 + 21 N with ``rotors`` (the five rotor entries of every quadrotor appended after those, issue 24)."""
+    if rotors:
+        return 17 + 21 * n
     return 17 + 16 * n if drag else 12 + 14 * n
 
 
-def has_drag(p) -> bool:
-    """True when len(p) = 17 + 16 N (wind and drag entries present), False when 12 + 14 N.
+P_SIZES = ((12, 14, "paper"), (17, 16, "drag"), (17, 21, "rotors"))
+"""The sizes p can have, base + per N, in the order they are tried."""
 
-    The two sizes never coincide (12 + 14 a = 17 + 16 b has no integer solution: the
-    left side is even, the right side odd), so the size alone decides. Raises
-    ValueError for any other size.
+
+def p_kind(p) -> tuple[int, str]:
+    """(N, 'paper' | 'drag' | 'rotors') from len(p), trying :data:`P_SIZES` in order.
+
+    12 + 14 N never equals either long size (even against odd). 17 + 16 a = 17 + 21 b
+    first happens at a = 21, b = 16: a vector of 353 entries is read as N = 21 with drag
+    (the rotor functions, given x, check that N agrees). Raises ValueError for any other size.
     """
-    n_quads_from_p(p)
-    return (np.size(p) - 17) % 16 == 0
+    size = np.size(p)
+    for base, per, kind in P_SIZES:
+        n, r = divmod(size - base, per)
+        if r == 0 and n >= 3:
+            return n, kind
+    raise ValueError(f"p has {size} entries: not 12 + 14 N, 17 + 16 N or 17 + 21 N with N >= 3")
+
+
+def has_drag(p) -> bool:
+    """True when p has the wind and drag entries (17 + 16 N, or 17 + 21 N with the rotors'), False
+    for the paper's 12 + 14 N. Raises ValueError for any other size."""
+    return p_kind(p)[1] != "paper"
+
+
+def has_rotors(p) -> bool:
+    """True when len(p) = 17 + 21 N: the rotor entries (:func:`rotor_params`) follow the drag's."""
+    return p_kind(p)[1] == "rotors"
 
 
 def _n_from(size: int, base: int, per: int, what: str) -> int:
@@ -101,13 +135,8 @@ def n_quads_from_x(x) -> int:
 
 
 def n_quads_from_p(p) -> int:
-    """N from len(p) = 12 + 14 N (no wind, no drag) or len(p) = 17 + 16 N (with them)."""
-    size = np.size(p)
-    for base, per in ((12, 14), (17, 16)):
-        n, r = divmod(size - base, per)
-        if r == 0 and n >= 3:
-            return n
-    raise ValueError(f"p has {size} entries: neither 12 + 14 N nor 17 + 16 N with N >= 3")
+    """N from len(p) = 12 + 14 N (no wind, no drag), 17 + 16 N (with them) or 17 + 21 N (and rotors)."""
+    return p_kind(p)[0]
 
 
 def n_quads_from_u(u) -> int:
@@ -235,8 +264,11 @@ def unpack_p(p: np.ndarray) -> Params:
     with 17 + 16 N entries these are followed by wind (3), drag_p (2: c1, c2 of the
     plate), then drag_i (2: c1, c2) for i = 0 .. N-1.
 
-    The two sizes never coincide, but one layout's vector with entries cut off can
-    have the other's size (an N = 4 paper vector less its last 3 entries is 65 =
+    With 17 + 21 N entries the rotor entries that follow are not read here
+    (:func:`rotor_params` reads them), so :func:`pack_p` of the result has 17 + 16 N.
+
+    The sizes never coincide, but one layout's vector with entries cut off can
+    have another's size (an N = 4 paper vector less its last 3 entries is 65 =
     17 + 16 * 3): such a vector is read as N = 3 with wind and drag, not rejected.
     """
     p = np.asarray(p, dtype=float)
@@ -985,4 +1017,325 @@ def controller(x: np.ndarray, p: np.ndarray, k: np.ndarray, feedforward: bool = 
         f[i], R_d[i] = fi, Rdi
     out.update(U1=U1, U2=U2, F=F, tau=tau, mu=mu, f=f, u=pack_u(f, out["M"]),
                eta=eta, R_d=R_d, mu_min_norm=mu_mn, mu_int=mu_int)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# rotors (issue 24): mixer, desaturation by priority, motor lag
+# ---------------------------------------------------------------------------
+# Written from the shared specification of the rotor model (issue 24), not from derive/.
+# The stages are module-level functions that :func:`allocate` (and the team functions below)
+# look up at call time, so the self-checks can replace one by a broken variant (a spin sign,
+# yaw before roll/pitch, ...) and see their checks fail.
+ROTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
+"""s_j: rotor j's reaction moment about the body e3 is yaw_coefficient * s_j * f_j."""
+ROTOR_FIELDS = ("rotor_arm", "thrust_min", "thrust_max", "yaw_coefficient", "time_constant")
+"""The rotor entries of p, suffixed _i, five per quadrotor after every drag_i (quadrotor 0's five first)."""
+N_ROTORS = 4
+
+
+class Rotors(NamedTuple):
+    """One quadrotor's rotor table (p's rotor_arm_i .. time_constant_i)."""
+    arm: float              # m, rotor j at arm (cos(pi/4 + j pi/2), sin(pi/4 + j pi/2), 0), body frame
+    thrust_min: float       # N per rotor
+    thrust_max: float       # N per rotor
+    yaw_coefficient: float  # m: yaw moment per newton of thrust
+    time_constant: float    # s: first-order lag of each rotor's thrust; 0 = none
+
+
+def rotor_params(p) -> tuple[Rotors, ...]:
+    """The N rotor tables of p (17 + 21 N entries), read by name through cablesus.layout, the contract
+    (the only part of this file that reads a layout instead of hard-coding it; :func:`with_rotors`
+    writes them by hand, so the two agreeing checks the layout's order)."""
+    from cablesus.layout import for_params
+
+    n, kind = p_kind(p)
+    if kind != "rotors":
+        raise ValueError(f"p has {np.size(p)} entries: no rotor entries (17 + 21 N)")
+    vals = for_params(np.size(p)).p.unpack(np.asarray(p, dtype=float))
+    return tuple(Rotors(*(float(np.reshape(vals[f"{name}_{i}"], -1)[0]) for name in ROTOR_FIELDS))
+                 for i in range(n))
+
+
+def with_rotors(p: np.ndarray, rotors) -> np.ndarray:
+    """p (12 + 14 N: zero wind and drag; or 17 + 16 N) followed by the N rotor tables, in the
+    specification's order: the five entries of quadrotor 0 (:data:`ROTOR_FIELDS`), then quadrotor 1's, ..."""
+    pr = unpack_p(p)
+    n = len(pr.m)
+    base = p if has_drag(p) else pack_p(pr._replace(wind=np.zeros(3), drag_p=np.zeros(2), drag=np.zeros((n, 2))))
+    base = np.asarray(base, dtype=float)[:param_size(n, drag=True)]
+    rotors = list(rotors)
+    assert len(rotors) == n, "one rotor table per quadrotor"
+    out = np.concatenate([base] + [np.array(tuple(r), dtype=float) for r in rotors])
+    assert out.shape == (param_size(n, rotors=True),)
+    return out
+
+
+def rotor_positions(arm: float) -> np.ndarray:
+    """r_j = arm (cos(pi/4 + j pi/2), sin(pi/4 + j pi/2), 0) (rows, (4, 3)), body frame: the X layout,
+    rotor 0 front left of the body x axis ... rotor 3 front right, counter-clockwise seen from above."""
+    ang = np.pi / 4 + np.arange(N_ROTORS) * np.pi / 2
+    return float(arm) * np.column_stack([np.cos(ang), np.sin(ang), np.zeros(N_ROTORS)])
+
+
+def mixer(rot: Rotors) -> np.ndarray:
+    """B (4 x 4) with [f; M] = B [f_0 .. f_3]: column j is rotor j's wrench per newton, the force e3 and
+    the moment r_j x e3 + c s_j e3 = (y_j, -x_j, c s_j) (thrust along the body e3 at r_j, plus the
+    reaction moment of its spin)."""
+    r = rotor_positions(rot.arm)
+    cols = [np.r_[1.0, np.cross(r[j], E3) + rot.yaw_coefficient * ROTOR_SPIN[j] * E3] for j in range(N_ROTORS)]
+    return np.column_stack(cols)
+
+
+def rotor_wrench(thrusts: np.ndarray, rot: Rotors) -> tuple[float, np.ndarray]:
+    """(f, M (3,)) of one quadrotor's four rotor thrusts."""
+    w = mixer(rot) @ np.asarray(thrusts, dtype=float).reshape(N_ROTORS)
+    return float(w[0]), w[1:4]
+
+
+def demand_parts(f: float, M: np.ndarray, rot: Rotors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(d_T, d_rp, d_y): B^-1 [f; 0; 0; 0], B^-1 [0; M1; M2; 0], B^-1 [0; 0; 0; M3] (each (4,)).
+
+    B's rows (1), (y_j), (-x_j), (c s_j) are orthogonal, with squared norms 4, 2 a^2, 2 a^2 and
+    4 c^2, so B^-1 = B^T diag(1/4, 1/(2 a^2), 1/(2 a^2), 1/(4 c^2)): written out per rotor,
+    d_j = f/4 + (y_j M1 - x_j M2)/(2 a^2) + s_j M3/(4 c). (The self-checks verify B d = [f; M].)
+    """
+    M = np.asarray(M, dtype=float).reshape(3)
+    r = rotor_positions(rot.arm)
+    d_T = np.full(N_ROTORS, float(f) / 4.0)
+    d_rp = (r[:, 1] * M[0] - r[:, 0] * M[1]) / (2.0 * rot.arm ** 2)
+    d_y = ROTOR_SPIN * M[2] / (4.0 * rot.yaw_coefficient)
+    return d_T, d_rp, d_y
+
+
+def clamp(v, lo: float, hi: float):
+    """min(max(v, lo), hi) (lo <= hi)."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
+def fit_roll_pitch(d_rp: np.ndarray, rot: Rotors) -> tuple[np.ndarray, float]:
+    """Stage 1: roll and pitch first, scaled only when their spread w = max d_rp - min d_rp cannot fit
+    the range W = hi - lo: k_rp = W / max(w, W) (1 when they fit). Returns (r = k_rp d_rp, k_rp)."""
+    d_rp = np.asarray(d_rp, dtype=float)
+    W = rot.thrust_max - rot.thrust_min
+    k = W / max(float(np.max(d_rp) - np.min(d_rp)), W)
+    return k * d_rp, k
+
+
+def yaw_sets(d_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, N): the rotors with d_y_j > 0 and d_y_j < 0 (boolean masks). With no yaw (M3 = 0) those of
+    M3 = +0, the spin's; any choice would do, the yaw kept being min(0, ..) = 0."""
+    d_y = np.asarray(d_y, dtype=float)
+    if not d_y.any():
+        d_y = ROTOR_SPIN
+    return d_y > 0, d_y < 0
+
+
+def collective_window(f: float, r: np.ndarray, rot: Rotors) -> tuple[float, float]:
+    """Stage 2: the collective roll/pitch leave, m* = clamp(c, lo - min r, hi - max r) with c = f/4 (the
+    nearest to c at which r fits; the bounds are ordered by stage 1), and its error e = |m* - c|: yaw may
+    not take the final collective further than e from c. Returns (m*, e)."""
+    c = float(f) / 4.0
+    m_star = float(clamp(c, rot.thrust_min - float(np.min(r)), rot.thrust_max - float(np.max(r))))
+    return m_star, abs(m_star - c)
+
+
+def yaw_terms(r: np.ndarray, d_y: np.ndarray, rot: Rotors, c: float, e: float) -> tuple[float, float, float]:
+    """The three bounds of stage 3 on the yaw force per rotor y' (beside y itself), each >= 0 by stages 1-2:
+
+    * the spread, (W - (max_{j in P} r_j - min_{j in N} r_j)) / 2: adding y' raises P and lowers N, so the
+      one pair that widens is P's largest against N's smallest (every other pair stays within r's <= W);
+    * N rotors above lo at the lowest collective allowed: min_{j in N} (r_j + (c + e) - lo);
+    * P rotors below hi at the highest allowed: min_{j in P} (hi - (c - e) - r_j).
+    Together: some collective in [c - e, c + e] fits r + sign(d_y) y' exactly when y' is at most all three."""
+    P, N = yaw_sets(d_y)
+    r = np.asarray(r, dtype=float)
+    lo, hi = rot.thrust_min, rot.thrust_max
+    spread = (hi - lo - (float(np.max(r[P])) - float(np.min(r[N])))) / 2.0
+    return spread, float(np.min(r[N])) + (c + e) - lo, hi - (c - e) - float(np.max(r[P]))
+
+
+def yaw_room(r: np.ndarray, d_y: np.ndarray, rot: Rotors, c: float, e: float) -> float:
+    """The largest yaw force per rotor that fits beside r with a collective in [c - e, c + e]: the least
+    of :func:`yaw_terms`."""
+    return min(yaw_terms(r, d_y, rot, c, e))
+
+
+def fit_yaw(r: np.ndarray, d_y: np.ndarray, rot: Rotors, c: float, e: float) -> tuple[np.ndarray, float, float]:
+    """Stage 3: yaw, scaled to what is left: y = |d_y_j| (the same for the four rotors),
+    y_kept = min(y, :func:`yaw_room`) (the room is >= 0 by stages 1-2; the max(., 0) guards rounding only),
+    v = r + sign(d_y) y_kept (no division: continuous where M3 -> 0). Returns (v, y, y_kept)."""
+    d_y = np.asarray(d_y, dtype=float)
+    y = float(np.max(np.abs(d_y)))
+    kept = min(y, max(yaw_room(r, d_y, rot, c, e), 0.0))
+    return np.asarray(r, dtype=float) + np.sign(d_y) * kept, y, kept
+
+
+def fit_collective(f: float, v: np.ndarray, rot: Rotors) -> float:
+    """Stage 4: the collective, m = clamp(f/4, lo - min v, hi - max v), the nearest to f/4 at which v fits
+    (within e of f/4 by stage 3; the bounds are ordered, up to rounding, by stage 3)."""
+    return float(clamp(float(f) / 4.0, rot.thrust_min - float(np.min(v)), rot.thrust_max - float(np.max(v))))
+
+
+class Allocation(NamedTuple):
+    """One quadrotor's allocation (:func:`allocate`)."""
+    command: np.ndarray   # (4,) what the motors are asked for, in [lo, hi]
+    demand: np.ndarray    # (4,) d = B^-1 [f; M]
+    shortfall: float      # max_j |command_j - d_j|, N
+    k_rp: float           # roll/pitch scale (1: whole), stage 1
+    r: np.ndarray         # (4,) k_rp d_rp
+    m_star: float         # N: the collective nearest f/4 at which r fits, stage 2
+    e: float              # N: |m_star - f/4|, how far the final collective may be from f/4
+    y: float              # |d_y_j|, N: the yaw demanded per rotor
+    room: float           # N: yaw_room(r, c, e), the largest yaw per rotor that fits beside r (stage 3)
+    y_kept: float         # min(y, room), stage 3
+    k_y: float            # y_kept / y (1 with no yaw)
+    v: np.ndarray         # (4,) r + sign(d_y) y_kept, the differential part
+    collective: float     # m, stage 4
+    margin: float         # N: the smallest gap between the two sides of any min, max or clamp (forces)
+    gain_margin: float    # |W / w - 1| (k_rp written as min(1, W / w)), dimensionless
+
+
+def _gaps(*pairs) -> float:
+    return min((abs(float(a) - float(b)) for a, b in pairs), default=np.inf)
+
+
+def _pairs(v) -> list:
+    v = np.ravel(v)
+    return [(v[i], v[j]) for i in range(len(v)) for j in range(i)]
+
+
+def _clamp_gaps(x: float, lo: float, hi: float) -> list:
+    return [(x, lo), (max(x, lo), hi), (lo, hi)]
+
+
+def allocate(f: float, M: np.ndarray, rot: Rotors) -> Allocation:
+    """The exact (hard) rule of the specification (v3) for one quadrotor's (f, M): the demand split into
+    collective, roll/pitch and yaw, then :func:`fit_roll_pitch`, :func:`collective_window`,
+    :func:`fit_yaw`, :func:`fit_collective` and the guard clamp command = clamp(m + v, lo, hi). A demand
+    that fits passes untouched: its spread of roll/pitch is at most that of d (so k_rp = 1), the
+    collective f/4 fits d's differential part whole (so y_kept = y) and f/4 lies between the final
+    collective's bounds. Yaw never costs collective beyond what roll/pitch cost: |m - f/4| <= e.
+
+    The margins say how far the point is from the rule's switches (where a smoothed rule differs most
+    from it), for every min, max and clamp the gap between its two arguments (a min or max over a set:
+    every pair of it): stage 1 the spread w against W and the max and min over d_rp; stage 2 the max
+    and min over r and m*'s clamp (f/4 against its bounds L*, U*, and L* against U*); stage 3 the max
+    over P and the min over N of r, every pair of the four arguments of y_kept's min (y and
+    :func:`yaw_terms`), y against 0 (the sets' switch) and y_kept against 0 (a guard); stage 4 the max
+    and min over v, the collective's clamp (f/4 against its bounds L, U, and L against U); the guard
+    clamp (m + v_j against lo and hi). The kink of e = |m* - f/4| (at e = 0) is not a gap of its own: e
+    reaches the command only through the N and P terms of y_kept's min, and where one of those is the
+    least, stage 4's clamp has f/4 exactly e from its bound (L = f/4 + e, or U = f/4 - e), so e = 0
+    there is that clamp's switch already. Every saturated command has a rotor on the guard clamp's
+    switch (m is clamped to put one at lo or hi), so far from every switch means unsaturated."""
+    d_T, d_rp, d_y = demand_parts(f, M, rot)
+    d = d_T + d_rp + d_y
+    lo, hi = rot.thrust_min, rot.thrust_max
+    c = float(f) / 4.0
+    r, k_rp = fit_roll_pitch(d_rp, rot)
+    m_star, e = collective_window(f, r, rot)
+    v, y, kept = fit_yaw(r, d_y, rot, c, e)
+    m = fit_collective(f, v, rot)
+    pre = m + v
+    command = clamp(pre, lo, hi)
+    P, N = yaw_sets(d_y)
+    terms = yaw_terms(r, d_y, rot, c, e)
+    room = yaw_room(r, d_y, rot, c, e)
+    w = float(np.max(d_rp) - np.min(d_rp))
+    Ls, Us = lo - float(np.min(r)), hi - float(np.max(r))
+    L, U = lo - float(np.min(v)), hi - float(np.max(v))
+    margin = _gaps((w, hi - lo), *_pairs(d_rp),
+                   *_pairs(r), *_clamp_gaps(c, Ls, Us),
+                   *_pairs(r[P]), *_pairs(r[N]), *_pairs([y, *terms]), (y, 0.0), (kept, 0.0),
+                   *_pairs(v), *_clamp_gaps(c, L, U),
+                   *((pre[j], lo) for j in range(N_ROTORS)), *((max(pre[j], lo), hi) for j in range(N_ROTORS)))
+    gain_margin = _gaps(((hi - lo) / w if w > 0 else np.inf, 1.0))
+    return Allocation(command=command, demand=d, shortfall=float(np.max(np.abs(command - d))), k_rp=k_rp, r=r,
+                      m_star=m_star, e=e, y=y, room=room, y_kept=kept, k_y=kept / y if y > 0 else 1.0, v=v,
+                      collective=m, margin=margin, gain_margin=gain_margin)
+
+
+def rotor_allocation(u: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The team's (command (4N), demand (4N), shortfall (N)) for the controller's u = [f_0, M_0, f_1, ...]:
+    :func:`allocate` per quadrotor, rotor j of quadrotor i at 4 i + j."""
+    f, M = unpack_u(u)
+    rots = rotor_params(p)
+    assert len(rots) == len(f), "u and p are for different N"
+    al = [allocate(f[i], M[i], rots[i]) for i in range(len(f))]
+    return (np.concatenate([a.command for a in al]), np.concatenate([a.demand for a in al]),
+            np.array([a.shortfall for a in al]))
+
+
+def motor_lag_rate(command: np.ndarray, thrust: np.ndarray, tau: float) -> np.ndarray:
+    """d f_j/dt = (command_j - f_j)/tau; 0 with tau = 0 (no lag: the state is not moved)."""
+    command, thrust = np.asarray(command, dtype=float), np.asarray(thrust, dtype=float)
+    return (command - thrust) / tau if tau > 0 else np.zeros_like(thrust)
+
+
+def applied_thrust(command: np.ndarray, thrust: np.ndarray, tau: float) -> np.ndarray:
+    """The thrusts the plant feels: the actual ones (the state) with a lag, the commands without (tau = 0)."""
+    return np.array(thrust if tau > 0 else command, dtype=float)
+
+
+def team_wrench(thrusts: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """u (4N) = [f_0, M_0, f_1, ...] of the 4N rotor thrusts (quadrotor i's at 4 i .. 4 i + 3)."""
+    rots = rotor_params(p)
+    thrusts = np.asarray(thrusts, dtype=float).reshape(len(rots), N_ROTORS)
+    fm = [rotor_wrench(thrusts[i], rots[i]) for i in range(len(rots))]
+    return pack_u(np.array([w[0] for w in fm]), np.array([w[1] for w in fm]))
+
+
+def split_rotor_state(x_r: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(base, rotor_thrust (4N)) of rotor_state(base, n): base is x (22 + 18 N) or x_slack (22 + 20 N)."""
+    x_r = np.asarray(x_r, dtype=float)
+    n = n_quads_from_p(p)
+    nb = x_r.size - N_ROTORS * n
+    if nb not in (state_size(n), slack_state_size(n)):
+        raise ValueError(f"a rotor state of {x_r.size} entries is neither x nor x_slack and 4 N for N = {n}")
+    return x_r[:nb].copy(), x_r[nb:].copy()
+
+
+def _rotor_stage(base_x: np.ndarray, thrust: np.ndarray, p: np.ndarray, k: np.ndarray, u) -> dict:
+    """The chain between the controller and the plant, shared by the rigid and the slack closed loops."""
+    if u is None:  # the reference controller (no feedforward) on the rigid part of the state
+        u = controller(base_x, p, k)["u"]
+    u = np.asarray(u, dtype=float)
+    command, demand, shortfall = rotor_allocation(u, p)
+    taus = [r.time_constant for r in rotor_params(p)]
+    s = [slice(N_ROTORS * i, N_ROTORS * i + N_ROTORS) for i in range(len(taus))]
+    applied = np.concatenate([applied_thrust(command[s[i]], thrust[s[i]], taus[i]) for i in range(len(taus))])
+    rates = np.concatenate([motor_lag_rate(command[s[i]], thrust[s[i]], taus[i]) for i in range(len(taus))])
+    return dict(u=u, rotor_command=command, demand=demand, shortfall=shortfall, rotor_thrust=applied,
+                u_applied=team_wrench(applied, p), rotor_rate=rates)
+
+
+def closed_loop_rotors(x_r: np.ndarray, p: np.ndarray, k: np.ndarray, u=None) -> dict:
+    """The rotor closed loop on x_r = rotor_state(x, n) = [x (22 + 18 N); rotor_thrust (4N)], p with rotors.
+
+    u is the controller's command (default: :func:`controller`'s, without feedforward, at x); it is
+    mixed, desaturated and clipped (:func:`rotor_allocation`), the rotors lag toward the commands
+    (:func:`motor_lag_rate`) and :func:`full_dynamics` is driven by the wrench of the applied thrusts.
+    Keys: xdot (x's rate, then the rotor thrusts'), u, rotor_command, demand, shortfall, rotor_thrust
+    (applied), u_applied, rotor_rate, cable_tension (with the applied wrench).
+    """
+    x, thrust = split_rotor_state(x_r, p)
+    assert x.size == state_size(n_quads_from_p(p)), "closed_loop_rotors is on rotor_state(x)"
+    out = _rotor_stage(x, thrust, p, k, u)
+    out["xdot"] = np.concatenate([full_dynamics(x, out["u_applied"], p), out["rotor_rate"]])
+    out["cable_tension"] = cable_tension(x, out["u_applied"], p)
+    return out
+
+
+def closed_loop_slack_rotors(x_r: np.ndarray, p: np.ndarray, k: np.ndarray, taut, u=None) -> dict:
+    """As :func:`closed_loop_rotors` on rotor_state(x_slack) in the mode ``taut``: the plant is
+    :func:`slack_dynamics`; the default u is the controller's at the rigid part x of x_slack.
+    Keys as closed_loop_rotors', with tension (the slack model's) instead of cable_tension."""
+    xs, thrust = split_rotor_state(x_r, p)
+    n = n_quads_from_p(p)
+    assert xs.size == slack_state_size(n), "closed_loop_slack_rotors is on rotor_state(x_slack)"
+    out = _rotor_stage(xs[:state_size(n)], thrust, p, k, u)
+    xdot, tension = slack_dynamics(xs, out["u_applied"], p, taut)
+    out["xdot"] = np.concatenate([xdot, out["rotor_rate"]])
+    out["tension"] = tension
     return out

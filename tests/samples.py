@@ -52,7 +52,9 @@ def params(rng: np.random.Generator, planar: bool = True, n: int = N_QUAD, aero:
     vals["wind"] = rng.normal(scale=3.0, size=3) if aero else np.zeros(3)
     for name in ["drag_p", *(f"drag_{i}" for i in range(n))]:
         vals[name] = rng.uniform(0.0, 0.3, 2) if aero else np.zeros(2)
-    return layouts(n).p.pack(vals)
+    lay = layouts(n).p
+    vals.update({f.name: f.default for f in lay if f.name not in vals})  # the rotors' defaults, drawing nothing
+    return lay.pack(vals)
 
 
 def inputs(rng: np.random.Generator, n: int = N_QUAD) -> np.ndarray:

@@ -47,7 +47,7 @@ def n(request):
 def test_layout_sizes_come_from_n():
     for n in (3, 4, 6, 9):
         lay = layouts(n)
-        assert (lay.x.size, lay.u.size, lay.p.size) == (22 + 18 * n, 4 * n, 17 + 16 * n)
+        assert (lay.x.size, lay.u.size, lay.p.size) == (22 + 18 * n, 4 * n, 17 + 21 * n)
         assert lay.x.tangent_size == lay.x.size - 6 * (n + 1)
     with pytest.raises(ValueError, match=">= 3"):
         layouts(2)

@@ -92,7 +92,7 @@ import warnings, numpy as np
 warnings.simplefilter("always")
 from cablesus.model import loader
 f = loader.load("full_dynamics")
-print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(65)))[3, 0]))
+print(loader.backend(), float(np.asarray(f(np.ones(76), np.ones(12), np.ones(80)))[3, 0]))
 """
 
 

@@ -27,6 +27,16 @@ def three_quads(old: str = "", new: str = "") -> str:
 
 
 MPC = "[controller]\nkind = \"mpc\"\n"
+ROTORS = "[quadrotor.rotors]\narm = 0.17\nthrust_min = 0.0\nthrust_max = 5.0\nyaw_coefficient = 0.016\n" \
+         "time_constant = 0.03\n"
+
+
+def rotor_quads(old: str = "", new: str = "", every: bool = True) -> str:
+    """three_quads() with a [quadrotor.rotors] table after each (``every`` False: the first one's only), the
+    first ``old`` in them replaced by ``new``."""
+    text = "".join(QUAD.format(x=x, y=y) + (ROTORS if every or j == 0 else "")
+                   for j, (x, y) in enumerate([(0.15, 0.0), (-0.075, 0.13), (-0.075, -0.13)]))
+    return text.replace(old, new, 1) if old else text
 
 BAD = {
     "unknown top-level key": ("gravty = 9.81\n", "gravty", "did you mean 'gravity'"),
@@ -94,6 +104,19 @@ BAD = {
                                "reference.waypoint[1].t", "after the waypoint before it"),
     "waypoint without t": (MPC + "[[reference.waypoint]]\nposition = [0.0, 0.0, 0.0]\n", "reference.waypoint[0].t",
                            "missing"),
+    # the rotors ([quadrotor.rotors], cablesus/layout/)
+    "rotors on one quadrotor": (rotor_quads(every=False), "quadrotor[1].rotors", "every quadrotor needs one"),
+    "rotors unknown key": (rotor_quads("arm = 0.17", "arms = 0.17"), "quadrotor[0].rotors.arms",
+                           "did you mean 'arm'"),
+    "rotors thrust range": (rotor_quads("thrust_min = 0.0", "thrust_min = 5.0"), "quadrotor[0].rotors.thrust_max",
+                            "must be > thrust_min = 5 N"),
+    "rotors below the weight": (rotor_quads("thrust_max = 5.0", "thrust_max = 1.5"),
+                                "quadrotor[0].rotors.thrust_max", "cannot lift the quadrotor's weight"),
+    "rotors negative time constant": (rotor_quads("time_constant = 0.03", "time_constant = -0.03"),
+                                      "quadrotor[0].rotors.time_constant", ">= 0"),
+    "rotors negative arm": (rotor_quads("arm = 0.17", "arm = -0.17"), "quadrotor[0].rotors.arm", "> 0"),
+    "rotors not a table": (three_quads("cable_length = 1.0", "cable_length = 1.0\nrotors = 3"),
+                           "quadrotor[0].rotors", "must be a table"),
 }
 
 
@@ -150,6 +173,16 @@ def test_config_prints_the_default_scenario(capsys):
     assert init["R_p"] == [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
     a, b = config.from_document(doc), config.load(None)
     assert np.array_equal(a.x0, b.x0) and np.array_equal(a.p, b.p) and np.array_equal(a.k, b.k)
+    assert not a.rotors and all("rotors" not in q for q in doc["quadrotor"])  # the ideal actuators
+    # the optional [quadrotor.rotors] table is there, commented out after the first quadrotor: uncommented
+    # (on every quadrotor) it gives its defaults
+    block = out[out.index("# [quadrotor.rotors]"):].split("\n\n")[0]
+    table = tomllib.loads("\n".join(line[2:].split("#")[0] for line in block.splitlines()))["quadrotor"]["rotors"]
+    assert table == {"arm": 0.17, "thrust_min": 0.0, "thrust_max": 5.0, "yaw_coefficient": 0.016,
+                     "time_constant": 0.03}
+    assert out.index("# [quadrotor.rotors]") < out.index("[[quadrotor]]", out.index("[[quadrotor]]") + 1)
+    with_rotors = config.from_document({**doc, "quadrotor": [{**q, "rotors": {}} for q in doc["quadrotor"]]})
+    assert with_rotors.rotors and np.array_equal(with_rotors.p, a.p)  # the defaults: the same p
 
 
 def test_partial_scenarios_take_defaults(tmp_path):

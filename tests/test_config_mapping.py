@@ -17,7 +17,11 @@ N = 3  # the contract's sizes below are written out for N = 3
 
 # -- the offsets of docs/interface.md, by hand (not from cablesus.layout) -------------------
 
-P_SIZE, K_SIZE, X_SIZE = 17 + 16 * N, 13, 22 + 18 * N
+P_SIZE, K_SIZE, X_SIZE = 17 + 21 * N, 13, 22 + 18 * N  # p: the rotors (5 per quadrotor) last
+ROTORS_AT = 17 + 16 * N
+"""p[ROTORS_AT:]: arm, thrust_min, thrust_max, yaw_coefficient, time_constant of each quadrotor; a document
+without [quadrotor.rotors] (the one below) leaves them at their (inert) defaults."""
+ROTOR_DEFAULTS = [0.17, 0.0, 5.0, 0.016, 0.03] * N
 GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int"]
 X_BLOCKS = {"o_p": (0, 3), "v_p": (3, 3), "R_p": (6, 9), "W_p": (15, 3), "r_b": (18, 2), "v_b": (20, 2)}
 for _i in range(N):
@@ -158,6 +162,7 @@ def loaded():
 def _expected(doc: dict) -> dict[str, np.ndarray]:
     """p, k, x0 written out from the document with the hand offsets above."""
     vec = {"p": np.full(P_SIZE, np.nan), "k": np.full(K_SIZE, np.nan), "x0": np.full(X_SIZE, np.nan)}
+    vec["p"][ROTORS_AT:] = ROTOR_DEFAULTS
     for key, val in numeric_keys(doc):
         which, idx = entries(key)
         for j in idx:
@@ -172,8 +177,8 @@ def test_the_scenario_is_distinct():
     exp = _expected(doc)
     mirrors = {b + 3 * r + c for b in [2] + [13 + 14 * i for i in range(N)] for r in range(3) for c in range(r)}
     z_zero = {25 + 14 * i for i in range(N)}
-    p_vals = [v for j, v in enumerate(exp["p"]) if j not in mirrors | z_zero]
-    assert len(set(p_vals)) == len(p_vals) == P_SIZE - len(mirrors) - len(z_zero)
+    p_vals = [v for j, v in enumerate(exp["p"][:ROTORS_AT]) if j not in mirrors | z_zero]
+    assert len(set(p_vals)) == len(p_vals) == ROTORS_AT - len(mirrors) - len(z_zero)
     assert len(set(exp["k"])) == K_SIZE
     assert len(set(np.round(exp["x0"], 12))) == X_SIZE
     for row in doc["plate"]["inertia"]:  # really non-diagonal

@@ -156,6 +156,44 @@ def scenario_cases() -> dict[str, tuple[dict, str, str]]:
     mid = [(a[0][0] + a[1][0]) / 2, (a[0][1] + a[1][1]) / 2, 0.0]
     cases["attachments collinear"] = ({"quadrotor": [{}, {}, {"attachment": mid}]}, "quadrotor[*].attachment",
                                       "collinear")
+    cases.update(rotor_cases(n))
+    return cases
+
+
+def _rotors_on_every_quadrotor(n: int, i: int | None = None, **table) -> dict:
+    """A document with a [quadrotor.rotors] table on each of n quadrotors, quadrotor i's with ``table``."""
+    return {"quadrotor": [{"rotors": dict(table) if j == i else {}} for j in range(n)]}
+
+
+def rotor_cases(n: int) -> dict[str, tuple[dict, str, str]]:
+    """The optional [quadrotor.rotors] table (not in the default document: a scenario without it has the ideal
+    actuators): every rule of each of its keys, on quadrotor 1 of a team that has the table everywhere, and
+    the rules across them."""
+    fields = [f for f in config.layouts(n).p if config.is_rotor_field(f) and f.key.startswith("quadrotor[1].")]
+    assert [f.key.rsplit(".", 1)[1] for f in fields] == ["arm", "thrust_min", "thrust_max", "yaw_coefficient",
+                                                          "time_constant"]
+    cases: dict[str, tuple[dict, str, str]] = {}
+    for f in fields:
+        name = f.key.rsplit(".", 1)[1]
+        for label, bad, reason in _cases_for(f.key, f.default):
+            if f.rule == "nonnegative" and label == "0":
+                continue  # no lag, no idle thrust: valid
+            if f.rule == "nonnegative" and label == "-1":
+                reason = ">= 0"
+            cases[f"{f.key}: {label}"] = (_rotors_on_every_quadrotor(n, 1, **{name: bad}), f.key, reason)
+    cases["quadrotor[1].rotors.bogus_key: unknown"] = (_rotors_on_every_quadrotor(n, 1, bogus_key=1.0),
+                                                       "quadrotor[1].rotors.bogus_key", "unknown key")
+    cases["quadrotor[1].rotors: not a table"] = (
+        {"quadrotor": [{"rotors": 3.0 if j == 1 else {}} for j in range(n)]}, "quadrotor[1].rotors",
+        "must be a table")
+    cases["quadrotor[0].rotors: on some quadrotors only"] = (
+        {"quadrotor": [{"rotors": {}} if j else {} for j in range(n)]}, "quadrotor[0].rotors",
+        "every quadrotor needs one")
+    cases["quadrotor[1].rotors.thrust_max: not above thrust_min"] = (
+        _rotors_on_every_quadrotor(n, 1, thrust_min=2.0, thrust_max=2.0), "quadrotor[1].rotors.thrust_max",
+        "must be > thrust_min")
+    cases["quadrotor[1].rotors.thrust_max: below the weight"] = (  # 4 x 1.85 N < 0.755 kg x 9.81 m/s^2
+        _rotors_on_every_quadrotor(n, 1, thrust_max=1.85), "quadrotor[1].rotors.thrust_max", "weight")
     return cases
 
 
@@ -183,7 +221,9 @@ def test_bad_scenario_value(label):
 # a few of the table's cases through the command line: exit 2, one line on stderr, no output file
 CLI_CASES = ["quadrotor[1].mass: -1", "quadrotor[2].inertia: asymmetric", "plate.inertia: triangle inequality",
              "gains.k7: nan", "initial.R_p: reflection", "initial.q_2: too long", "simulation.t_final: 0",
-             "quadrotor[0].cable_length: string", "quadrotor[*].attachment: coincident", "gains.k_int: -1"]
+             "quadrotor[0].cable_length: string", "quadrotor[*].attachment: coincident", "gains.k_int: -1",
+             "quadrotor[1].rotors.time_constant: -1", "quadrotor[0].rotors: on some quadrotors only",
+             "quadrotor[1].rotors.thrust_max: below the weight"]
 
 
 @pytest.mark.parametrize("label", CLI_CASES)

@@ -142,4 +142,5 @@ def test_bad_wind_and_drag_get_one_line(doc, key, reason):
 def test_slack_layout_and_plant_agree_on_sizes():
     for n in (3, 4):
         f = loader.load("slack_dynamics", family=family_of(n))
-        assert f.size1_in(0) == slack_state(n).size and f.size1_in(2) == layouts(n).p.size == 17 + 16 * n
+        # p: the paper's entries, wind and drag, the rotors
+        assert f.size1_in(0) == slack_state(n).size and f.size1_in(2) == layouts(n).p.size == 17 + 21 * n

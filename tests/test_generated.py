@@ -13,15 +13,31 @@ import numpy as np
 import pytest
 from helpers import GENERATED, ROOT
 
-from cablesus.layout import X_BP, K, P, U, X
+from cablesus.layout import X_BP, K, P, U, X, rotor_state, slack_state
 from cablesus.model import loader
 
+ROTOR_SIGNALS = ["xdot", "min_mu", "u", "rotor_command", "rotor_thrust", "u_applied", "shortfall", "thrust",
+                 "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt", "e_R", "e_W"]
+ROTOR_SHAPES = [(88, 1), (1, 1), (12, 1), (12, 1), (12, 1), (12, 1), (3, 1), (9, 1), (9, 1), (3, 1), (3, 1), (1, 1),
+                (1, 1), (9, 1), (9, 1)]
 CONTRACT = {  # docs/interface.md, the functions table
-    "full_dynamics": (["x", "u", "p"], [76, 12, 65], ["xdot"], [(76, 1)]),
-    "ball_plate_blocks": (["x_bp", "p"], [22, 65], ["M11", "M12", "M22", "N1", "N2"],
+    "full_dynamics": (["x", "u", "p"], [76, 12, 80], ["xdot"], [(76, 1)]),
+    "ball_plate_blocks": (["x_bp", "p"], [22, 80], ["M11", "M12", "M22", "N1", "N2"],
                           [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
-    "energy": (["x", "p"], [76, 65], ["T", "U"], [(1, 1), (1, 1)]),
-    "cable_tension": (["x", "u", "p"], [76, 12, 65], ["tension"], [(3, 1)]),
+    "energy": (["x", "p"], [76, 80], ["T", "U"], [(1, 1), (1, 1)]),
+    "cable_tension": (["x", "u", "p"], [76, 12, 80], ["tension"], [(3, 1)]),
+    # the rotors (docs/derivation.md, the rotor stage): x = [x (76) or x_slack (82); rotor_thrust (12); c (75)]
+    "rotor_allocation": (["u", "p"], [12, 80], ["command", "demand", "shortfall"], [(12, 1), (12, 1), (3, 1)]),
+    "closed_loop_rotors_signals": (["x", "p", "k"], [88, 80, 13], ROTOR_SIGNALS, ROTOR_SHAPES),
+    "closed_loop_rotors": (["x", "p", "k"], [88, 80, 13], ["xdot", "min_mu"], [(88, 1), (1, 1)]),
+    "closed_loop_slack_rotors": (["x", "p", "k", "taut"], [94, 80, 13, 3], ["xdot", "tension", "guard", "min_mu"],
+                                 [(94, 1), (3, 1), (3, 1), (1, 1)]),
+    "closed_loop_mpc_rotors_signals": (["x", "p", "k", "c", "target", "omega"], [88, 80, 13, 75, 15, 1],
+                                       [*ROTOR_SIGNALS, "c_rate"], [*ROTOR_SHAPES, (75, 1)]),
+    "closed_loop_mpc_rotors": (["x", "p", "k", "target", "omega"], [163, 80, 13, 15, 1], ["xdot", "min_mu"],
+                               [(163, 1), (1, 1)]),
+    "closed_loop_slack_mpc_rotors": (["x", "p", "k", "taut", "target", "omega"], [169, 80, 13, 3, 15, 1],
+                                     ["xdot", "tension", "guard", "min_mu"], [(169, 1), (3, 1), (3, 1), (1, 1)]),
 }
 
 
@@ -71,6 +87,9 @@ def test_manifest_matches_contract():
         assert [f.name_in(j) for j in range(f.n_in())] == ins
         assert [f.name_out(j) for j in range(f.n_out())] == outs
     assert man["tools"]["casadi"] and man["tools"]["sympy"]
+    for name, start in (("closed_loop_rotors", 76), ("closed_loop_slack_rotors", 82), ("closed_loop_mpc_rotors", 76),
+                        ("closed_loop_slack_mpc_rotors", 82)):  # the manifest documents the rotor state
+        assert ["rotor_thrust", start, 12] in man["functions"][name]["inputs"][0]["layout"]
 
 
 def test_c_files_carry_the_banner():
@@ -89,7 +108,7 @@ def test_c_files_carry_the_banner():
 
 def test_layout_matches_contract():
     """Offsets of docs/interface.md, written out independently of the layout module."""
-    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 65, 13, 22)
+    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 80, 13, 22)
     expect_x = {"o_p": 0, "v_p": 3, "R_p": 6, "W_p": 15, "r_b": 18, "v_b": 20}
     for i in range(3):
         expect_x.update({f"q_{i}": 22 + 18 * i, f"w_{i}": 25 + 18 * i, f"R_{i}": 28 + 18 * i,
@@ -101,7 +120,14 @@ def test_layout_matches_contract():
         expect_p.update({f"m_{i}": 12 + 14 * i, f"J_{i}": 13 + 14 * i, f"l_{i}": 22 + 14 * i,
                          f"x_{i}": 23 + 14 * i, f"drag_{i}": 59 + 2 * i})
     expect_p.update({"wind": 54, "drag_p": 57})
+    for i in range(3):  # the rotors after every earlier entry, five per quadrotor
+        expect_p.update({f"{name}_{i}": 65 + 5 * i + j for j, name in enumerate(
+            ("rotor_arm", "thrust_min", "thrust_max", "yaw_coefficient", "time_constant"))})
     assert {n: P.slice(n).start for n in P.names} == expect_p
+    rotors = rotor_state(X, 3)
+    assert (rotors.names[:-1], rotors.slice("rotor_thrust")) == (X.names, slice(76, 88))
+    assert rotor_state(slack_state(3), 3).slice("rotor_thrust") == slice(82, 94)
+    assert rotor_state(X, 3) is rotors  # cached, as slack_state
     assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
 
 

@@ -211,7 +211,8 @@ def test_long_p_layout(n):
     assert (pr.m_p, pr.m_b, pr.g) == (pr0.m_p, pr0.m_b, pr0.g)
     wind, c_p, c = split_p(p, n)[8:]
     assert np.array_equal(ref.with_drag(p0, wind, c_p, c), p)
-    for bad in (p[:-1], p0[:-1], np.zeros(17 + 16 * 2)):
+    # p[:-2], not p[:-1]: for N = 4 that is 80 entries, a valid N = 3 p with the rotor entries (17 + 21 N)
+    for bad in (p[:-2], p0[:-1], np.zeros(17 + 16 * 2)):
         with pytest.raises(ValueError):
             ref.unpack_p(bad)
 

@@ -236,7 +236,7 @@ def test_loader_names_both_versions_and_falls_back_to_the_c(newer_generated):
     assert "written in version" in line  # CasADi's own reason, shortened
     assert f.class_name() != "SXFunction"  # the compiled C through casadi.external
     rng = np.random.default_rng(3)
-    args = [rng.uniform(0.5, 1.5, size=n) for n in (76, 12, 65)]
+    args = [rng.uniform(0.5, 1.5, size=n) for n in (76, 12, 80)]
     want = ca.Function.load(str(GENERATED / "full_dynamics.casadi"))
     np.testing.assert_allclose(np.asarray(f(*args)), np.asarray(want(*args)), rtol=1e-12, atol=1e-12)
     assert loader.status()["casadi_wrote_generated"] == "3.99.0"

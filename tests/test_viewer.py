@@ -222,6 +222,47 @@ def test_the_timeline_marks_every_event_of_the_file(case, slack_run, browser, tm
     page.close()
 
 
+ROTOR_SCENARIO = """[initial]
+R_p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+W_p = [0.0, 0.0, 0.0]
+r_b = [0.08, -0.05]
+v_b = [0.0, 0.0]
+q_0 = "commanded"
+q_1 = "commanded"
+q_2 = "commanded"
+R_1 = [[0.8660254037844387, -0.5, 0.0], [0.5, 0.8660254037844387, 0.0], [0.0, 0.0, 1.0]]
+[gains]
+kR = 1.0
+kW = 0.16
+eps = 1.0
+k7 = 36.0
+k8 = 12.0
+""" + "".join("[[quadrotor]]\ninertia = [[0.0079, 0, 0], [0, 0.0079, 0], [0, 0, 0.0123]]\n[quadrotor.rotors]\n"
+           for _ in range(3))  # the realistic team; quadrotor 1 yawed 30 degrees off: saturated while it turns
+
+
+def test_a_saturated_quadrotor_is_marked(tmp_path, browser):
+    """A run with rotors: the page colours each quadrotor by the file's ``saturated`` at every record it shows
+    (read back from the scene's materials), and its timeline marks the file's saturated intervals."""
+    (tmp_path / "rotors.toml").write_text(ROTOR_SCENARIO)
+    html, run = _run(tmp_path, str(tmp_path / "rotors.toml"), "0.4", "rotors")
+    sat = run["saturated"]
+    assert sat[:, 1].any() and not sat[:, 1].all() and not sat[:, 0].any()
+    page, errors, _ = _open(browser, html)
+    colors = page.evaluate("window.cablesusViewer.colors")
+    assert colors["quad"] != colors["saturated"]
+    for j in sorted({0, int(np.argmin(sat[:, 1])), len(run["t"]) - 1, int(np.flatnonzero(sat[:, 1])[-1])}):
+        page.evaluate(f"window.cablesusViewer.seek({float(run['t'][j])})")
+        drawn = page.evaluate("window.cablesusViewer.drawn()")["quad_colors"]
+        assert drawn == [colors["saturated"] if s else colors["quad"] for s in sat[j]], j
+    marks = _check_marks_are_drawn(page, run)
+    assert sorted((m["kind"], m["t0"], m["t1"]) for m in marks) == _file_marks(run)
+    lanes = page.locator('#timeline .lane[data-kind="saturated"] .lane-label').all_inner_texts()
+    assert lanes == sorted({f"saturated {i}" for i in np.flatnonzero(sat.any(axis=0))})  # a lane per quadrotor
+    assert errors == []
+    page.close()
+
+
 @pytest.mark.parametrize("case", ["paper", "slack"])
 def test_an_older_file_without_event_data_still_views(case, paper, slack_run, browser, tmp_path):
     """A file written before the events were data (``events`` text alone): `cablesus view` opens it and marks

@@ -244,7 +244,7 @@ def attachment(i: int, n: int) -> tuple[float, float, float]:
 def _params(n: int) -> VectorLayout:
     """p: each entry declared once, with the scenario key that sets it, the paper's default and its rule.
 
-    The wind and drag entries come after every one of the paper's, so that its offsets never move."""
+    The wind, drag and rotor entries come after every one of the paper's, so that its offsets never move."""
     return VectorLayout(
         "p",
         [
@@ -276,9 +276,28 @@ def _params(n: int) -> VectorLayout:
                   "v_rel = v_p - wind", key="plate.drag", default=(0.0, 0.0), rule="nonnegative"),
         ]
         + [Field(f"drag_{i}", (2,), "N s/m, N s^2/m^2", f"quadrotor {i} drag [c1, c2], as the plate's",
-                 key=f"quadrotor[{i}].drag", default=(0.0, 0.0), rule="nonnegative") for i in range(n)],
+                 key=f"quadrotor[{i}].drag", default=(0.0, 0.0), rule="nonnegative") for i in range(n)]
+        + [f for i in range(n) for f in _rotor_params(i)],
         "physical parameters",
     )
+
+
+def _rotor_params(i: int) -> list[Field]:
+    """Quadrotor i's four rotors (docs/derivation.md, the rotor stage): read only by the rotor closed loops;
+    a scenario without ``[quadrotor.rotors]`` flies the ideal actuators and these defaults are inert."""
+    def rotor(name: str, unit: str, doc: str, key: str, default: float, rule: str) -> Field:
+        return Field(f"{name}_{i}", (1,), unit, f"quadrotor {i} {doc}", key=f"quadrotor[{i}].rotors.{key}",
+                     default=default, rule=rule)
+    return [
+        rotor("rotor_arm", "m", "rotor arm: rotor j at arm (cos(pi/4 + j pi/2), sin(pi/4 + j pi/2), 0), body frame",
+              "arm", 0.17, "positive"),
+        rotor("thrust_min", "N", "least thrust of each rotor", "thrust_min", 0.0, "nonnegative"),
+        rotor("thrust_max", "N", "greatest thrust of each rotor", "thrust_max", 5.0, "positive"),
+        rotor("yaw_coefficient", "m", "yaw moment per newton of rotor thrust (spins s = +1, -1, +1, -1)",
+              "yaw_coefficient", 0.016, "positive"),
+        rotor("time_constant", "s", "first-order lag of each rotor's thrust toward its command (0: none)",
+              "time_constant", 0.03, "nonnegative"),
+    ]
 
 
 def _gain(name: str, default: float, doc: str, unit: str = "", rule: str = "positive") -> Field:
@@ -326,7 +345,7 @@ MIN_QUADROTORS = 3
 
 @cache
 def layouts(n: int) -> Layouts:
-    """The layouts for ``n`` quadrotors (n >= 3): x = 22 + 18 n, u = 4 n, p = 17 + 16 n."""
+    """The layouts for ``n`` quadrotors (n >= 3): x = 22 + 18 n, u = 4 n, p = 17 + 21 n."""
     if isinstance(n, bool) or not isinstance(n, int) or n < MIN_QUADROTORS:
         raise ValueError(f"the model needs an integer number of quadrotors >= {MIN_QUADROTORS}, not {n!r}")
     x = _state(n)
@@ -364,6 +383,19 @@ def slack_state(n: int) -> VectorLayout:
               rate="rho_dot"),
         Field("rho_dot", (n,), "m/s", "its rate (0 while taut)"),
     ], "slack-cable state")
+
+
+ROTORS_PER_QUADROTOR = 4
+
+
+@cache
+def rotor_state(base: VectorLayout, n: int) -> VectorLayout:
+    """A plant state (``x`` or ``x_slack``) followed by the actual thrust of every rotor (docs/derivation.md,
+    the rotor stage): quadrotor i's rotor j at 4 i + j, each lagging its command."""
+    return VectorLayout(base.name + "_rotors", list(base.fields) + [
+        Field("rotor_thrust", (ROTORS_PER_QUADROTOR * n,), "N",
+              "the actual thrust of every rotor, quadrotor i's rotor j at 4 i + j")],
+        base.doc + " with the rotors' thrusts")
 
 
 def command_size(n: int) -> int:

@@ -15,6 +15,9 @@ The run is the segmented runner's (cablesus.run.segments): a :class:`Sampler` wh
 the planner for each sample's target, over the rigid or the slack plant (whose modes and impacts
 inside a sample the same runner resolves), with the stall budget's window carried across samples.
 
+With ``[quadrotor.rotors]`` the closed loops are their rotor versions (cablesus.run.rotors), on the plant's
+state followed by the rotors' thrusts, which start at their commands for the first sample's inner loops.
+
 A failed sample never stops the run silently.  Its status is recorded
 (``STATUS``) and the command falls back: to the same step without the
 clearance constraint, else to the last successful plan at the node nearest
@@ -29,9 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cablesus.layout import command_size, commanded_state, slack_state
+from cablesus.model import loader
 from cablesus.mpc.planner import STATUS, Planner, filter_order, initial_command
 from cablesus.output.events import Event, EventKind
-from cablesus.run import hybrid, integrate, segments
+from cablesus.run import hybrid, integrate, rotors, segments
 from cablesus.scenario.config import Loaded
 
 
@@ -58,8 +62,9 @@ def fallback_event(t: float, code: int) -> Event:
 class _Samples:
     """The sampler's callback: at each sample the planner's target, logged; at the first, the filter's start."""
 
-    def __init__(self, sc: Loaded, base_size: int, samples: int) -> None:
+    def __init__(self, sc: Loaded, base_size: int, samples: int, rotor_thrust: slice | None = None) -> None:
         self.sc, self.base_size, self.order = sc, base_size, filter_order(sc)
+        self.rotor_thrust = rotor_thrust  # where the rotors' thrusts are in the state (None: ideal actuators)
         self.planner, self.nv, self.omega = Planner(sc), command_size(sc.n), sc.control.mpc.command_bandwidth
         self.log = MPCRun(np.zeros(samples), np.zeros(samples), np.zeros(samples, int), np.zeros(samples, int),
                           np.zeros((samples, 6 + 3 * sc.n)))
@@ -74,11 +79,19 @@ class _Samples:
             x_rigid, v0 = initial_command(self.sc, x_now[:lay.x.size], target)
             x_now = np.concatenate([x_rigid, x_now[lay.x.size:]])
             c_now = np.concatenate([v0, np.zeros((self.order - 1) * nv)])
+            if self.rotor_thrust is not None:  # every rotor at its command for the inner loops' first u
+                x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, target)
         log = self.log
         log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t, took, iters, code, target
         self.done = j + 1
         return segments.Hold(np.concatenate([x_now, c_now]), (target, self.omega),
                              [fallback_event(t, code)] if code else [])
+
+    def _rotor_start(self, x: np.ndarray, c: np.ndarray, target: np.ndarray) -> np.ndarray:
+        sc = self.sc
+        signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+        u = signals.call({"x": x, "p": sc.p, "k": sc.k, "c": c, "target": target, "omega": self.omega})["u"]
+        return rotors.start(np.asarray(u).ravel(), sc.p, sc.family)
 
     def finish(self, res: integrate.Result) -> MPCRun:
         """The log of the samples taken, with the filter's state and target at each of the run's records."""
@@ -92,20 +105,26 @@ class _Samples:
 
 def run(sc: Loaded, progress=None) -> tuple[integrate.Result, MPCRun]:
     """The closed loop under the predictive controller: the run (its records ``x`` the rigid state's or
-    x_slack's, the command filter's state dropped; ``mode`` the slack model's at each record, None for rigid
-    links; ``events`` the impacts, releases and fallbacks) and the samples' log."""
+    x_slack's, with rotors followed by the rotors' thrusts, the command filter's state dropped; ``mode`` the
+    slack model's at each record, None for rigid links; ``events`` the impacts, releases and fallbacks) and
+    the samples' log."""
     s = sc.settings
     slack = s.cable_model == "slack"
-    base = slack_state(sc.n) if slack else sc.layouts.x
+    plant = slack_state(sc.n) if slack else sc.layouts.x
+    base = rotors.state(plant, sc.n, sc.rotors)
     xl = commanded_state(base, sc.n, filter_order(sc))
     x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)]) if slack else sc.x0.copy()
+    if sc.rotors:  # their thrusts are set at the first sample, with the filter's start
+        x0 = np.concatenate([x0, np.zeros(base.size - plant.size)])
     rate = sc.control.mpc.rate
-    samples = _Samples(sc, base.size, len(segments.spans(rate, s.t_final)))
+    samples = _Samples(sc, base.size, len(segments.spans(rate, s.t_final)),
+                       rotors.thrust_slice(plant, sc.n) if sc.rotors else None)
     if slack:
-        loop = segments.Loop("closed_loop_slack_mpc", (sc.p, sc.k), xl,
-                             hybrid.SlackCables(sc.p, sc.k, sc.layouts, sc.family, "closed_loop_slack_mpc"))
+        function = rotors.loop("closed_loop_slack_mpc", sc.rotors)
+        loop = segments.Loop(function, (sc.p, sc.k), xl,
+                             hybrid.SlackCables(sc.p, sc.k, sc.layouts, sc.family, function))
     else:
-        loop = segments.Loop("closed_loop_mpc", (sc.p, sc.k), xl)
+        loop = segments.Loop(rotors.loop("closed_loop_mpc", sc.rotors), (sc.p, sc.k), xl)
     res = segments.run(loop, x0, s.driver(), method=s.integrator, family=sc.family,
                        sampler=segments.Sampler(rate, samples), progress=progress)
     log = samples.finish(res)

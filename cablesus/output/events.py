@@ -4,7 +4,8 @@
 (``simulation.cable_model = "slack"``) that is not taut.  A rigid cable whose
 tension goes negative is *pushing*, which a real cable cannot do; the instant
 a slack-cable model's cable leaves the taut mode is its *release*, and the
-instant it snaps taut again an *impact*.
+instant it snaps taut again an *impact*.  A quadrotor whose rotors (``[quadrotor.rotors]``)
+cannot give what its controller asks is *saturated*.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class EventKind(NamedEnum):
     PUSHING = "pushing"      # an interval in which a rigid cable's tension is negative: it pushes
     CLEARANCE = "clearance"  # an interval in which two quadrotors are closer than simulation.clearance
     MPC = "mpc"              # the predictive controller fell back (a failed solve)
+    SATURATED = "saturated"  # an interval in which a quadrotor's rotor commands fall short of its demands
 
 
 @dataclass
@@ -43,6 +45,7 @@ DATA_KEYS: dict[EventKind, tuple[str, ...]] = {
     EventKind.SLACK: ("cable", "t_end", "distance_min", "t_min"),
     EventKind.PUSHING: ("cable", "t_end", "tension_min", "t_min"),
     EventKind.CLEARANCE: ("t_end", "distance_min", "pair", "t_min", "clearance"),
+    EventKind.SATURATED: ("quadrotor", "t_end", "shortfall_max", "t_max"),
 }
 """The numbers the interval finders below put in ``Event.data`` (docs/interface.md prints them).  The kinds
 reported at an instant (release, impact, mpc) carry the numbers of their own message."""
@@ -99,3 +102,20 @@ def clearance_intervals(t: np.ndarray, distance: np.ndarray, pair: np.ndarray, c
             f"[{t[j]:.3f}, {d['t_end']:.3f}] s, down to {d['distance_min']:.3f} m (quadrotors {a} and {b}, "
             f"t = {d['t_min']:.3f} s)"), d))
     return events
+
+
+def saturation_intervals(t: np.ndarray, saturated: np.ndarray, shortfall: np.ndarray) -> list[Event]:
+    """SATURATED: one event per interval in which quadrotor i is saturated (``saturated``, ``shortfall``: (n, N),
+    cablesus.run.rotors); its data: ``quadrotor``, ``t_end``, the largest shortfall ``shortfall_max`` (N: how
+    far a rotor's command is from its demand) and when (``t_max``)."""
+    events = []
+    for i in range(saturated.shape[1]):
+        for j, k in runs(saturated[:, i]):
+            worst = j + int(np.argmax(shortfall[j:k + 1, i]))
+            d = {"quadrotor": i, "t_end": float(t[k]), "shortfall_max": float(shortfall[worst, i]),
+                 "t_max": float(t[worst])}
+            events.append(Event(t[j], EventKind.SATURATED, (
+                f"quadrotor {i} saturated (its rotors cannot give the commanded thrust and moments) for t in "
+                f"[{t[j]:.3f}, {d['t_end']:.3f}] s, a rotor up to {d['shortfall_max']:.3g} N short at "
+                f"t = {d['t_max']:.3f} s"), d))
+    return sorted(events, key=lambda ev: ev.t)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cablesus.layout import DIRECTION, for_state
+from cablesus.layout import DIRECTION, ROTORS_PER_QUADROTOR, for_state
 from cablesus.output.events import Event, EventKind
 
 
@@ -42,12 +42,17 @@ def run_arrays(traj, sig: dict[str, np.ndarray], sc) -> dict[str, np.ndarray]:
         p=sc.p, k=sc.k,  # what the run used, so that a reader (the viewer) need not validate the scenario again
         min_quad_distance=sig["min_quad_distance"],
         **({"cable_taut": traj.cables["cable_taut"], "distance": traj.cables["distance"]} if traj.cables else {}),
+        **({name: sig[name] for name in ROTOR_KEYS} if "saturated" in sig else {}),
         complete=np.array(traj.complete), stop_reason=np.array(traj.stop_reason),
         events=np.array([e.message for e in traj.events], dtype=str), **event_arrays(traj.events),
         **({"reference": traj.reference, "mpc_t": traj.mpc.t, "mpc_solve_time": traj.mpc.solve_time,
             "mpc_iterations": traj.mpc.iterations.astype(np.int64), "mpc_status": traj.mpc.status.astype(np.int64)}
            if traj.mpc is not None else {}))
 
+
+ROTOR_KEYS = ("rotor_thrust", "rotor_command", "saturated")
+"""A run with rotors ([quadrotor.rotors]): the actual thrusts (n x 4N; quadrotor i's rotor j at 4 i + j), what
+the motors are asked for after desaturation and clipping (n x 4N) and which quadrotors are saturated (n x N)."""
 
 EVENT_KEYS = ("event_kind", "event_t", "event_data")
 """The events as data, one entry per entry of ``events`` (its message), in the same order."""
@@ -104,7 +109,13 @@ def csv_bytes(traj, sig: dict[str, np.ndarray]) -> bytes:
     header = (["t"] + lay.x.entry_names() + lay.u.entry_names()
               + [f"mu_{i}[{j}]" for i, q in enumerate(lay.x.of_kind(DIRECTION)) for j in range(q.size)]
               + [f"tension_{i}" for i in lay.quadrotors()])
-    table = np.column_stack([traj.t, traj.x, sig["u"], sig["tension"], sig["cable_tension"]])
+    columns = [traj.t, traj.x, sig["u"], sig["tension"], sig["cable_tension"]]
+    if "saturated" in sig:  # with rotors: each rotor's thrust and command, each quadrotor's saturation (0/1)
+        header += [f"{name}_{i}[{j}]" for name in ROTOR_KEYS[:2] for i in lay.quadrotors()
+                   for j in range(ROTORS_PER_QUADROTOR)]
+        header += [f"saturated_{i}" for i in lay.quadrotors()]
+        columns += [sig["rotor_thrust"], sig["rotor_command"], sig["saturated"].astype(float)]
+    table = np.column_stack(columns)
     buf = io.StringIO()
     buf.write(",".join(header) + "\n")
     np.savetxt(buf, table, delimiter=",", fmt="%.17g")

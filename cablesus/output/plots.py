@@ -1,5 +1,5 @@
-"""The paper's six figures, plus cable tensions and quadrotor attitude errors; a sweep's convergence map and
-histograms (PNG)."""
+"""The paper's six figures, plus cable tensions and quadrotor attitude errors (and, with rotors, the rotors'
+thrusts against their bounds); a sweep's convergence map and histograms (PNG)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from cablesus.layout import for_state
+from cablesus.layout import ROTORS_PER_QUADROTOR, for_state
 
 
 def quaternion(R: np.ndarray) -> np.ndarray:
@@ -46,9 +46,10 @@ def _save(fig, folder: Path, name: str, written: list[Path]) -> None:
 
 
 def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.ndarray], mpc=None,
-                reference: np.ndarray | None = None) -> list[Path]:
+                reference: np.ndarray | None = None, p: np.ndarray | None = None) -> list[Path]:
     """The run's figures; a predictive-control run (``mpc``: cablesus.mpc.closed_loop.MPCRun, ``reference``: (n, 3))
-    adds the plate's position against its reference and the solve times."""
+    adds the plate's position against its reference and the solve times; a run with rotors (``sig`` has
+    ``rotor_thrust``; ``p``: the run's parameters, for the bounds) adds the rotors' thrusts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,6 +106,8 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
     _save(fig, folder, "quadrotor_attitude_errors", written)
+    if "rotor_thrust" in sig and p is not None:
+        _rotor_thrusts(folder, t, sig, lay.p.unpack(p), lay.quadrotors(), written)
     if mpc is not None:
         fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for j, lab in enumerate("xyz"):
@@ -129,6 +132,32 @@ def write_plots(folder: Path, t: np.ndarray, x: np.ndarray, sig: dict[str, np.nd
         ax.legend(loc="best", fontsize=8)
         _save(fig, folder, "mpc_solve_time", written)
     return written
+
+
+def _rotor_thrusts(folder: Path, t: np.ndarray, sig: dict[str, np.ndarray], ps: dict[str, np.ndarray],
+                   quads: range, written: list[Path]) -> None:
+    """One panel per quadrotor: each rotor's actual thrust (solid) and command (dotted), the rotors' bounds
+    (dashed), the saturated intervals shaded."""
+    import matplotlib.pyplot as plt
+
+    from cablesus.output.events import runs
+
+    fig, axes = plt.subplots(len(quads), 1, figsize=(7, 1.9 * len(quads) + 0.6), sharex=True, squeeze=False)
+    for i, ax in zip(quads, axes[:, 0]):
+        for j in range(ROTORS_PER_QUADROTOR):
+            col = ROTORS_PER_QUADROTOR * i + j
+            line, = ax.plot(t, sig["rotor_thrust"][:, col], lw=1.0, label=f"rotor {j}")
+            ax.plot(t, sig["rotor_command"][:, col], ":", lw=0.8, color=line.get_color())
+        for name in ("thrust_min", "thrust_max"):
+            ax.axhline(float(ps[f"{name}_{i}"][0]), color="k", ls="--", lw=0.8)
+        for a, b in runs(sig["saturated"][:, i]):
+            ax.axvspan(t[a], t[b], color="tab:red", alpha=0.15, lw=0)
+        ax.set(ylabel=f"quad {i} [N]")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_title("rotor thrusts (dotted: commands; dashed: bounds; shaded: saturated)")
+    axes[0, 0].legend(loc="best", fontsize=7, ncol=ROTORS_PER_QUADROTOR)
+    axes[-1, 0].set(xlabel="time [s]")
+    _save(fig, folder, "rotor_thrusts", written)
 
 
 def write_sweep_plots(folder: Path, results: dict[str, list[Any]], plot: list[str]) -> list[Path]:

@@ -57,3 +57,13 @@ def constraint_drift(x: np.ndarray) -> float:
         worst = max(worst, float(np.abs(np.linalg.norm(q, axis=1) - 1).max()),
                     float(np.abs(np.einsum("ni,ni->n", q, w)).max()))
     return worst
+
+
+def saturated_fraction(t: np.ndarray, saturated: np.ndarray, after: float = 0.0) -> float:
+    """The fraction of the recorded time from ``after`` (s) on in which some quadrotor is saturated
+    (``saturated``: (n, N), a run with rotors): each record stands for the time to the next one."""
+    t = np.asarray(t, float)
+    dt = np.diff(t, append=t[-1]) if len(t) else np.zeros(0)
+    keep = t >= after
+    total = dt[keep].sum()
+    return float(dt[keep & np.asarray(saturated).any(axis=1)].sum() / total) if total > 0 else 0.0

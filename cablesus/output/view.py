@@ -44,11 +44,12 @@ def _recomputed_events(run: dict, t: np.ndarray, p: np.ndarray, cables: dict | N
 
 
 def _mark(e: Event) -> dict:
-    """One event as the page marks it: an interval [t0, t1] (an instant has t1 = t0), its kind, its line
-    and its numbers."""
-    cable = e.data.get("cable")
+    """One event as the page marks it: an interval [t0, t1] (an instant has t1 = t0), its kind, the cable or
+    quadrotor it names (-1: none), its line and its numbers."""
+    cable, quad = e.data.get("cable"), e.data.get("quadrotor")
     return {"kind": str(e.kind), "t0": float(e.t), "t1": float(e.data.get("t_end", e.t)),
-            "cable": cable if isinstance(cable, int) else -1, "message": e.message, "data": e.data}
+            "cable": cable if isinstance(cable, int) else -1, "quadrotor": quad if isinstance(quad, int) else -1,
+            "message": e.message, "data": e.data}
 
 
 def page_data(run: dict) -> dict:
@@ -74,7 +75,7 @@ def page_data(run: dict) -> dict:
     stored = read_events(run)
     events = [_mark(e) for e in (stored if stored is not None else _recomputed_events(run, t, p, cables))]
     if not bool(run["complete"]):
-        events.append({"kind": "stop", "cable": -1, "t0": float(t[-1]), "t1": float(t[-1]),
+        events.append({"kind": "stop", "cable": -1, "quadrotor": -1, "t0": float(t[-1]), "t1": float(t[-1]),
                        "message": str(run["stop_reason"]), "data": {}})
 
     def r(a):
@@ -84,6 +85,7 @@ def page_data(run: dict) -> dict:
             "quads": r(quads), "quad_R": r(np.stack([xs[f"R_{i}"].reshape(len(t), 9) for i in lay.quadrotors()], 1)),
             "thrust": r(np.asarray(run["thrust"]).reshape(len(t), lay.n, 3)), "q_d": r(q_d),
             "tension": r(T), "taut": None if cables is None else cables["cable_taut"].astype(int).tolist(),
+            "saturated": np.asarray(run["saturated"]).astype(int).tolist() if "saturated" in run else None,
             "attach": r([ps[f"x_{i}"] for i in lay.quadrotors()]),
             "cable_length": r([ps[f"l_{i}"][0] for i in lay.quadrotors()]), "plate_half": list(PLATE_HALF),
             "att_err": r(att), "rb_norm": r(np.linalg.norm(xs["r_b"], axis=1)),

@@ -37,6 +37,7 @@ from cablesus.layout import slack_state
 from cablesus.model import loader
 from cablesus.output.events import Event, EventKind
 from cablesus.run import integrate, integrators, segments
+from cablesus.run import rotors as rotor_stage
 
 CHATTER_EVENTS, CHATTER_WINDOW = 50, 1e-3
 AT_LENGTH = 1e-9  # m: a cable this close to its length is a candidate in an impact
@@ -123,7 +124,7 @@ class SlackCables:
 
     def _impact(self, t: float, x: np.ndarray, cable: int) -> tuple[np.ndarray, np.ndarray, Event]:
         xl, p = self.xl, self.p
-        plant, held = x[:xl.size], x[xl.size:]  # the slack state, and a held command (which no impact moves)
+        plant, held = x[:xl.size], x[xl.size:]  # the slack state; rotor thrusts, a held command: no impact moves
         before = float(self.energy(plant, p)[0])
         plant, taut, lam = impact(plant, p, self.family, self.lay, xl)
         loss = before - float(self.energy(plant, p)[0])
@@ -137,8 +138,12 @@ class SlackCables:
 
 
 def run(x0: np.ndarray, p, k, lay, family, settings: dict, method: str = integrators.DEFAULT,
-        progress=None) -> integrate.Result:
+        progress=None, rotors: bool = False) -> integrate.Result:
     """Integrate the slack-cable closed loop (``closed_loop_slack``) from x0 (an x_slack) at t = 0 through its
-    events to settings["t_final"], starting with the cables at their length taut (then settled)."""
-    loop = segments.Loop("closed_loop_slack", (p, k), slack_state(lay.n), SlackCables(p, k, lay, family))
+    events to settings["t_final"], starting with the cables at their length taut (then settled).  ``rotors``:
+    ``closed_loop_slack_rotors`` on rotor_state(x_slack) instead (x0 ends with the rotors' thrusts, which an
+    impact leaves as they are: they follow the x_slack entries, as a held command does)."""
+    function = rotor_stage.loop("closed_loop_slack", rotors)
+    loop = segments.Loop(function, (p, k), rotor_stage.state(slack_state(lay.n), lay.n, rotors),
+                         SlackCables(p, k, lay, family, function))
     return segments.run(loop, x0, settings, method=method, family=family, progress=progress)

@@ -30,6 +30,7 @@ from cablesus.layout import DIRECTION, ROTATION, for_state
 from cablesus.model import loader
 from cablesus.scenario.config import Loaded
 from cablesus.scenario.initial import commanded_attitudes
+from cablesus.scenario.values import ScenarioError
 
 
 @dataclass
@@ -96,6 +97,12 @@ def tangent_basis(x: np.ndarray) -> np.ndarray:
 
 
 def linearize(sc: Loaded) -> Linearization:
+    """The hover equilibrium's A, B and closed-loop eigenvalues (module doc), of the ideal actuators only: the
+    rotor closed loops have no generated Jacobian, so a scenario with [quadrotor.rotors] is refused."""
+    if sc.rotors:
+        raise ScenarioError("quadrotor[*].rotors", "linearize takes the ideal actuators only (the rotor closed "
+                                                   "loops have no Jacobian yet): remove the [quadrotor.rotors] "
+                                                   "tables to linearize without them")
     x = hover_state(sc)
     fam = sc.family
     u = np.asarray(loader.load("controller", family=fam)(x, sc.p, sc.k)[0]).ravel()

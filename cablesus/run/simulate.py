@@ -8,6 +8,9 @@ form on the generated ``closed_loop_signals``, with no Python per step.
 ``closed_loop``: the reference that a user would otherwise write, and the
 fallback when there is no C compiler.
 
+With ``[quadrotor.rotors]`` every run goes through the rotor closed loops (cablesus.run.rotors) on
+the state followed by the rotors' thrusts, which the trajectory keeps (``rotor_thrust``) beside x.
+
 A run stops cleanly, keeping everything so far, when the state stops being
 finite, when a desired tension's norm falls under simulation.min_tension_command
 (q_id = mu_i/|mu_i| is then undefined), when the step size collapses, when a
@@ -29,9 +32,16 @@ import numpy as np
 from cablesus.driver_contract import Status
 from cablesus.layout import VectorLayout, slack_state
 from cablesus.model import loader
-from cablesus.output.events import Event, EventKind, clearance_intervals, pushing_intervals, slack_intervals
+from cablesus.output.events import (
+    Event,
+    EventKind,
+    clearance_intervals,
+    pushing_intervals,
+    saturation_intervals,
+    slack_intervals,
+)
 from cablesus.output.readouts import min_quad_distance
-from cablesus.run import integrate, integrators, segments
+from cablesus.run import integrate, integrators, rotors, segments
 from cablesus.scenario.config import Loaded
 from cablesus.scenario.settings import Settings
 
@@ -52,6 +62,7 @@ class Trajectory:
     status: Status = Status.DONE  # how the run ended
     mpc: object | None = None  # cablesus.mpc.closed_loop.MPCRun of a predictive-control run
     reference: np.ndarray | None = None  # (n, 3) the plate's reference position at each record (mpc)
+    rotor_thrust: np.ndarray | None = None  # (n, 4N) the rotors' thrust state per record ([quadrotor.rotors])
     _signals: tuple | None = field(default=None, repr=False)  # (key, signals): run() and the CLI both need them
 
     @property
@@ -103,8 +114,11 @@ def stop_line(res: integrate.Result, sc: Loaded, layout: VectorLayout) -> str:
 
 
 def _trajectory(res: integrate.Result, sc: Loaded, layout: VectorLayout, **more) -> Trajectory:
-    """The trajectory of a compiled run (its records of x: the rigid state, the first entries of x_slack)."""
+    """The trajectory of a compiled run (its records of x: the rigid state, the first entries of x_slack; with
+    rotors, ``layout`` is rotor_state(base) and the rotors' thrusts are kept too)."""
     stop = stop_line(res, sc, layout)
+    if sc.rotors:
+        more["rotor_thrust"] = res.x[:, layout.slice("rotor_thrust")]
     return Trajectory(res.t, res.x[:, :sc.layouts.x.size], stop or "reached t_final", wall_s=res.wall_s,
                       status=res.status, n_eval=res.n_eval, n_accept=res.n_accept, n_reject=res.n_reject, **more)
 
@@ -120,25 +134,40 @@ def _impacts(res: integrate.Result, kinds: tuple[EventKind, ...] = (EventKind.IM
     return [e for e in res.events if e.kind in kinds]
 
 
+def rotor_start(sc: Loaded, x: np.ndarray) -> np.ndarray:
+    """The rotors' thrusts at t = 0 under the paper's controller: each at its command for u at the rigid state x
+    (the slack model's controller reads the same entries)."""
+    u = np.asarray(loader.load("controller", family=sc.family)(x[:sc.layouts.x.size], sc.p, sc.k)[0]).ravel()
+    return rotors.start(u, sc.p, sc.family)
+
+
+def _with_rotors(sc: Loaded, x0: np.ndarray) -> np.ndarray:
+    """x0 of the state the run integrates: with rotors, followed by the rotors' thrusts at their commands."""
+    return np.concatenate([x0, rotor_start(sc, x0)]) if sc.rotors else x0
+
+
 def _compiled(sc: Loaded, method: str, progress=None) -> Trajectory:
-    loop = segments.Loop("closed_loop_signals", (sc.p, sc.k), sc.layouts.x)
-    res = segments.run(loop, sc.x0, sc.settings.driver(), method=method, family=sc.family, progress=progress)
-    return _trajectory(res, sc, sc.layouts.x)
+    layout = rotors.state(sc.layouts.x, sc.n, sc.rotors)
+    loop = segments.Loop(rotors.loop("closed_loop_signals", sc.rotors), (sc.p, sc.k), layout)
+    res = segments.run(loop, _with_rotors(sc, sc.x0), sc.settings.driver(), method=method, family=sc.family,
+                       progress=progress)
+    return _trajectory(res, sc, layout)
 
 
 def _slack(sc: Loaded, progress=None) -> Trajectory:
     """The taut/slack hybrid plant under the paper's controller (cablesus.run.hybrid, docs/slack.md)."""
     from cablesus.run import hybrid
 
-    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
-    res = hybrid.run(x0, sc.p, sc.k, sc.layouts, sc.family, sc.settings.driver(), progress=progress)
-    cl = loader.load("closed_loop_slack", family=sc.family)
+    x0 = _with_rotors(sc, np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)]))
+    res = hybrid.run(x0, sc.p, sc.k, sc.layouts, sc.family, sc.settings.driver(), progress=progress,
+                     rotors=sc.rotors)
+    cl = loader.load(rotors.loop("closed_loop_slack", sc.rotors), family=sc.family)
     tension = np.zeros((len(res.t), sc.n))
     for mode in np.unique(res.mode, axis=0):  # one batched evaluation per active set
         rows = np.flatnonzero((res.mode == mode).all(axis=1))
         out = cl.map(len(rows))(res.x[rows].T, sc.p, sc.k, mode)
         tension[rows] = np.asarray(out[1]).T
-    traj = _trajectory(res, sc, slack_state(sc.n), cables=_cables(res, sc, tension))
+    traj = _trajectory(res, sc, rotors.state(slack_state(sc.n), sc.n, sc.rotors), cables=_cables(res, sc, tension))
     traj.events = _impacts(res)
     return traj
 
@@ -150,12 +179,13 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
     res, log = mpc.run(sc, progress=progress)
     cables = None
     if res.mode is not None:
-        cl = loader.load("closed_loop_slack_mpc", family=sc.family)
+        cl = loader.load(rotors.loop("closed_loop_slack_mpc", sc.rotors), family=sc.family)
         xc = np.hstack([res.x, log.filter])
         tension = np.asarray(cl.map(len(res.t))(xc.T, sc.p, sc.k, res.mode.T, log.target.T, log.omega)[1]).T
         cables = _cables(res, sc, tension)
-    traj = _trajectory(res, sc, slack_state(sc.n) if res.mode is not None else sc.layouts.x, cables=cables,
-                       mpc=log, reference=sc.control.reference.at(res.t)[0])
+    base = slack_state(sc.n) if res.mode is not None else sc.layouts.x
+    traj = _trajectory(res, sc, rotors.state(base, sc.n, sc.rotors), cables=cables, mpc=log,
+                       reference=sc.control.reference.at(res.t)[0])
     traj.events = _impacts(res, (EventKind.IMPACT, EventKind.MPC))
     return traj
 
@@ -175,18 +205,18 @@ def _min_mu(xs: np.ndarray, sc: Loaded) -> np.ndarray:
 def _dop853(sc: Loaded, progress=None) -> Trajectory:
     from scipy.integrate import solve_ivp
 
-    f = loader.load("closed_loop", family=sc.family)
+    f = loader.load(rotors.loop("closed_loop", sc.rotors), family=sc.family)
     s = sc.settings
     grid = integrate.record_grid(s.t_final, s.record_dt)
 
     def rhs(t, x):
         if progress is not None:
             progress(t)
-        return np.asarray(f(x, sc.p, sc.k)).ravel()
+        return np.asarray(f(x, sc.p, sc.k)[0] if sc.rotors else f(x, sc.p, sc.k)).ravel()
 
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, s.t_final), sc.x0, method="DOP853", rtol=s.rtol, atol=s.atol, t_eval=grid,
-                    max_step=s.dt_max)
+    sol = solve_ivp(rhs, (0.0, s.t_final), _with_rotors(sc, sc.x0), method="DOP853", rtol=s.rtol, atol=s.atol,
+                    t_eval=grid, max_step=s.dt_max)
     wall = time.perf_counter() - t0
     xs, ts = sol.y, sol.t
     stop = "" if sol.status == 0 else f"DOP853 stopped at t = {ts[-1] if len(ts) else 0:.6g} s: {sol.message}"
@@ -194,12 +224,14 @@ def _dop853(sc: Loaded, progress=None) -> Trajectory:
     if not np.isfinite(xs).all():
         j = int(np.argmin(np.isfinite(xs).all(axis=0)))
         stop, xs, ts, status = f"diverged: non-finite state at t = {ts[j]:.6g} s", xs[:, :j], ts[:j], Status.NONFINITE
-    low = np.flatnonzero(_min_mu(xs, sc) < s.min_tension_command) if xs.shape[1] else []
+    nx = sc.layouts.x.size
+    low = np.flatnonzero(_min_mu(xs[:nx], sc) < s.min_tension_command) if xs.shape[1] else []
     if len(low):
         j = int(low[0])
-        stop, xs, ts, status = singular_message(ts[j], xs[:, j], sc), xs[:, :j], ts[:j], Status.SINGULAR
-    return Trajectory(ts, xs.T, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
-                      n_accept=len(ts))
+        stop, xs, ts, status = singular_message(ts[j], xs[:nx, j], sc), xs[:, :j], ts[:j], Status.SINGULAR
+    more = {"rotor_thrust": xs[rotors.thrust_slice(sc.layouts.x, sc.n)].T} if sc.rotors else {}
+    return Trajectory(ts, xs[:nx].T, stop or "reached t_final", wall_s=wall, n_eval=sol.nfev, status=status,
+                      n_accept=len(ts), **more)
 
 
 def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
@@ -208,7 +240,9 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
         # the same for every integrator: keep x0 as the only state
         traj = Trajectory(np.zeros(1), sc.x0[None, :].copy(), singular_message(0.0, sc.x0, sc),
                           status=Status.SINGULAR)
-        traj.events = pushing_events(traj, sc)
+        if sc.rotors:
+            traj.rotor_thrust = rotor_start(sc, sc.x0)[None, :]
+        traj.events = pushing_events(traj, sc) + saturation_events(traj, sc)
         return traj
     if integrator in integrators.COMPILED and loader.backend() != "compiled":
         warnings.warn(f"cablesus: {integrator} needs the compiled C; using SciPy's DOP853 instead", stacklevel=2)
@@ -216,11 +250,13 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
     if sc.control.kind == "mpc":
         traj = _mpc(sc, progress=progress)
         more = slack_events(traj) if traj.cables is not None else pushing_events(traj, sc)
-        traj.events = sorted(traj.events + more + clearance_events(traj, sc), key=lambda e: e.t)
+        traj.events = sorted(traj.events + more + clearance_events(traj, sc) + saturation_events(traj, sc),
+                             key=lambda e: e.t)
         return traj
     if sc.settings.cable_model == "slack":
         traj = _slack(sc, progress=progress)
-        traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc), key=lambda e: e.t)
+        traj.events = sorted(slack_events(traj) + traj.events + clearance_events(traj, sc)
+                             + saturation_events(traj, sc), key=lambda e: e.t)
         return traj
     if integrator in integrators.COMPILED:
         traj = _compiled(sc, integrator, progress=progress)
@@ -228,8 +264,17 @@ def run(sc: Loaded, integrator: str | None = None, progress=None) -> Trajectory:
         traj = _dop853(sc, progress=progress)
     else:
         raise ValueError(f"unknown integrator {integrator!r}")
-    traj.events = sorted(pushing_events(traj, sc) + clearance_events(traj, sc), key=lambda e: e.t)
+    traj.events = sorted(pushing_events(traj, sc) + clearance_events(traj, sc) + saturation_events(traj, sc),
+                         key=lambda e: e.t)
     return traj
+
+
+def saturation_events(traj: Trajectory, sc: Loaded) -> list[Event]:
+    """With rotors: one event per interval in which a quadrotor's rotors cannot follow its command."""
+    if traj.rotor_thrust is None or len(traj.t) == 0:
+        return []
+    sig = signals(traj, sc)
+    return saturation_intervals(traj.t, sig["saturated"], sig["shortfall"])
 
 
 def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
@@ -241,20 +286,31 @@ def clearance_events(traj: Trajectory, sc: Loaded) -> list[Event]:
 
 
 def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
-    """Inputs, tensions and attitude errors along the recorded trajectory: one batched closed_loop_signals."""
+    """Inputs, tensions and attitude errors along the recorded trajectory: one batched closed_loop_signals (or
+    its predictive controller's or rotors' version).  With rotors also ``rotor_command``, ``rotor_thrust`` (the
+    applied thrusts), ``shortfall``, ``u_applied`` and ``saturated`` (shortfall > rotors.SATURATION_TOL)."""
     key = (len(traj.t), sc.p.tobytes(), sc.k.tobytes())
     if traj._signals is not None and traj._signals[0] == key:
         return traj._signals[1]
-    f = loader.load("closed_loop_signals" if traj.mpc is None else "closed_loop_mpc_signals", family=sc.family)
+    with_rotors = traj.rotor_thrust is not None
+    f = loader.load(rotors.signals("closed_loop_signals" if traj.mpc is None else "closed_loop_mpc_signals",
+                                   with_rotors), family=sc.family)
     n = len(traj.t)
     names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
+    if with_rotors:
+        names += rotors.ROTOR_SIGNALS
     if n == 0:
-        return {**{name: np.zeros((0, f.size1_out(name))) for name in names}, "min_quad_distance": np.zeros(0)}
-    args = {"x": traj.x.T, "p": sc.p, "k": sc.k}
+        sig = {name: np.zeros((0, f.size1_out(name))) for name in names}
+        if with_rotors:
+            sig["saturated"] = np.zeros((0, sc.n), bool)
+        return {**sig, "min_quad_distance": np.zeros(0)}
+    args = {"x": (np.hstack([traj.x, traj.rotor_thrust]) if with_rotors else traj.x).T, "p": sc.p, "k": sc.k}
     if traj.mpc is not None:
         args.update(c=traj.mpc.filter.T, target=traj.mpc.target.T, omega=traj.mpc.omega)
     out = f.map(n).call(args)
     sig = {name: np.asarray(out[name]).T for name in names}
+    if with_rotors:
+        sig["saturated"] = rotors.saturated(sig["shortfall"])
     sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.cables)[0]
     if traj.cables is not None:  # the rigid plant's tensions do not apply: the hybrid run's own
         sig["cable_tension"] = traj.cables["cable_tension"]

@@ -49,6 +49,23 @@ ORTHO_TOL = 1e-6
 PLANT_SECTIONS = tuple(dict.fromkeys(key_path(f.key)[0] for f in layouts(N_QUAD).p))
 """The top-level entries that hold physical parameters (what a model mismatch may change)."""
 
+ROTORS = "rotors"
+"""``[quadrotor.rotors]``: a quadrotor's four rotors (their fields in cablesus/layout/), on every quadrotor or on
+none.  Without them the quadrotors have the paper's ideal actuators and the rotor entries of p keep their
+(inert) defaults; so the default document has no such table, and a document without one runs as before."""
+
+
+def is_rotor_field(f: Field) -> bool:
+    """Whether a declared parameter is a rotor's (its key ``quadrotor[i].rotors.<name>``)."""
+    parts = key_path(f.key)
+    return len(parts) == 4 and parts[0] == "quadrotor" and parts[2] == ROTORS
+
+
+def rotor_defaults(lay: Layouts) -> dict[str, Any]:
+    """The ``[quadrotor.rotors]`` table of its defaults (every quadrotor's are the same)."""
+    return {key_path(f.key)[3]: toml_value(f.default) for f in lay.p
+            if is_rotor_field(f) and key_path(f.key)[1] == 0}
+
 
 def toml_value(value: Any) -> Any:
     """A declared default as TOML writes it: tuples (any depth) as lists."""
@@ -60,7 +77,8 @@ def _declared_document(lay: Layouts) -> dict[str, Any]:
     (TOML's order), each part in declaration order."""
     doc: dict[str, Any] = {"quadrotor": [{} for _ in lay.quadrotors()]}
     for f in [*lay.p, *lay.k]:
-        put(doc, f.key, toml_value(f.default))
+        if not is_rotor_field(f):  # an optional table: see ROTORS
+            put(doc, f.key, toml_value(f.default))
     scalars = {k: v for k, v in doc.items() if not isinstance(v, (dict, list))}
     order = [f.key.split(".")[0].split("[")[0] for f in [*lay.p, *lay.k]]
     tables = {k: doc[k] for k in dict.fromkeys(order) if k not in scalars}
@@ -89,7 +107,21 @@ def default_toml() -> str:
             "# R_i = \"commanded\" starts quadrotor i at its commanded attitude (e_R = 0).\n")
     import tomlkit  # here, not at the top: a run that writes no file does not pay for it at start-up
 
-    return head + tomlkit.dumps(default_document())
+    text = tomlkit.dumps(default_document())
+    second = text.index("[[quadrotor]]", text.index("[[quadrotor]]") + 1)  # after the first quadrotor's keys
+    return head + text[:second] + _rotors_comment(layouts(N_QUAD)) + text[second:]
+
+
+def _rotors_comment(lay: Layouts) -> str:
+    """The optional ``[quadrotor.rotors]`` table, commented out, where it goes (see ROTORS)."""
+    lines = ["# Real rotors, optional: this table under every quadrotor or under none (none: the paper's ideal",
+             "# actuators). Each rotor's thrust is limited to [thrust_min, thrust_max] and lags its command.",
+             f"# [quadrotor.{ROTORS}]"]
+    for f in lay.p:
+        if is_rotor_field(f) and key_path(f.key)[1] == 0:
+            what = f.doc.removeprefix("quadrotor 0 ")
+            lines.append(f"# {key_path(f.key)[3]} = {toml_value(f.default)!r}".ljust(28) + f"# {f.unit}: {what}")
+    return "\n".join(lines) + "\n\n"
 
 
 @dataclass
@@ -103,6 +135,7 @@ class Loaded:
     distance0: np.ndarray | None = None  # rho_i(0) of the slack-cable model (default: the cable lengths)
     control: Control = field(default_factory=Control)  # the paper's PFL unless [controller] kind = "mpc"
     commanded: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())  # the cables, quadrotors set "commanded"
+    rotors: bool = False  # [quadrotor.rotors] on every quadrotor: the rotor closed loops (else ideal actuators)
 
     @property
     def n(self) -> int:
@@ -141,7 +174,10 @@ def _merge(base: dict, override: dict, where: str = "") -> dict:
             for i, q in enumerate(val):
                 if not isinstance(q, dict):
                     raise ScenarioError(f"quadrotor[{i}]", "must be a table")
-                merged.append(_merge(base["quadrotor"][i], q, f"quadrotor[{i}]."))
+                own = base["quadrotor"][i]
+                if ROTORS in q and ROTORS not in own:  # the optional table: its defaults under the given keys
+                    own = {**own, ROTORS: rotor_defaults(layouts(len(val)))}
+                merged.append(_merge(own, q, f"quadrotor[{i}]."))
             out[key] = merged
         elif isinstance(base[key], dict):
             if not isinstance(val, dict):
@@ -177,6 +213,30 @@ def _check_allocation(pv: dict[str, Any], n: int) -> None:
                                                        "A A^T is singular, no torque allocation)")
 
 
+def _has_rotors(quads: list[dict[str, Any]]) -> bool:
+    """Whether every quadrotor has a [quadrotor.rotors] table (none: False; some only: refused)."""
+    have = [ROTORS in q for q in quads]
+    if any(have) and not all(have):
+        i, j = have.index(False), have.index(True)
+        raise ScenarioError(f"quadrotor[{i}].{ROTORS}", f"missing: quadrotor {j} has a [quadrotor.{ROTORS}] "
+                                                        "table, so every quadrotor needs one (or none, for the "
+                                                        "ideal actuators)")
+    return all(have)
+
+
+def _check_rotors(pv: dict[str, Any], n: int) -> None:
+    """Each quadrotor's rotors: a thrust range, and four of them able to lift the vehicle."""
+    for i in range(n):
+        lo, hi = pv[f"thrust_min_{i}"], pv[f"thrust_max_{i}"]
+        key = f"quadrotor[{i}].{ROTORS}.thrust_max"
+        if hi <= lo:
+            raise ScenarioError(key, f"must be > thrust_min = {lo:g} N, got {hi:g} N")
+        weight = pv[f"m_{i}"] * pv["g"]
+        if 4 * hi < weight:
+            raise ScenarioError(key, f"4 rotors of {hi:g} N ({4 * hi:g} N) cannot lift the quadrotor's weight "
+                                     f"m g = {weight:.4g} N")
+
+
 def declared_value(doc: dict[str, Any], f: Field) -> Any:
     """The value of a declared parameter or gain in a merged document, checked against its rule."""
     value, key = get(doc, f.key), f.key
@@ -203,7 +263,11 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
     for key, value in overrides.items():
         get(doc, key)  # exists
         put(doc, key, value)
-    pv = {f.name: declared_value(doc, f) for f in lay.p}
+    rotors = _has_rotors(doc["quadrotor"])
+    pv = {f.name: declared_value(doc, f) if rotors or not is_rotor_field(f) else f.default
+          for f in lay.p}
+    if rotors:
+        _check_rotors(pv, n)
     _check_allocation(pv, n)
     kv = {f.name: declared_value(doc, f) for f in lay.k}
     settings = Settings.from_section(doc["simulation"])
@@ -218,7 +282,7 @@ def from_document(doc: dict[str, Any], t_final: float | None = None,
                                                      f"{', '.join(integrators.COMPILED)}, got {settings.integrator!r}")
     doc.update(copy.deepcopy(tables))
     loaded = Loaded(x0, p, k, settings, doc, lay, _distance(doc["initial"]["distance"], pv, n), control,
-                    (tuple(cables), tuple(commanded)))
+                    (tuple(cables), tuple(commanded)), rotors)
     if cables:
         loaded.x0 = paper.commanded_cables(loaded.x0, p, k, only=cables, family=_family(loaded))
     if commanded:

@@ -46,7 +46,7 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
     from cablesus.run import segments, simulate
 
     t0 = time.perf_counter()
-    if (sc.settings.cable_model == "slack" or sc.control.kind == "mpc"
+    if (sc.settings.cable_model == "slack" or sc.control.kind == "mpc" or sc.rotors
             or sc.settings.integrator not in integrators.COMPILED):
         return _run_one_simulated(spec, sc, p_plant, t0)
     mismatch = not np.array_equal(p_plant, sc.p)
@@ -70,13 +70,14 @@ def run_one(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray) -> dict[str
 
 
 def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, t0: float) -> dict[str, Any]:
-    """A run through simulate.run: the slack-cable model (its time spent slack and its impacts too) or the
-    predictive controller (its final position error too)."""
+    """A run through simulate.run: the slack-cable model (its time spent slack and its impacts too), the
+    predictive controller (its final position error too) or rotors."""
     from cablesus.run import simulate
 
     if not np.array_equal(p_plant, sc.p):
         what = ("the slack cable model" if sc.settings.cable_model == "slack" else "the predictive controller"
-                if sc.control.kind == "mpc" else f"simulation.integrator = {sc.settings.integrator!r}")
+                if sc.control.kind == "mpc" else "a team with [quadrotor.rotors]" if sc.rotors
+                else f"simulation.integrator = {sc.settings.integrator!r}")
         raise ScenarioError("sweep.mismatch", f"{what} takes no model mismatch yet")
     traj = simulate.run(sc)
     T = traj.cables["cable_tension"] if traj.cables is not None else simulate.signals(traj, sc)["cable_tension"]

@@ -6,18 +6,22 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_signals(x[76], p[65], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *   closed_loop_signals(x[76], p[80], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
  *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 40065 instructions
- *   controller(x[76], p[65], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
+ *   controller(x[76], p[80], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
- *   closed_loop(x[76], p[65], k[13]) -> xdot[76x1]
+ *   closed_loop(x[76], p[80], k[13]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
- *   closed_loop_no_feedforward(x[76], p[65], k[13]) -> xdot[76x1]
+ *   closed_loop_no_feedforward(x[76], p[80], k[13]) -> xdot[76x1]
  *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 5162 instructions
- *   controller_health(x[76], p[65], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *   controller_health(x[76], p[80], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
- *   attitude_errors(x[76], p[65], k[13]) -> e_R[9x1], e_W[9x1]
+ *   attitude_errors(x[76], p[80], k[13]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 6 instructions
+ *   closed_loop_rotors_signals(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *     closed_loop_signals with the rotors between the controller and the plant, on rotor_state(x) = [x; rotor_thrust]: xdot (the thrusts' first-order lag toward rotor_allocation's command; none for time_constant 0), min |mu_i|, u, the rotors' command, the applied thrusts, their wrench u_applied, shortfall, thrust vectors, mu_i, |mu_i|, actual tensions (under u_applied), their min, cond(A A^T), e_R, e_W; 29 instructions
+ *   closed_loop_rotors(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1]
+ *     full_dynamics under the rotors' wrench with the thrusts' lag, on [x; rotor_thrust]: xdot, min |mu_i|; 13 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -149,6 +153,42 @@ int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define attitude_errors_SZ_RES 13
 #define attitude_errors_SZ_IW 0
 #define attitude_errors_SZ_W 2776
+int closed_loop_rotors_signals(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_rotors_signals_checkout(void);
+void closed_loop_rotors_signals_release(int mem);
+void closed_loop_rotors_signals_incref(void);
+void closed_loop_rotors_signals_decref(void);
+casadi_int closed_loop_rotors_signals_n_in(void);
+casadi_int closed_loop_rotors_signals_n_out(void);
+casadi_real closed_loop_rotors_signals_default_in(casadi_int i);
+const char* closed_loop_rotors_signals_name_in(casadi_int i);
+const char* closed_loop_rotors_signals_name_out(casadi_int i);
+const casadi_int* closed_loop_rotors_signals_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_rotors_signals_sparsity_out(casadi_int i);
+int closed_loop_rotors_signals_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_rotors_signals_SZ_ARG 6
+#define closed_loop_rotors_signals_SZ_RES 26
+#define closed_loop_rotors_signals_SZ_IW 0
+#define closed_loop_rotors_signals_SZ_W 2936
+int closed_loop_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_rotors_checkout(void);
+void closed_loop_rotors_release(int mem);
+void closed_loop_rotors_incref(void);
+void closed_loop_rotors_decref(void);
+casadi_int closed_loop_rotors_n_in(void);
+casadi_int closed_loop_rotors_n_out(void);
+casadi_real closed_loop_rotors_default_in(casadi_int i);
+const char* closed_loop_rotors_name_in(casadi_int i);
+const char* closed_loop_rotors_name_out(casadi_int i);
+const casadi_int* closed_loop_rotors_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_rotors_sparsity_out(casadi_int i);
+int closed_loop_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_rotors_SZ_ARG 6
+#define closed_loop_rotors_SZ_RES 13
+#define closed_loop_rotors_SZ_IW 0
+#define closed_loop_rotors_SZ_W 2882
 void cablesus_closed_loop_casadi_version(int* major, int* minor, int* patch);
 int cablesus_closed_loop_casadi_int_size(void);
 int cablesus_closed_loop_casadi_real_size(void);

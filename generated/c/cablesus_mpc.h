@@ -6,22 +6,28 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_mpc_signals(x[76], p[65], k[13], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *   closed_loop_mpc_signals(x[76], p[80], k[13], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
  *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 73777 instructions
- *   closed_loop_mpc(x[151], p[65], k[13], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
+ *   closed_loop_mpc(x[151], p[80], k[13], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
  *     closed_loop_mpc_signals on the commanded state [x; c], with target and omega: xdot = [xdot; c_rate], min |mu_i|; 11 instructions
- *   closed_loop_slack_mpc(x[157], p[65], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_mpc(x[157], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; c] with target and omega: xdot = [xdot of x_slack; c_rate]; 28 instructions
- *   mpc_prediction_step(x_bp[22], U[6], p[65], dt[1]) -> x_next[22x1]
+ *   mpc_prediction_step(x_bp[22], U[6], p[80], dt[1]) -> x_next[22x1]
  *     the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system with U held (docs/transport.md); 604 instructions
- *   mpc_prediction_step_jac(x_bp[22], U[6], p[65], dt[1]) -> A[22x22], B[22x6]
+ *   mpc_prediction_step_jac(x_bp[22], U[6], p[80], dt[1]) -> A[22x22], B[22x6]
  *     A = d x_next/d x_bp, B = d x_next/d U of mpc_prediction_step; 4247 instructions
- *   mpc_tensions(x_bp[22], U[6], lam_null[9], p[65]) -> mu[9x1]
+ *   mpc_tensions(x_bp[22], U[6], lam_null[9], p[80]) -> mu[9x1]
  *     the desired tensions mu_i (inertial) of the PFL for U: the minimum-norm ones plus lam_null (plate frame) projected on null(A); no k_int pull; 976 instructions
- *   mpc_path_constraints(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> h[9x1]
+ *   mpc_path_constraints(x_bp[22], U[6], lam_null[9], p[80], cos_cone[1]) -> h[9x1]
  *     per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p); 1111 instructions
- *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[65], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
+ *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[80], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
  *     H_x, H_U, H_lam: the Jacobians of mpc_path_constraints; 13095 instructions
+ *   closed_loop_mpc_rotors_signals(x[88], p[80], k[13], c[75], target[15], omega[1]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *     closed_loop_mpc_signals with the rotors, on [x; rotor_thrust] (c, target, omega as in closed_loop_mpc_signals): the outputs of closed_loop_rotors_signals and c_rate; 33 instructions
+ *   closed_loop_mpc_rotors(x[163], p[80], k[13], target[15], omega[1]) -> xdot[163x1], min_mu[1x1]
+ *     closed_loop_mpc with the rotors, on [x; rotor_thrust; c]: xdot = [xdot; thrusts' rate; c_rate], min |mu_i|; 17 instructions
+ *   closed_loop_slack_mpc_rotors(x[169], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[169x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *     closed_loop_slack_mpc with the rotors, on [x_slack; rotor_thrust; c]: xdot, tensions, guards, min |mu_i|; 32 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -189,6 +195,60 @@ int mpc_path_constraints_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, 
 #define mpc_path_constraints_jac_SZ_RES 3
 #define mpc_path_constraints_jac_SZ_IW 0
 #define mpc_path_constraints_jac_SZ_W 0
+int closed_loop_mpc_rotors_signals(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_mpc_rotors_signals_checkout(void);
+void closed_loop_mpc_rotors_signals_release(int mem);
+void closed_loop_mpc_rotors_signals_incref(void);
+void closed_loop_mpc_rotors_signals_decref(void);
+casadi_int closed_loop_mpc_rotors_signals_n_in(void);
+casadi_int closed_loop_mpc_rotors_signals_n_out(void);
+casadi_real closed_loop_mpc_rotors_signals_default_in(casadi_int i);
+const char* closed_loop_mpc_rotors_signals_name_in(casadi_int i);
+const char* closed_loop_mpc_rotors_signals_name_out(casadi_int i);
+const casadi_int* closed_loop_mpc_rotors_signals_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_mpc_rotors_signals_sparsity_out(casadi_int i);
+int closed_loop_mpc_rotors_signals_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_mpc_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_mpc_rotors_signals_SZ_ARG 12
+#define closed_loop_mpc_rotors_signals_SZ_RES 28
+#define closed_loop_mpc_rotors_signals_SZ_IW 0
+#define closed_loop_mpc_rotors_signals_SZ_W 4028
+int closed_loop_mpc_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_mpc_rotors_checkout(void);
+void closed_loop_mpc_rotors_release(int mem);
+void closed_loop_mpc_rotors_incref(void);
+void closed_loop_mpc_rotors_decref(void);
+casadi_int closed_loop_mpc_rotors_n_in(void);
+casadi_int closed_loop_mpc_rotors_n_out(void);
+casadi_real closed_loop_mpc_rotors_default_in(casadi_int i);
+const char* closed_loop_mpc_rotors_name_in(casadi_int i);
+const char* closed_loop_mpc_rotors_name_out(casadi_int i);
+const casadi_int* closed_loop_mpc_rotors_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_mpc_rotors_sparsity_out(casadi_int i);
+int closed_loop_mpc_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_mpc_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_mpc_rotors_SZ_ARG 11
+#define closed_loop_mpc_rotors_SZ_RES 14
+#define closed_loop_mpc_rotors_SZ_IW 0
+#define closed_loop_mpc_rotors_SZ_W 3974
+int closed_loop_slack_mpc_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_slack_mpc_rotors_checkout(void);
+void closed_loop_slack_mpc_rotors_release(int mem);
+void closed_loop_slack_mpc_rotors_incref(void);
+void closed_loop_slack_mpc_rotors_decref(void);
+casadi_int closed_loop_slack_mpc_rotors_n_in(void);
+casadi_int closed_loop_slack_mpc_rotors_n_out(void);
+casadi_real closed_loop_slack_mpc_rotors_default_in(casadi_int i);
+const char* closed_loop_slack_mpc_rotors_name_in(casadi_int i);
+const char* closed_loop_slack_mpc_rotors_name_out(casadi_int i);
+const casadi_int* closed_loop_slack_mpc_rotors_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_slack_mpc_rotors_sparsity_out(casadi_int i);
+int closed_loop_slack_mpc_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_slack_mpc_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_slack_mpc_rotors_SZ_ARG 14
+#define closed_loop_slack_mpc_rotors_SZ_RES 16
+#define closed_loop_slack_mpc_rotors_SZ_IW 0
+#define closed_loop_slack_mpc_rotors_SZ_W 3989
 void cablesus_mpc_casadi_version(int* major, int* minor, int* patch);
 int cablesus_mpc_casadi_int_size(void);
 int cablesus_mpc_casadi_real_size(void);

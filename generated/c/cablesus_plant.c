@@ -6,14 +6,16 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   full_dynamics(x[76], u[12], p[65]) -> xdot[76x1]
+ *   full_dynamics(x[76], u[12], p[80]) -> xdot[76x1]
  *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads (aerodynamic drag in the wind, derive/loads.py); 3547 instructions
- *   ball_plate_blocks(x_bp[22], p[65]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
+ *   ball_plate_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 530 instructions
- *   energy(x[76], p[65]) -> T[1x1], U[1x1]
+ *   energy(x[76], p[80]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
- *   cable_tension(x[76], u[12], p[65]) -> tension[3x1]
+ *   cable_tension(x[76], u[12], p[80]) -> tension[3x1]
  *     actual scalar tension of each cable from the plant (Newton's law on quadrotor i with its declared loads), positive when taut; 3320 instructions
+ *   rotor_allocation(u[12], p[80]) -> command[12x1], demand[12x1], shortfall[3x1]
+ *     the rotors' commands (4 per quadrotor, rotor j of quadrotor i at 4 i + j) for the controller's u: the mixer's demand B^{-1} [f_i; M_i], untouched where it fits inside [thrust_min_i, thrust_max_i], else desaturated by priority (roll/pitch scaled only to fit the range, then the collective as near f_i/4 as they allow, then yaw in what is left, never costing the collective more than roll/pitch did), every min/max/clamp/|.| smoothed (1e-4 N); the demand; the shortfall max_j |command_j - demand_j| (docs/derivation.md); 1083 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -53,6 +55,9 @@ extern "C" {
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
+#define casadi_fabs CASADI_PREFIX(fabs)
+#define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
@@ -83,6 +88,24 @@ extern "C" {
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
 
+casadi_real casadi_fabs(casadi_real x) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>0 ? x : -x;
+#else
+  return fabs(x);
+#endif
+}
+
+casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>y ? x : y;
+#else
+  return fmax(x, y);
+#endif
+}
+
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void cablesus_plant_casadi_version(int* major, int* minor, int* patch) {
   *major = 3;
@@ -94,7 +117,7 @@ CASADI_SYMBOL_EXPORT int cablesus_plant_casadi_real_size(void) { return (int) si
 
 static const casadi_int casadi_s0[3] = {76, 1, 1};
 static const casadi_int casadi_s1[3] = {12, 1, 1};
-static const casadi_int casadi_s2[3] = {65, 1, 1};
+static const casadi_int casadi_s2[3] = {80, 1, 1};
 static const casadi_int casadi_s3[3] = {22, 1, 1};
 static const casadi_int casadi_s4[3] = {2, 2, 1};
 static const casadi_int casadi_s5[3] = {2, 6, 1};
@@ -104,7 +127,7 @@ static const casadi_int casadi_s8[3] = {6, 1, 1};
 static const casadi_int casadi_s9[3] = {1, 1, 1};
 static const casadi_int casadi_s10[3] = {3, 1, 1};
 
-/* full_dynamics:(x[76],u[12],p[65])->(xdot[76]) */
+/* full_dynamics:(x[76],u[12],p[80])->(xdot[76]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -3759,7 +3782,7 @@ CASADI_SYMBOL_EXPORT int full_dynamics_work_bytes(casadi_int *sz_arg, casadi_int
   return 0;
 }
 
-/* ball_plate_blocks:(x_bp[22],p[65])->(M11[2x2],M12[2x6],M22[6x6],N1[2],N2[6]) */
+/* ball_plate_blocks:(x_bp[22],p[80])->(M11[2x2],M12[2x6],M22[6x6],N1[2],N2[6]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -4380,7 +4403,7 @@ CASADI_SYMBOL_EXPORT int ball_plate_blocks_work_bytes(casadi_int *sz_arg, casadi
   return 0;
 }
 
-/* energy:(x[76],p[65])->(T,U) */
+/* energy:(x[76],p[80])->(T,U) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -4975,7 +4998,7 @@ CASADI_SYMBOL_EXPORT int energy_work_bytes(casadi_int *sz_arg, casadi_int* sz_re
   return 0;
 }
 
-/* cable_tension:(x[76],u[12],p[65])->(tension[3]) */
+/* cable_tension:(x[76],u[12],p[80])->(tension[3]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -8398,6 +8421,1175 @@ CASADI_SYMBOL_EXPORT int cable_tension_work(casadi_int *sz_arg, casadi_int* sz_r
 CASADI_SYMBOL_EXPORT int cable_tension_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* rotor_allocation:(u[12],p[80])->(command[12],demand[12],shortfall[3]) */
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=4.;
+  a00=(a00/a01);
+  a02=arg[1]? arg[1][66] : 0;
+  a03=arg[1]? arg[1][67] : 0;
+  a04=(a03-a02);
+  a05=7.0710678118654746e-01;
+  a06=arg[1]? arg[1][65] : 0;
+  a07=(a05*a06);
+  a08=arg[0]? arg[0][1] : 0;
+  a09=(a07*a08);
+  a07=casadi_sq(a07);
+  a10=7.0710678118654757e-01;
+  a11=(a10*a06);
+  a12=casadi_sq(a11);
+  a07=(a07+a12);
+  a13=-7.0710678118654746e-01;
+  a14=(a13*a06);
+  a15=casadi_sq(a14);
+  a07=(a07+a15);
+  a16=-7.0710678118654768e-01;
+  a17=(a16*a06);
+  a18=casadi_sq(a17);
+  a07=(a07+a18);
+  a09=(a09/a07);
+  a19=arg[0]? arg[0][2] : 0;
+  a20=(a11*a19);
+  a12=(a12+a15);
+  a12=(a12+a18);
+  a18=7.0710678118654735e-01;
+  a06=(a18*a06);
+  a15=casadi_sq(a06);
+  a12=(a12+a15);
+  a20=(a20/a12);
+  a09=(a09-a20);
+  a11=(a11*a08);
+  a11=(a11/a07);
+  a20=(a14*a19);
+  a20=(a20/a12);
+  a11=(a11-a20);
+  a20=(a09+a11);
+  a15=(a09-a11);
+  a15=casadi_sq(a15);
+  a21=1.0000000000000000e-08;
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a22=(a20+a15);
+  a23=2.;
+  a22=(a22/a23);
+  a14=(a14*a08);
+  a14=(a14/a07);
+  a24=(a17*a19);
+  a24=(a24/a12);
+  a14=(a14-a24);
+  a24=(a22+a14);
+  a22=(a22-a14);
+  a22=casadi_sq(a22);
+  a22=(a22+a21);
+  a22=sqrt(a22);
+  a24=(a24+a22);
+  a24=(a24/a23);
+  a17=(a17*a08);
+  a17=(a17/a07);
+  a06=(a06*a19);
+  a06=(a06/a12);
+  a17=(a17-a06);
+  a06=(a24+a17);
+  a24=(a24-a17);
+  a24=casadi_sq(a24);
+  a24=(a24+a21);
+  a24=sqrt(a24);
+  a06=(a06+a24);
+  a06=(a06/a23);
+  a20=(a20-a15);
+  a20=(a20/a23);
+  a15=(a20+a14);
+  a20=(a20-a14);
+  a20=casadi_sq(a20);
+  a20=(a20+a21);
+  a20=sqrt(a20);
+  a15=(a15-a20);
+  a15=(a15/a23);
+  a20=(a15+a17);
+  a15=(a15-a17);
+  a15=casadi_sq(a15);
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a20=(a20-a15);
+  a20=(a20/a23);
+  a06=(a06-a20);
+  a20=(a06+a04);
+  a06=(a06-a04);
+  a06=casadi_sq(a06);
+  a06=(a06+a21);
+  a06=sqrt(a06);
+  a20=(a20+a06);
+  a20=(a20/a23);
+  a20=(a04/a20);
+  a06=(a20*a09);
+  a15=arg[1]? arg[1][68] : 0;
+  a24=arg[0]? arg[0][3] : 0;
+  a24=(a15*a24);
+  a12=3.;
+  a15=casadi_sq(a15);
+  a19=(a12*a15);
+  a19=(a19+a15);
+  a24=(a24/a19);
+  a19=(a20*a11);
+  a15=(a20*a17);
+  a07=(a19+a15);
+  a08=(a19-a15);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a22=(a07+a08);
+  a22=(a22/a23);
+  a20=(a20*a14);
+  a25=(a06+a20);
+  a26=(a06-a20);
+  a26=casadi_sq(a26);
+  a26=(a26+a21);
+  a26=sqrt(a26);
+  a27=(a25-a26);
+  a27=(a27/a23);
+  a28=(a22-a27);
+  a28=(a04-a28);
+  a28=(a28/a23);
+  a29=(a27+a00);
+  a07=(a07-a08);
+  a07=(a07/a23);
+  a08=(a27+a07);
+  a27=(a27-a07);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a08=(a02-a08);
+  a27=(a00+a08);
+  a08=(a00-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a27=(a27+a08);
+  a27=(a27/a23);
+  a25=(a25+a26);
+  a25=(a25/a23);
+  a26=(a25+a22);
+  a08=(a25-a22);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a26=(a26+a08);
+  a26=(a26/a23);
+  a26=(a03-a26);
+  a08=(a27+a26);
+  a27=(a27-a26);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a08=(a08-a00);
+  a08=(2.*a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a08=(a08/a23);
+  a29=(a29+a08);
+  a29=(a29-a02);
+  a27=(a28+a29);
+  a28=(a28-a29);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a27=(a27-a28);
+  a27=(a27/a23);
+  a28=(a00-a08);
+  a28=(a03-a28);
+  a22=(a28-a22);
+  a29=(a27+a22);
+  a27=(a27-a22);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a29=(a29-a27);
+  a29=(a29/a23);
+  a27=(a24-a29);
+  a29=(a24+a29);
+  a29=casadi_sq(a29);
+  a29=(a29+a21);
+  a29=sqrt(a29);
+  a27=(a27+a29);
+  a27=(a27/a23);
+  a29=(a25-a07);
+  a04=(a04-a29);
+  a04=(a04/a23);
+  a07=(a07+a00);
+  a07=(a07+a08);
+  a07=(a07-a02);
+  a08=(a04+a07);
+  a04=(a04-a07);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a28=(a28-a25);
+  a25=(a08+a28);
+  a08=(a08-a28);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a25=(a25-a08);
+  a25=(a25/a23);
+  a08=(a27+a25);
+  a27=(a27-a25);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a06=(a06+a08);
+  a19=(a19-a08);
+  a27=(a06+a19);
+  a25=(a06-a19);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a28=(a27-a25);
+  a28=(a28/a23);
+  a20=(a20+a08);
+  a04=(a28+a20);
+  a28=(a28-a20);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a04=(a04-a28);
+  a04=(a04/a23);
+  a15=(a15-a08);
+  a08=(a04+a15);
+  a04=(a04-a15);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a08=(a02-a08);
+  a04=(a00+a08);
+  a08=(a00-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a04=(a04+a08);
+  a04=(a04/a23);
+  a27=(a27+a25);
+  a27=(a27/a23);
+  a25=(a27+a20);
+  a27=(a27-a20);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a25=(a25+a27);
+  a25=(a25/a23);
+  a27=(a25+a15);
+  a25=(a25-a15);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a27=(a27+a25);
+  a27=(a27/a23);
+  a27=(a03-a27);
+  a25=(a04+a27);
+  a04=(a04-a27);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a25=(a25-a04);
+  a25=(a25/a23);
+  a06=(a25+a06);
+  a04=(a06+a02);
+  a06=(a06-a02);
+  a06=casadi_sq(a06);
+  a06=(a06+a21);
+  a06=sqrt(a06);
+  a04=(a04+a06);
+  a04=(a04/a23);
+  a06=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a06=(a06-a04);
+  a06=(a06/a23);
+  if (res[0]!=0) res[0][0]=a06;
+  a19=(a25+a19);
+  a04=(a19+a02);
+  a19=(a19-a02);
+  a19=casadi_sq(a19);
+  a19=(a19+a21);
+  a19=sqrt(a19);
+  a04=(a04+a19);
+  a04=(a04/a23);
+  a19=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a19=(a19-a04);
+  a19=(a19/a23);
+  if (res[0]!=0) res[0][1]=a19;
+  a20=(a25+a20);
+  a04=(a20+a02);
+  a20=(a20-a02);
+  a20=casadi_sq(a20);
+  a20=(a20+a21);
+  a20=sqrt(a20);
+  a04=(a04+a20);
+  a04=(a04/a23);
+  a20=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a20=(a20-a04);
+  a20=(a20/a23);
+  if (res[0]!=0) res[0][2]=a20;
+  a25=(a25+a15);
+  a15=(a25+a02);
+  a25=(a25-a02);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a15=(a15+a25);
+  a15=(a15/a23);
+  a25=(a15+a03);
+  a15=(a15-a03);
+  a15=casadi_sq(a15);
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a25=(a25-a15);
+  a25=(a25/a23);
+  if (res[0]!=0) res[0][3]=a25;
+  a15=arg[0]? arg[0][4] : 0;
+  a15=(a15/a01);
+  a03=arg[1]? arg[1][71] : 0;
+  a02=arg[1]? arg[1][72] : 0;
+  a04=(a02-a03);
+  a27=arg[1]? arg[1][70] : 0;
+  a08=(a05*a27);
+  a28=arg[0]? arg[0][5] : 0;
+  a07=(a08*a28);
+  a08=casadi_sq(a08);
+  a29=(a10*a27);
+  a22=casadi_sq(a29);
+  a08=(a08+a22);
+  a26=(a13*a27);
+  a30=casadi_sq(a26);
+  a08=(a08+a30);
+  a31=(a16*a27);
+  a32=casadi_sq(a31);
+  a08=(a08+a32);
+  a07=(a07/a08);
+  a33=arg[0]? arg[0][6] : 0;
+  a34=(a29*a33);
+  a22=(a22+a30);
+  a22=(a22+a32);
+  a27=(a18*a27);
+  a32=casadi_sq(a27);
+  a22=(a22+a32);
+  a34=(a34/a22);
+  a07=(a07-a34);
+  a29=(a29*a28);
+  a29=(a29/a08);
+  a34=(a26*a33);
+  a34=(a34/a22);
+  a29=(a29-a34);
+  a34=(a07+a29);
+  a32=(a07-a29);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a30=(a34+a32);
+  a30=(a30/a23);
+  a26=(a26*a28);
+  a26=(a26/a08);
+  a35=(a31*a33);
+  a35=(a35/a22);
+  a26=(a26-a35);
+  a35=(a30+a26);
+  a30=(a30-a26);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a35=(a35+a30);
+  a35=(a35/a23);
+  a31=(a31*a28);
+  a31=(a31/a08);
+  a27=(a27*a33);
+  a27=(a27/a22);
+  a31=(a31-a27);
+  a27=(a35+a31);
+  a35=(a35-a31);
+  a35=casadi_sq(a35);
+  a35=(a35+a21);
+  a35=sqrt(a35);
+  a27=(a27+a35);
+  a27=(a27/a23);
+  a34=(a34-a32);
+  a34=(a34/a23);
+  a32=(a34+a26);
+  a34=(a34-a26);
+  a34=casadi_sq(a34);
+  a34=(a34+a21);
+  a34=sqrt(a34);
+  a32=(a32-a34);
+  a32=(a32/a23);
+  a34=(a32+a31);
+  a32=(a32-a31);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a34=(a34-a32);
+  a34=(a34/a23);
+  a27=(a27-a34);
+  a34=(a27+a04);
+  a27=(a27-a04);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a34=(a34+a27);
+  a34=(a34/a23);
+  a34=(a04/a34);
+  a27=(a34*a07);
+  a32=arg[1]? arg[1][73] : 0;
+  a35=arg[0]? arg[0][7] : 0;
+  a35=(a32*a35);
+  a32=casadi_sq(a32);
+  a22=(a12*a32);
+  a22=(a22+a32);
+  a35=(a35/a22);
+  a22=(a34*a29);
+  a32=(a34*a31);
+  a33=(a22+a32);
+  a08=(a22-a32);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a28=(a33+a08);
+  a28=(a28/a23);
+  a34=(a34*a26);
+  a30=(a27+a34);
+  a36=(a27-a34);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a37=(a30-a36);
+  a37=(a37/a23);
+  a38=(a28-a37);
+  a38=(a04-a38);
+  a38=(a38/a23);
+  a39=(a37+a15);
+  a33=(a33-a08);
+  a33=(a33/a23);
+  a08=(a37+a33);
+  a37=(a37-a33);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a08=(a03-a08);
+  a37=(a15+a08);
+  a08=(a15-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a37=(a37+a08);
+  a37=(a37/a23);
+  a30=(a30+a36);
+  a30=(a30/a23);
+  a36=(a30+a28);
+  a08=(a30-a28);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a36=(a36+a08);
+  a36=(a36/a23);
+  a36=(a02-a36);
+  a08=(a37+a36);
+  a37=(a37-a36);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a08=(a08-a15);
+  a08=(2.*a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a08=(a08/a23);
+  a39=(a39+a08);
+  a39=(a39-a03);
+  a37=(a38+a39);
+  a38=(a38-a39);
+  a38=casadi_sq(a38);
+  a38=(a38+a21);
+  a38=sqrt(a38);
+  a37=(a37-a38);
+  a37=(a37/a23);
+  a38=(a15-a08);
+  a38=(a02-a38);
+  a28=(a38-a28);
+  a39=(a37+a28);
+  a37=(a37-a28);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a39=(a39-a37);
+  a39=(a39/a23);
+  a37=(a35-a39);
+  a39=(a35+a39);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a37=(a37+a39);
+  a37=(a37/a23);
+  a39=(a30-a33);
+  a04=(a04-a39);
+  a04=(a04/a23);
+  a33=(a33+a15);
+  a33=(a33+a08);
+  a33=(a33-a03);
+  a08=(a04+a33);
+  a04=(a04-a33);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a38=(a38-a30);
+  a30=(a08+a38);
+  a08=(a08-a38);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a30=(a30-a08);
+  a30=(a30/a23);
+  a08=(a37+a30);
+  a37=(a37-a30);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a27=(a27+a08);
+  a22=(a22-a08);
+  a37=(a27+a22);
+  a30=(a27-a22);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a38=(a37-a30);
+  a38=(a38/a23);
+  a34=(a34+a08);
+  a04=(a38+a34);
+  a38=(a38-a34);
+  a38=casadi_sq(a38);
+  a38=(a38+a21);
+  a38=sqrt(a38);
+  a04=(a04-a38);
+  a04=(a04/a23);
+  a32=(a32-a08);
+  a08=(a04+a32);
+  a04=(a04-a32);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a08=(a03-a08);
+  a04=(a15+a08);
+  a08=(a15-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a04=(a04+a08);
+  a04=(a04/a23);
+  a37=(a37+a30);
+  a37=(a37/a23);
+  a30=(a37+a34);
+  a37=(a37-a34);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a30=(a30+a37);
+  a30=(a30/a23);
+  a37=(a30+a32);
+  a30=(a30-a32);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a37=(a37+a30);
+  a37=(a37/a23);
+  a37=(a02-a37);
+  a30=(a04+a37);
+  a04=(a04-a37);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a30=(a30-a04);
+  a30=(a30/a23);
+  a27=(a30+a27);
+  a04=(a27+a03);
+  a27=(a27-a03);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a04=(a04+a27);
+  a04=(a04/a23);
+  a27=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a27=(a27-a04);
+  a27=(a27/a23);
+  if (res[0]!=0) res[0][4]=a27;
+  a22=(a30+a22);
+  a04=(a22+a03);
+  a22=(a22-a03);
+  a22=casadi_sq(a22);
+  a22=(a22+a21);
+  a22=sqrt(a22);
+  a04=(a04+a22);
+  a04=(a04/a23);
+  a22=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a22=(a22-a04);
+  a22=(a22/a23);
+  if (res[0]!=0) res[0][5]=a22;
+  a34=(a30+a34);
+  a04=(a34+a03);
+  a34=(a34-a03);
+  a34=casadi_sq(a34);
+  a34=(a34+a21);
+  a34=sqrt(a34);
+  a04=(a04+a34);
+  a04=(a04/a23);
+  a34=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a34=(a34-a04);
+  a34=(a34/a23);
+  if (res[0]!=0) res[0][6]=a34;
+  a30=(a30+a32);
+  a32=(a30+a03);
+  a30=(a30-a03);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a32=(a32+a30);
+  a32=(a32/a23);
+  a30=(a32+a02);
+  a32=(a32-a02);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a30=(a30-a32);
+  a30=(a30/a23);
+  if (res[0]!=0) res[0][7]=a30;
+  a32=arg[0]? arg[0][8] : 0;
+  a32=(a32/a01);
+  a01=arg[1]? arg[1][76] : 0;
+  a02=arg[1]? arg[1][77] : 0;
+  a03=(a02-a01);
+  a04=arg[1]? arg[1][75] : 0;
+  a05=(a05*a04);
+  a37=arg[0]? arg[0][9] : 0;
+  a08=(a05*a37);
+  a05=casadi_sq(a05);
+  a10=(a10*a04);
+  a38=casadi_sq(a10);
+  a05=(a05+a38);
+  a13=(a13*a04);
+  a33=casadi_sq(a13);
+  a05=(a05+a33);
+  a16=(a16*a04);
+  a39=casadi_sq(a16);
+  a05=(a05+a39);
+  a08=(a08/a05);
+  a28=arg[0]? arg[0][10] : 0;
+  a36=(a10*a28);
+  a38=(a38+a33);
+  a38=(a38+a39);
+  a18=(a18*a04);
+  a04=casadi_sq(a18);
+  a38=(a38+a04);
+  a36=(a36/a38);
+  a08=(a08-a36);
+  a10=(a10*a37);
+  a10=(a10/a05);
+  a36=(a13*a28);
+  a36=(a36/a38);
+  a10=(a10-a36);
+  a36=(a08+a10);
+  a04=(a08-a10);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a39=(a36+a04);
+  a39=(a39/a23);
+  a13=(a13*a37);
+  a13=(a13/a05);
+  a33=(a16*a28);
+  a33=(a33/a38);
+  a13=(a13-a33);
+  a33=(a39+a13);
+  a39=(a39-a13);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a33=(a33+a39);
+  a33=(a33/a23);
+  a16=(a16*a37);
+  a16=(a16/a05);
+  a18=(a18*a28);
+  a18=(a18/a38);
+  a16=(a16-a18);
+  a18=(a33+a16);
+  a33=(a33-a16);
+  a33=casadi_sq(a33);
+  a33=(a33+a21);
+  a33=sqrt(a33);
+  a18=(a18+a33);
+  a18=(a18/a23);
+  a36=(a36-a04);
+  a36=(a36/a23);
+  a04=(a36+a13);
+  a36=(a36-a13);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a04=(a04-a36);
+  a04=(a04/a23);
+  a36=(a04+a16);
+  a04=(a04-a16);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a36=(a36-a04);
+  a36=(a36/a23);
+  a18=(a18-a36);
+  a36=(a18+a03);
+  a18=(a18-a03);
+  a18=casadi_sq(a18);
+  a18=(a18+a21);
+  a18=sqrt(a18);
+  a36=(a36+a18);
+  a36=(a36/a23);
+  a36=(a03/a36);
+  a18=(a36*a08);
+  a04=arg[1]? arg[1][78] : 0;
+  a33=arg[0]? arg[0][11] : 0;
+  a33=(a04*a33);
+  a04=casadi_sq(a04);
+  a12=(a12*a04);
+  a12=(a12+a04);
+  a33=(a33/a12);
+  a12=(a36*a10);
+  a04=(a36*a16);
+  a38=(a12+a04);
+  a28=(a12-a04);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a05=(a38+a28);
+  a05=(a05/a23);
+  a36=(a36*a13);
+  a37=(a18+a36);
+  a39=(a18-a36);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a40=(a37-a39);
+  a40=(a40/a23);
+  a41=(a05-a40);
+  a41=(a03-a41);
+  a41=(a41/a23);
+  a42=(a40+a32);
+  a38=(a38-a28);
+  a38=(a38/a23);
+  a28=(a40+a38);
+  a40=(a40-a38);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a28=(a01-a28);
+  a40=(a32+a28);
+  a28=(a32-a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a40=(a40+a28);
+  a40=(a40/a23);
+  a37=(a37+a39);
+  a37=(a37/a23);
+  a39=(a37+a05);
+  a28=(a37-a05);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a39=(a39+a28);
+  a39=(a39/a23);
+  a39=(a02-a39);
+  a28=(a40+a39);
+  a40=(a40-a39);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a28=(a28-a32);
+  a28=(2.*a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a28=(a28/a23);
+  a42=(a42+a28);
+  a42=(a42-a01);
+  a40=(a41+a42);
+  a41=(a41-a42);
+  a41=casadi_sq(a41);
+  a41=(a41+a21);
+  a41=sqrt(a41);
+  a40=(a40-a41);
+  a40=(a40/a23);
+  a41=(a32-a28);
+  a41=(a02-a41);
+  a05=(a41-a05);
+  a42=(a40+a05);
+  a40=(a40-a05);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a42=(a42-a40);
+  a42=(a42/a23);
+  a40=(a33-a42);
+  a42=(a33+a42);
+  a42=casadi_sq(a42);
+  a42=(a42+a21);
+  a42=sqrt(a42);
+  a40=(a40+a42);
+  a40=(a40/a23);
+  a42=(a37-a38);
+  a03=(a03-a42);
+  a03=(a03/a23);
+  a38=(a38+a32);
+  a38=(a38+a28);
+  a38=(a38-a01);
+  a28=(a03+a38);
+  a03=(a03-a38);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a28=(a28-a03);
+  a28=(a28/a23);
+  a41=(a41-a37);
+  a37=(a28+a41);
+  a28=(a28-a41);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a37=(a37-a28);
+  a37=(a37/a23);
+  a28=(a40+a37);
+  a40=(a40-a37);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a18=(a18+a28);
+  a12=(a12-a28);
+  a40=(a18+a12);
+  a37=(a18-a12);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a41=(a40-a37);
+  a41=(a41/a23);
+  a36=(a36+a28);
+  a03=(a41+a36);
+  a41=(a41-a36);
+  a41=casadi_sq(a41);
+  a41=(a41+a21);
+  a41=sqrt(a41);
+  a03=(a03-a41);
+  a03=(a03/a23);
+  a04=(a04-a28);
+  a28=(a03+a04);
+  a03=(a03-a04);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a28=(a28-a03);
+  a28=(a28/a23);
+  a28=(a01-a28);
+  a03=(a32+a28);
+  a28=(a32-a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a03=(a03+a28);
+  a03=(a03/a23);
+  a40=(a40+a37);
+  a40=(a40/a23);
+  a37=(a40+a36);
+  a40=(a40-a36);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a37=(a37+a40);
+  a37=(a37/a23);
+  a40=(a37+a04);
+  a37=(a37-a04);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a40=(a40+a37);
+  a40=(a40/a23);
+  a40=(a02-a40);
+  a37=(a03+a40);
+  a03=(a03-a40);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a37=(a37-a03);
+  a37=(a37/a23);
+  a18=(a37+a18);
+  a03=(a18+a01);
+  a18=(a18-a01);
+  a18=casadi_sq(a18);
+  a18=(a18+a21);
+  a18=sqrt(a18);
+  a03=(a03+a18);
+  a03=(a03/a23);
+  a18=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a18=(a18-a03);
+  a18=(a18/a23);
+  if (res[0]!=0) res[0][8]=a18;
+  a12=(a37+a12);
+  a03=(a12+a01);
+  a12=(a12-a01);
+  a12=casadi_sq(a12);
+  a12=(a12+a21);
+  a12=sqrt(a12);
+  a03=(a03+a12);
+  a03=(a03/a23);
+  a12=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a12=(a12-a03);
+  a12=(a12/a23);
+  if (res[0]!=0) res[0][9]=a12;
+  a36=(a37+a36);
+  a03=(a36+a01);
+  a36=(a36-a01);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a03=(a03+a36);
+  a03=(a03/a23);
+  a36=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a36=(a36-a03);
+  a36=(a36/a23);
+  if (res[0]!=0) res[0][10]=a36;
+  a37=(a37+a04);
+  a04=(a37+a01);
+  a37=(a37-a01);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a04=(a04+a37);
+  a04=(a04/a23);
+  a37=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a37=(a37-a04);
+  a37=(a37/a23);
+  if (res[0]!=0) res[0][11]=a37;
+  a09=(a00+a09);
+  a09=(a09+a24);
+  if (res[1]!=0) res[1][0]=a09;
+  a11=(a00+a11);
+  a11=(a11-a24);
+  if (res[1]!=0) res[1][1]=a11;
+  a14=(a00+a14);
+  a14=(a14+a24);
+  if (res[1]!=0) res[1][2]=a14;
+  a00=(a00+a17);
+  a00=(a00-a24);
+  if (res[1]!=0) res[1][3]=a00;
+  a07=(a15+a07);
+  a07=(a07+a35);
+  if (res[1]!=0) res[1][4]=a07;
+  a29=(a15+a29);
+  a29=(a29-a35);
+  if (res[1]!=0) res[1][5]=a29;
+  a26=(a15+a26);
+  a26=(a26+a35);
+  if (res[1]!=0) res[1][6]=a26;
+  a15=(a15+a31);
+  a15=(a15-a35);
+  if (res[1]!=0) res[1][7]=a15;
+  a08=(a32+a08);
+  a08=(a08+a33);
+  if (res[1]!=0) res[1][8]=a08;
+  a10=(a32+a10);
+  a10=(a10-a33);
+  if (res[1]!=0) res[1][9]=a10;
+  a13=(a32+a13);
+  a13=(a13+a33);
+  if (res[1]!=0) res[1][10]=a13;
+  a32=(a32+a16);
+  a32=(a32-a33);
+  if (res[1]!=0) res[1][11]=a32;
+  a06=(a06-a09);
+  a06=casadi_fabs(a06);
+  a19=(a19-a11);
+  a19=casadi_fabs(a19);
+  a06=casadi_fmax(a06,a19);
+  a20=(a20-a14);
+  a20=casadi_fabs(a20);
+  a06=casadi_fmax(a06,a20);
+  a25=(a25-a00);
+  a25=casadi_fabs(a25);
+  a06=casadi_fmax(a06,a25);
+  if (res[2]!=0) res[2][0]=a06;
+  a27=(a27-a07);
+  a27=casadi_fabs(a27);
+  a22=(a22-a29);
+  a22=casadi_fabs(a22);
+  a27=casadi_fmax(a27,a22);
+  a34=(a34-a26);
+  a34=casadi_fabs(a34);
+  a27=casadi_fmax(a27,a34);
+  a30=(a30-a15);
+  a30=casadi_fabs(a30);
+  a27=casadi_fmax(a27,a30);
+  if (res[2]!=0) res[2][1]=a27;
+  a18=(a18-a08);
+  a18=casadi_fabs(a18);
+  a12=(a12-a10);
+  a12=casadi_fabs(a12);
+  a18=casadi_fmax(a18,a12);
+  a36=(a36-a13);
+  a36=casadi_fabs(a36);
+  a18=casadi_fmax(a18,a36);
+  a37=(a37-a32);
+  a37=casadi_fabs(a37);
+  a18=casadi_fmax(a18,a37);
+  if (res[2]!=0) res[2][2]=a18;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int rotor_allocation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f4(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int rotor_allocation_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void rotor_allocation_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void rotor_allocation_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void rotor_allocation_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int rotor_allocation_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int rotor_allocation_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real rotor_allocation_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* rotor_allocation_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "u";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* rotor_allocation_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "command";
+    case 1: return "demand";
+    case 2: return "shortfall";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* rotor_allocation_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* rotor_allocation_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s1;
+    case 2: return casadi_s10;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int rotor_allocation_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int rotor_allocation_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -6,14 +6,16 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   full_dynamics(x[76], u[12], p[65]) -> xdot[76x1]
+ *   full_dynamics(x[76], u[12], p[80]) -> xdot[76x1]
  *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads (aerodynamic drag in the wind, derive/loads.py); 3547 instructions
- *   ball_plate_blocks(x_bp[22], p[65]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
+ *   ball_plate_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 530 instructions
- *   energy(x[76], p[65]) -> T[1x1], U[1x1]
+ *   energy(x[76], p[80]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
- *   cable_tension(x[76], u[12], p[65]) -> tension[3x1]
+ *   cable_tension(x[76], u[12], p[80]) -> tension[3x1]
  *     actual scalar tension of each cable from the plant (Newton's law on quadrotor i with its declared loads), positive when taut; 3320 instructions
+ *   rotor_allocation(u[12], p[80]) -> command[12x1], demand[12x1], shortfall[3x1]
+ *     the rotors' commands (4 per quadrotor, rotor j of quadrotor i at 4 i + j) for the controller's u: the mixer's demand B^{-1} [f_i; M_i], untouched where it fits inside [thrust_min_i, thrust_max_i], else desaturated by priority (roll/pitch scaled only to fit the range, then the collective as near f_i/4 as they allow, then yaw in what is left, never costing the collective more than roll/pitch did), every min/max/clamp/|.| smoothed (1e-4 N); the demand; the shortfall max_j |command_j - demand_j| (docs/derivation.md); 1083 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -109,6 +111,24 @@ int cable_tension_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int 
 #define cable_tension_SZ_RES 1
 #define cable_tension_SZ_IW 0
 #define cable_tension_SZ_W 0
+int rotor_allocation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int rotor_allocation_checkout(void);
+void rotor_allocation_release(int mem);
+void rotor_allocation_incref(void);
+void rotor_allocation_decref(void);
+casadi_int rotor_allocation_n_in(void);
+casadi_int rotor_allocation_n_out(void);
+casadi_real rotor_allocation_default_in(casadi_int i);
+const char* rotor_allocation_name_in(casadi_int i);
+const char* rotor_allocation_name_out(casadi_int i);
+const casadi_int* rotor_allocation_sparsity_in(casadi_int i);
+const casadi_int* rotor_allocation_sparsity_out(casadi_int i);
+int rotor_allocation_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int rotor_allocation_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define rotor_allocation_SZ_ARG 2
+#define rotor_allocation_SZ_RES 3
+#define rotor_allocation_SZ_IW 0
+#define rotor_allocation_SZ_W 0
 void cablesus_plant_casadi_version(int* major, int* minor, int* patch);
 int cablesus_plant_casadi_int_size(void);
 int cablesus_plant_casadi_real_size(void);

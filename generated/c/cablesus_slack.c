@@ -6,14 +6,16 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_slack(x[82], p[65], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack(x[82], p[80], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|; 23 instructions
- *   slack_dynamics(x[82], u[12], p[65], taut[3]) -> xdot[82x1], tension[3x1]
+ *   slack_dynamics(x[82], u[12], p[80], taut[3]) -> xdot[82x1], tension[3x1]
  *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 196 instructions
- *   slack_impact(x[82], p[65], taut[3]) -> x_plus[82x1], impulse[3x1]
+ *   slack_impact(x[82], p[80], taut[3]) -> x_plus[82x1], impulse[3x1]
  *     inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses; 51 instructions
- *   slack_energy(x[82], p[65]) -> T[1x1], U[1x1]
+ *   slack_energy(x[82], p[80]) -> T[1x1], U[1x1]
  *     kinetic and potential energy of the slack-cable model; 532 instructions
+ *   closed_loop_slack_rotors(x[94], p[80], k[13], taut[3]) -> xdot[94x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *     closed_loop_slack with the rotors, on [x_slack; rotor_thrust]: xdot, tensions, guards, min |mu_i|; 28 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -59,7 +61,12 @@ extern "C" {
 #define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_f6 CASADI_PREFIX(f6)
+#define casadi_f7 CASADI_PREFIX(f7)
+#define casadi_f8 CASADI_PREFIX(f8)
+#define casadi_f9 CASADI_PREFIX(f9)
+#define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fill CASADI_PREFIX(fill)
+#define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_house CASADI_PREFIX(house)
 #define casadi_if_else CASADI_PREFIX(if_else)
@@ -77,6 +84,7 @@ extern "C" {
 #define casadi_s12 CASADI_PREFIX(s12)
 #define casadi_s13 CASADI_PREFIX(s13)
 #define casadi_s14 CASADI_PREFIX(s14)
+#define casadi_s15 CASADI_PREFIX(s15)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -338,6 +346,24 @@ void casadi_fill(casadi_real* x, casadi_int n, casadi_real alpha) {
   if (x) {
     for (i=0; i<n; ++i) *x++ = alpha;
   }
+}
+
+casadi_real casadi_fabs(casadi_real x) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>0 ? x : -x;
+#else
+  return fabs(x);
+#endif
+}
+
+casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>y ? x : y;
+#else
+  return fmax(x, y);
+#endif
 }
 
 /* Configuration this file was compiled with */
@@ -633,7 +659,7 @@ static const casadi_int casadi_s3[563] =
   21, 22, 23, 24, 25, 26, 27, 28,
   29, 30, 31};
 static const casadi_int casadi_s4[3] = {82, 1, 1};
-static const casadi_int casadi_s5[3] = {65, 1, 1};
+static const casadi_int casadi_s5[3] = {80, 1, 1};
 static const casadi_int casadi_s6[3] = {13, 1, 1};
 static const casadi_int casadi_s7[3] = {3, 1, 1};
 static const casadi_int casadi_s8[3] = {1, 1, 1};
@@ -911,11 +937,12 @@ static const casadi_int casadi_s14[653] =
   14, 15, 16, 17, 18, 19, 20, 21,
   22, 23, 24, 25, 26, 27, 28, 29,
   30, 31, 32, 33, 34};
+static const casadi_int casadi_s15[3] = {94, 1, 1};
 
-static const casadi_real casadi_zeros[82] = 
+static const casadi_real casadi_zeros[94] = 
   {0.};
 
-/* closed_loop_signals:(x[76],p[65],k[13])->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
+/* closed_loop_signals:(x[76],p[80],k[13])->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -41215,7 +41242,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* slack_mode_system:(x[82],u[12],p[65],taut[3])->(A[32x32],b[32]) */
+/* slack_mode_system:(x[82],u[12],p[80],taut[3])->(A[32x32],b[32]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -45957,7 +45984,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* slack_dynamics:(x[82],u[12],p[65],taut[3])->(xdot[82],tension[3]) */
+/* slack_dynamics:(x[82],u[12],p[80],taut[3])->(xdot[82],tension[3]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i, j;
   casadi_real *qr_beta, *qr_r, *qr_v, *qr_w, **res1=res+2, *rr, *w01=w+1152, *w04=w+1155, *w05=w+2179, *w06=w+2211, *w07=w+2220, *w08=w+2229;
@@ -46403,7 +46430,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* closed_loop_slack:(x[82],p[65],k[13],taut[3])->(xdot[82],tension[3],guard[3],min_mu) */
+/* closed_loop_slack:(x[82],p[80],k[13],taut[3])->(xdot[82],tension[3],guard[3],min_mu) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+4, *rr, w04, *w05=w+2758, *w06=w+2770, *w07=w+2773, *w08=w+2855, *w09=w+2858, w10, w11, w12;
@@ -46642,7 +46669,7 @@ CASADI_SYMBOL_EXPORT int slack_dynamics_work_bytes(casadi_int *sz_arg, casadi_in
   return 0;
 }
 
-/* slack_impact_system:(x[82],p[65],taut[3])->(K[35x35,871nz],rhs[35],M[29x29],nu[29]) */
+/* slack_impact_system:(x[82],p[80],taut[3])->(K[35x35,871nz],rhs[35],M[29x29],nu[29]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -49819,7 +49846,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* slack_impact:(x[82],p[65],taut[3])->(x_plus[82],impulse[3]) */
+/* slack_impact:(x[82],p[80],taut[3])->(x_plus[82],impulse[3]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real *qr_beta, *qr_r, *qr_v, *qr_w, **res1=res+2, *rr, *w1=w+1173, *w3=w+1176, *w4=w+2047, *w6=w+2082, w7;
   const casadi_real **arg1=arg+3, *cs, *ss, *wr0, *wr1, *wr2, *wr5, *wr6;
@@ -50019,7 +50046,7 @@ CASADI_SYMBOL_EXPORT int slack_impact_work_bytes(casadi_int *sz_arg, casadi_int*
   return 0;
 }
 
-/* slack_energy:(x[82],p[65])->(T,U) */
+/* slack_energy:(x[82],p[80])->(T,U) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -50632,6 +50659,1543 @@ CASADI_SYMBOL_EXPORT int slack_energy_work_bytes(casadi_int *sz_arg, casadi_int*
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* rotor_allocation:(u[12],p[80])->(command[12],demand[12],shortfall[3]) */
+static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=4.;
+  a00=(a00/a01);
+  a02=arg[1]? arg[1][66] : 0;
+  a03=arg[1]? arg[1][67] : 0;
+  a04=(a03-a02);
+  a05=7.0710678118654746e-01;
+  a06=arg[1]? arg[1][65] : 0;
+  a07=(a05*a06);
+  a08=arg[0]? arg[0][1] : 0;
+  a09=(a07*a08);
+  a07=casadi_sq(a07);
+  a10=7.0710678118654757e-01;
+  a11=(a10*a06);
+  a12=casadi_sq(a11);
+  a07=(a07+a12);
+  a13=-7.0710678118654746e-01;
+  a14=(a13*a06);
+  a15=casadi_sq(a14);
+  a07=(a07+a15);
+  a16=-7.0710678118654768e-01;
+  a17=(a16*a06);
+  a18=casadi_sq(a17);
+  a07=(a07+a18);
+  a09=(a09/a07);
+  a19=arg[0]? arg[0][2] : 0;
+  a20=(a11*a19);
+  a12=(a12+a15);
+  a12=(a12+a18);
+  a18=7.0710678118654735e-01;
+  a06=(a18*a06);
+  a15=casadi_sq(a06);
+  a12=(a12+a15);
+  a20=(a20/a12);
+  a09=(a09-a20);
+  a11=(a11*a08);
+  a11=(a11/a07);
+  a20=(a14*a19);
+  a20=(a20/a12);
+  a11=(a11-a20);
+  a20=(a09+a11);
+  a15=(a09-a11);
+  a15=casadi_sq(a15);
+  a21=1.0000000000000000e-08;
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a22=(a20+a15);
+  a23=2.;
+  a22=(a22/a23);
+  a14=(a14*a08);
+  a14=(a14/a07);
+  a24=(a17*a19);
+  a24=(a24/a12);
+  a14=(a14-a24);
+  a24=(a22+a14);
+  a22=(a22-a14);
+  a22=casadi_sq(a22);
+  a22=(a22+a21);
+  a22=sqrt(a22);
+  a24=(a24+a22);
+  a24=(a24/a23);
+  a17=(a17*a08);
+  a17=(a17/a07);
+  a06=(a06*a19);
+  a06=(a06/a12);
+  a17=(a17-a06);
+  a06=(a24+a17);
+  a24=(a24-a17);
+  a24=casadi_sq(a24);
+  a24=(a24+a21);
+  a24=sqrt(a24);
+  a06=(a06+a24);
+  a06=(a06/a23);
+  a20=(a20-a15);
+  a20=(a20/a23);
+  a15=(a20+a14);
+  a20=(a20-a14);
+  a20=casadi_sq(a20);
+  a20=(a20+a21);
+  a20=sqrt(a20);
+  a15=(a15-a20);
+  a15=(a15/a23);
+  a20=(a15+a17);
+  a15=(a15-a17);
+  a15=casadi_sq(a15);
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a20=(a20-a15);
+  a20=(a20/a23);
+  a06=(a06-a20);
+  a20=(a06+a04);
+  a06=(a06-a04);
+  a06=casadi_sq(a06);
+  a06=(a06+a21);
+  a06=sqrt(a06);
+  a20=(a20+a06);
+  a20=(a20/a23);
+  a20=(a04/a20);
+  a06=(a20*a09);
+  a15=arg[1]? arg[1][68] : 0;
+  a24=arg[0]? arg[0][3] : 0;
+  a24=(a15*a24);
+  a12=3.;
+  a15=casadi_sq(a15);
+  a19=(a12*a15);
+  a19=(a19+a15);
+  a24=(a24/a19);
+  a19=(a20*a11);
+  a15=(a20*a17);
+  a07=(a19+a15);
+  a08=(a19-a15);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a22=(a07+a08);
+  a22=(a22/a23);
+  a20=(a20*a14);
+  a25=(a06+a20);
+  a26=(a06-a20);
+  a26=casadi_sq(a26);
+  a26=(a26+a21);
+  a26=sqrt(a26);
+  a27=(a25-a26);
+  a27=(a27/a23);
+  a28=(a22-a27);
+  a28=(a04-a28);
+  a28=(a28/a23);
+  a29=(a27+a00);
+  a07=(a07-a08);
+  a07=(a07/a23);
+  a08=(a27+a07);
+  a27=(a27-a07);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a08=(a02-a08);
+  a27=(a00+a08);
+  a08=(a00-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a27=(a27+a08);
+  a27=(a27/a23);
+  a25=(a25+a26);
+  a25=(a25/a23);
+  a26=(a25+a22);
+  a08=(a25-a22);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a26=(a26+a08);
+  a26=(a26/a23);
+  a26=(a03-a26);
+  a08=(a27+a26);
+  a27=(a27-a26);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a08=(a08-a00);
+  a08=(2.*a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a08=(a08/a23);
+  a29=(a29+a08);
+  a29=(a29-a02);
+  a27=(a28+a29);
+  a28=(a28-a29);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a27=(a27-a28);
+  a27=(a27/a23);
+  a28=(a00-a08);
+  a28=(a03-a28);
+  a22=(a28-a22);
+  a29=(a27+a22);
+  a27=(a27-a22);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a29=(a29-a27);
+  a29=(a29/a23);
+  a27=(a24-a29);
+  a29=(a24+a29);
+  a29=casadi_sq(a29);
+  a29=(a29+a21);
+  a29=sqrt(a29);
+  a27=(a27+a29);
+  a27=(a27/a23);
+  a29=(a25-a07);
+  a04=(a04-a29);
+  a04=(a04/a23);
+  a07=(a07+a00);
+  a07=(a07+a08);
+  a07=(a07-a02);
+  a08=(a04+a07);
+  a04=(a04-a07);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a28=(a28-a25);
+  a25=(a08+a28);
+  a08=(a08-a28);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a25=(a25-a08);
+  a25=(a25/a23);
+  a08=(a27+a25);
+  a27=(a27-a25);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a08=(a08-a27);
+  a08=(a08/a23);
+  a06=(a06+a08);
+  a19=(a19-a08);
+  a27=(a06+a19);
+  a25=(a06-a19);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a28=(a27-a25);
+  a28=(a28/a23);
+  a20=(a20+a08);
+  a04=(a28+a20);
+  a28=(a28-a20);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a04=(a04-a28);
+  a04=(a04/a23);
+  a15=(a15-a08);
+  a08=(a04+a15);
+  a04=(a04-a15);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a08=(a02-a08);
+  a04=(a00+a08);
+  a08=(a00-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a04=(a04+a08);
+  a04=(a04/a23);
+  a27=(a27+a25);
+  a27=(a27/a23);
+  a25=(a27+a20);
+  a27=(a27-a20);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a25=(a25+a27);
+  a25=(a25/a23);
+  a27=(a25+a15);
+  a25=(a25-a15);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a27=(a27+a25);
+  a27=(a27/a23);
+  a27=(a03-a27);
+  a25=(a04+a27);
+  a04=(a04-a27);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a25=(a25-a04);
+  a25=(a25/a23);
+  a06=(a25+a06);
+  a04=(a06+a02);
+  a06=(a06-a02);
+  a06=casadi_sq(a06);
+  a06=(a06+a21);
+  a06=sqrt(a06);
+  a04=(a04+a06);
+  a04=(a04/a23);
+  a06=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a06=(a06-a04);
+  a06=(a06/a23);
+  if (res[0]!=0) res[0][0]=a06;
+  a19=(a25+a19);
+  a04=(a19+a02);
+  a19=(a19-a02);
+  a19=casadi_sq(a19);
+  a19=(a19+a21);
+  a19=sqrt(a19);
+  a04=(a04+a19);
+  a04=(a04/a23);
+  a19=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a19=(a19-a04);
+  a19=(a19/a23);
+  if (res[0]!=0) res[0][1]=a19;
+  a20=(a25+a20);
+  a04=(a20+a02);
+  a20=(a20-a02);
+  a20=casadi_sq(a20);
+  a20=(a20+a21);
+  a20=sqrt(a20);
+  a04=(a04+a20);
+  a04=(a04/a23);
+  a20=(a04+a03);
+  a04=(a04-a03);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a20=(a20-a04);
+  a20=(a20/a23);
+  if (res[0]!=0) res[0][2]=a20;
+  a25=(a25+a15);
+  a15=(a25+a02);
+  a25=(a25-a02);
+  a25=casadi_sq(a25);
+  a25=(a25+a21);
+  a25=sqrt(a25);
+  a15=(a15+a25);
+  a15=(a15/a23);
+  a25=(a15+a03);
+  a15=(a15-a03);
+  a15=casadi_sq(a15);
+  a15=(a15+a21);
+  a15=sqrt(a15);
+  a25=(a25-a15);
+  a25=(a25/a23);
+  if (res[0]!=0) res[0][3]=a25;
+  a15=arg[0]? arg[0][4] : 0;
+  a15=(a15/a01);
+  a03=arg[1]? arg[1][71] : 0;
+  a02=arg[1]? arg[1][72] : 0;
+  a04=(a02-a03);
+  a27=arg[1]? arg[1][70] : 0;
+  a08=(a05*a27);
+  a28=arg[0]? arg[0][5] : 0;
+  a07=(a08*a28);
+  a08=casadi_sq(a08);
+  a29=(a10*a27);
+  a22=casadi_sq(a29);
+  a08=(a08+a22);
+  a26=(a13*a27);
+  a30=casadi_sq(a26);
+  a08=(a08+a30);
+  a31=(a16*a27);
+  a32=casadi_sq(a31);
+  a08=(a08+a32);
+  a07=(a07/a08);
+  a33=arg[0]? arg[0][6] : 0;
+  a34=(a29*a33);
+  a22=(a22+a30);
+  a22=(a22+a32);
+  a27=(a18*a27);
+  a32=casadi_sq(a27);
+  a22=(a22+a32);
+  a34=(a34/a22);
+  a07=(a07-a34);
+  a29=(a29*a28);
+  a29=(a29/a08);
+  a34=(a26*a33);
+  a34=(a34/a22);
+  a29=(a29-a34);
+  a34=(a07+a29);
+  a32=(a07-a29);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a30=(a34+a32);
+  a30=(a30/a23);
+  a26=(a26*a28);
+  a26=(a26/a08);
+  a35=(a31*a33);
+  a35=(a35/a22);
+  a26=(a26-a35);
+  a35=(a30+a26);
+  a30=(a30-a26);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a35=(a35+a30);
+  a35=(a35/a23);
+  a31=(a31*a28);
+  a31=(a31/a08);
+  a27=(a27*a33);
+  a27=(a27/a22);
+  a31=(a31-a27);
+  a27=(a35+a31);
+  a35=(a35-a31);
+  a35=casadi_sq(a35);
+  a35=(a35+a21);
+  a35=sqrt(a35);
+  a27=(a27+a35);
+  a27=(a27/a23);
+  a34=(a34-a32);
+  a34=(a34/a23);
+  a32=(a34+a26);
+  a34=(a34-a26);
+  a34=casadi_sq(a34);
+  a34=(a34+a21);
+  a34=sqrt(a34);
+  a32=(a32-a34);
+  a32=(a32/a23);
+  a34=(a32+a31);
+  a32=(a32-a31);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a34=(a34-a32);
+  a34=(a34/a23);
+  a27=(a27-a34);
+  a34=(a27+a04);
+  a27=(a27-a04);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a34=(a34+a27);
+  a34=(a34/a23);
+  a34=(a04/a34);
+  a27=(a34*a07);
+  a32=arg[1]? arg[1][73] : 0;
+  a35=arg[0]? arg[0][7] : 0;
+  a35=(a32*a35);
+  a32=casadi_sq(a32);
+  a22=(a12*a32);
+  a22=(a22+a32);
+  a35=(a35/a22);
+  a22=(a34*a29);
+  a32=(a34*a31);
+  a33=(a22+a32);
+  a08=(a22-a32);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a28=(a33+a08);
+  a28=(a28/a23);
+  a34=(a34*a26);
+  a30=(a27+a34);
+  a36=(a27-a34);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a37=(a30-a36);
+  a37=(a37/a23);
+  a38=(a28-a37);
+  a38=(a04-a38);
+  a38=(a38/a23);
+  a39=(a37+a15);
+  a33=(a33-a08);
+  a33=(a33/a23);
+  a08=(a37+a33);
+  a37=(a37-a33);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a08=(a03-a08);
+  a37=(a15+a08);
+  a08=(a15-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a37=(a37+a08);
+  a37=(a37/a23);
+  a30=(a30+a36);
+  a30=(a30/a23);
+  a36=(a30+a28);
+  a08=(a30-a28);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a36=(a36+a08);
+  a36=(a36/a23);
+  a36=(a02-a36);
+  a08=(a37+a36);
+  a37=(a37-a36);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a08=(a08-a15);
+  a08=(2.*a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a08=(a08/a23);
+  a39=(a39+a08);
+  a39=(a39-a03);
+  a37=(a38+a39);
+  a38=(a38-a39);
+  a38=casadi_sq(a38);
+  a38=(a38+a21);
+  a38=sqrt(a38);
+  a37=(a37-a38);
+  a37=(a37/a23);
+  a38=(a15-a08);
+  a38=(a02-a38);
+  a28=(a38-a28);
+  a39=(a37+a28);
+  a37=(a37-a28);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a39=(a39-a37);
+  a39=(a39/a23);
+  a37=(a35-a39);
+  a39=(a35+a39);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a37=(a37+a39);
+  a37=(a37/a23);
+  a39=(a30-a33);
+  a04=(a04-a39);
+  a04=(a04/a23);
+  a33=(a33+a15);
+  a33=(a33+a08);
+  a33=(a33-a03);
+  a08=(a04+a33);
+  a04=(a04-a33);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a38=(a38-a30);
+  a30=(a08+a38);
+  a08=(a08-a38);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a30=(a30-a08);
+  a30=(a30/a23);
+  a08=(a37+a30);
+  a37=(a37-a30);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a08=(a08-a37);
+  a08=(a08/a23);
+  a27=(a27+a08);
+  a22=(a22-a08);
+  a37=(a27+a22);
+  a30=(a27-a22);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a38=(a37-a30);
+  a38=(a38/a23);
+  a34=(a34+a08);
+  a04=(a38+a34);
+  a38=(a38-a34);
+  a38=casadi_sq(a38);
+  a38=(a38+a21);
+  a38=sqrt(a38);
+  a04=(a04-a38);
+  a04=(a04/a23);
+  a32=(a32-a08);
+  a08=(a04+a32);
+  a04=(a04-a32);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a08=(a08-a04);
+  a08=(a08/a23);
+  a08=(a03-a08);
+  a04=(a15+a08);
+  a08=(a15-a08);
+  a08=casadi_sq(a08);
+  a08=(a08+a21);
+  a08=sqrt(a08);
+  a04=(a04+a08);
+  a04=(a04/a23);
+  a37=(a37+a30);
+  a37=(a37/a23);
+  a30=(a37+a34);
+  a37=(a37-a34);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a30=(a30+a37);
+  a30=(a30/a23);
+  a37=(a30+a32);
+  a30=(a30-a32);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a37=(a37+a30);
+  a37=(a37/a23);
+  a37=(a02-a37);
+  a30=(a04+a37);
+  a04=(a04-a37);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a30=(a30-a04);
+  a30=(a30/a23);
+  a27=(a30+a27);
+  a04=(a27+a03);
+  a27=(a27-a03);
+  a27=casadi_sq(a27);
+  a27=(a27+a21);
+  a27=sqrt(a27);
+  a04=(a04+a27);
+  a04=(a04/a23);
+  a27=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a27=(a27-a04);
+  a27=(a27/a23);
+  if (res[0]!=0) res[0][4]=a27;
+  a22=(a30+a22);
+  a04=(a22+a03);
+  a22=(a22-a03);
+  a22=casadi_sq(a22);
+  a22=(a22+a21);
+  a22=sqrt(a22);
+  a04=(a04+a22);
+  a04=(a04/a23);
+  a22=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a22=(a22-a04);
+  a22=(a22/a23);
+  if (res[0]!=0) res[0][5]=a22;
+  a34=(a30+a34);
+  a04=(a34+a03);
+  a34=(a34-a03);
+  a34=casadi_sq(a34);
+  a34=(a34+a21);
+  a34=sqrt(a34);
+  a04=(a04+a34);
+  a04=(a04/a23);
+  a34=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a34=(a34-a04);
+  a34=(a34/a23);
+  if (res[0]!=0) res[0][6]=a34;
+  a30=(a30+a32);
+  a32=(a30+a03);
+  a30=(a30-a03);
+  a30=casadi_sq(a30);
+  a30=(a30+a21);
+  a30=sqrt(a30);
+  a32=(a32+a30);
+  a32=(a32/a23);
+  a30=(a32+a02);
+  a32=(a32-a02);
+  a32=casadi_sq(a32);
+  a32=(a32+a21);
+  a32=sqrt(a32);
+  a30=(a30-a32);
+  a30=(a30/a23);
+  if (res[0]!=0) res[0][7]=a30;
+  a32=arg[0]? arg[0][8] : 0;
+  a32=(a32/a01);
+  a01=arg[1]? arg[1][76] : 0;
+  a02=arg[1]? arg[1][77] : 0;
+  a03=(a02-a01);
+  a04=arg[1]? arg[1][75] : 0;
+  a05=(a05*a04);
+  a37=arg[0]? arg[0][9] : 0;
+  a08=(a05*a37);
+  a05=casadi_sq(a05);
+  a10=(a10*a04);
+  a38=casadi_sq(a10);
+  a05=(a05+a38);
+  a13=(a13*a04);
+  a33=casadi_sq(a13);
+  a05=(a05+a33);
+  a16=(a16*a04);
+  a39=casadi_sq(a16);
+  a05=(a05+a39);
+  a08=(a08/a05);
+  a28=arg[0]? arg[0][10] : 0;
+  a36=(a10*a28);
+  a38=(a38+a33);
+  a38=(a38+a39);
+  a18=(a18*a04);
+  a04=casadi_sq(a18);
+  a38=(a38+a04);
+  a36=(a36/a38);
+  a08=(a08-a36);
+  a10=(a10*a37);
+  a10=(a10/a05);
+  a36=(a13*a28);
+  a36=(a36/a38);
+  a10=(a10-a36);
+  a36=(a08+a10);
+  a04=(a08-a10);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a39=(a36+a04);
+  a39=(a39/a23);
+  a13=(a13*a37);
+  a13=(a13/a05);
+  a33=(a16*a28);
+  a33=(a33/a38);
+  a13=(a13-a33);
+  a33=(a39+a13);
+  a39=(a39-a13);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a33=(a33+a39);
+  a33=(a33/a23);
+  a16=(a16*a37);
+  a16=(a16/a05);
+  a18=(a18*a28);
+  a18=(a18/a38);
+  a16=(a16-a18);
+  a18=(a33+a16);
+  a33=(a33-a16);
+  a33=casadi_sq(a33);
+  a33=(a33+a21);
+  a33=sqrt(a33);
+  a18=(a18+a33);
+  a18=(a18/a23);
+  a36=(a36-a04);
+  a36=(a36/a23);
+  a04=(a36+a13);
+  a36=(a36-a13);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a04=(a04-a36);
+  a04=(a04/a23);
+  a36=(a04+a16);
+  a04=(a04-a16);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a36=(a36-a04);
+  a36=(a36/a23);
+  a18=(a18-a36);
+  a36=(a18+a03);
+  a18=(a18-a03);
+  a18=casadi_sq(a18);
+  a18=(a18+a21);
+  a18=sqrt(a18);
+  a36=(a36+a18);
+  a36=(a36/a23);
+  a36=(a03/a36);
+  a18=(a36*a08);
+  a04=arg[1]? arg[1][78] : 0;
+  a33=arg[0]? arg[0][11] : 0;
+  a33=(a04*a33);
+  a04=casadi_sq(a04);
+  a12=(a12*a04);
+  a12=(a12+a04);
+  a33=(a33/a12);
+  a12=(a36*a10);
+  a04=(a36*a16);
+  a38=(a12+a04);
+  a28=(a12-a04);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a05=(a38+a28);
+  a05=(a05/a23);
+  a36=(a36*a13);
+  a37=(a18+a36);
+  a39=(a18-a36);
+  a39=casadi_sq(a39);
+  a39=(a39+a21);
+  a39=sqrt(a39);
+  a40=(a37-a39);
+  a40=(a40/a23);
+  a41=(a05-a40);
+  a41=(a03-a41);
+  a41=(a41/a23);
+  a42=(a40+a32);
+  a38=(a38-a28);
+  a38=(a38/a23);
+  a28=(a40+a38);
+  a40=(a40-a38);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a28=(a01-a28);
+  a40=(a32+a28);
+  a28=(a32-a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a40=(a40+a28);
+  a40=(a40/a23);
+  a37=(a37+a39);
+  a37=(a37/a23);
+  a39=(a37+a05);
+  a28=(a37-a05);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a39=(a39+a28);
+  a39=(a39/a23);
+  a39=(a02-a39);
+  a28=(a40+a39);
+  a40=(a40-a39);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a28=(a28-a32);
+  a28=(2.*a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a28=(a28/a23);
+  a42=(a42+a28);
+  a42=(a42-a01);
+  a40=(a41+a42);
+  a41=(a41-a42);
+  a41=casadi_sq(a41);
+  a41=(a41+a21);
+  a41=sqrt(a41);
+  a40=(a40-a41);
+  a40=(a40/a23);
+  a41=(a32-a28);
+  a41=(a02-a41);
+  a05=(a41-a05);
+  a42=(a40+a05);
+  a40=(a40-a05);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a42=(a42-a40);
+  a42=(a42/a23);
+  a40=(a33-a42);
+  a42=(a33+a42);
+  a42=casadi_sq(a42);
+  a42=(a42+a21);
+  a42=sqrt(a42);
+  a40=(a40+a42);
+  a40=(a40/a23);
+  a42=(a37-a38);
+  a03=(a03-a42);
+  a03=(a03/a23);
+  a38=(a38+a32);
+  a38=(a38+a28);
+  a38=(a38-a01);
+  a28=(a03+a38);
+  a03=(a03-a38);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a28=(a28-a03);
+  a28=(a28/a23);
+  a41=(a41-a37);
+  a37=(a28+a41);
+  a28=(a28-a41);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a37=(a37-a28);
+  a37=(a37/a23);
+  a28=(a40+a37);
+  a40=(a40-a37);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a28=(a28-a40);
+  a28=(a28/a23);
+  a18=(a18+a28);
+  a12=(a12-a28);
+  a40=(a18+a12);
+  a37=(a18-a12);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a41=(a40-a37);
+  a41=(a41/a23);
+  a36=(a36+a28);
+  a03=(a41+a36);
+  a41=(a41-a36);
+  a41=casadi_sq(a41);
+  a41=(a41+a21);
+  a41=sqrt(a41);
+  a03=(a03-a41);
+  a03=(a03/a23);
+  a04=(a04-a28);
+  a28=(a03+a04);
+  a03=(a03-a04);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a28=(a28-a03);
+  a28=(a28/a23);
+  a28=(a01-a28);
+  a03=(a32+a28);
+  a28=(a32-a28);
+  a28=casadi_sq(a28);
+  a28=(a28+a21);
+  a28=sqrt(a28);
+  a03=(a03+a28);
+  a03=(a03/a23);
+  a40=(a40+a37);
+  a40=(a40/a23);
+  a37=(a40+a36);
+  a40=(a40-a36);
+  a40=casadi_sq(a40);
+  a40=(a40+a21);
+  a40=sqrt(a40);
+  a37=(a37+a40);
+  a37=(a37/a23);
+  a40=(a37+a04);
+  a37=(a37-a04);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a40=(a40+a37);
+  a40=(a40/a23);
+  a40=(a02-a40);
+  a37=(a03+a40);
+  a03=(a03-a40);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a37=(a37-a03);
+  a37=(a37/a23);
+  a18=(a37+a18);
+  a03=(a18+a01);
+  a18=(a18-a01);
+  a18=casadi_sq(a18);
+  a18=(a18+a21);
+  a18=sqrt(a18);
+  a03=(a03+a18);
+  a03=(a03/a23);
+  a18=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a18=(a18-a03);
+  a18=(a18/a23);
+  if (res[0]!=0) res[0][8]=a18;
+  a12=(a37+a12);
+  a03=(a12+a01);
+  a12=(a12-a01);
+  a12=casadi_sq(a12);
+  a12=(a12+a21);
+  a12=sqrt(a12);
+  a03=(a03+a12);
+  a03=(a03/a23);
+  a12=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a12=(a12-a03);
+  a12=(a12/a23);
+  if (res[0]!=0) res[0][9]=a12;
+  a36=(a37+a36);
+  a03=(a36+a01);
+  a36=(a36-a01);
+  a36=casadi_sq(a36);
+  a36=(a36+a21);
+  a36=sqrt(a36);
+  a03=(a03+a36);
+  a03=(a03/a23);
+  a36=(a03+a02);
+  a03=(a03-a02);
+  a03=casadi_sq(a03);
+  a03=(a03+a21);
+  a03=sqrt(a03);
+  a36=(a36-a03);
+  a36=(a36/a23);
+  if (res[0]!=0) res[0][10]=a36;
+  a37=(a37+a04);
+  a04=(a37+a01);
+  a37=(a37-a01);
+  a37=casadi_sq(a37);
+  a37=(a37+a21);
+  a37=sqrt(a37);
+  a04=(a04+a37);
+  a04=(a04/a23);
+  a37=(a04+a02);
+  a04=(a04-a02);
+  a04=casadi_sq(a04);
+  a04=(a04+a21);
+  a04=sqrt(a04);
+  a37=(a37-a04);
+  a37=(a37/a23);
+  if (res[0]!=0) res[0][11]=a37;
+  a09=(a00+a09);
+  a09=(a09+a24);
+  if (res[1]!=0) res[1][0]=a09;
+  a11=(a00+a11);
+  a11=(a11-a24);
+  if (res[1]!=0) res[1][1]=a11;
+  a14=(a00+a14);
+  a14=(a14+a24);
+  if (res[1]!=0) res[1][2]=a14;
+  a00=(a00+a17);
+  a00=(a00-a24);
+  if (res[1]!=0) res[1][3]=a00;
+  a07=(a15+a07);
+  a07=(a07+a35);
+  if (res[1]!=0) res[1][4]=a07;
+  a29=(a15+a29);
+  a29=(a29-a35);
+  if (res[1]!=0) res[1][5]=a29;
+  a26=(a15+a26);
+  a26=(a26+a35);
+  if (res[1]!=0) res[1][6]=a26;
+  a15=(a15+a31);
+  a15=(a15-a35);
+  if (res[1]!=0) res[1][7]=a15;
+  a08=(a32+a08);
+  a08=(a08+a33);
+  if (res[1]!=0) res[1][8]=a08;
+  a10=(a32+a10);
+  a10=(a10-a33);
+  if (res[1]!=0) res[1][9]=a10;
+  a13=(a32+a13);
+  a13=(a13+a33);
+  if (res[1]!=0) res[1][10]=a13;
+  a32=(a32+a16);
+  a32=(a32-a33);
+  if (res[1]!=0) res[1][11]=a32;
+  a06=(a06-a09);
+  a06=casadi_fabs(a06);
+  a19=(a19-a11);
+  a19=casadi_fabs(a19);
+  a06=casadi_fmax(a06,a19);
+  a20=(a20-a14);
+  a20=casadi_fabs(a20);
+  a06=casadi_fmax(a06,a20);
+  a25=(a25-a00);
+  a25=casadi_fabs(a25);
+  a06=casadi_fmax(a06,a25);
+  if (res[2]!=0) res[2][0]=a06;
+  a27=(a27-a07);
+  a27=casadi_fabs(a27);
+  a22=(a22-a29);
+  a22=casadi_fabs(a22);
+  a27=casadi_fmax(a27,a22);
+  a34=(a34-a26);
+  a34=casadi_fabs(a34);
+  a27=casadi_fmax(a27,a34);
+  a30=(a30-a15);
+  a30=casadi_fabs(a30);
+  a27=casadi_fmax(a27,a30);
+  if (res[2]!=0) res[2][1]=a27;
+  a18=(a18-a08);
+  a18=casadi_fabs(a18);
+  a12=(a12-a10);
+  a12=casadi_fabs(a12);
+  a18=casadi_fmax(a18,a12);
+  a36=(a36-a13);
+  a36=casadi_fabs(a36);
+  a18=casadi_fmax(a18,a36);
+  a37=(a37-a32);
+  a37=casadi_fabs(a37);
+  a18=casadi_fmax(a18,a37);
+  if (res[2]!=0) res[2][2]=a18;
+  return 0;
+}
+
+/* rotor_lag:(command[12],thrust[12],p[80])->(applied[12],u_applied[12],rate[12]) */
+static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54;
+  a00=0.;
+  a01=arg[2]? arg[2][69] : 0;
+  a02=(a00<a01);
+  a03=arg[1]? arg[1][0] : 0;
+  a04=(a02?a03:0);
+  a05=(!a02);
+  a06=arg[0]? arg[0][0] : 0;
+  a07=(a05?a06:0);
+  a04=(a04+a07);
+  if (res[0]!=0) res[0][0]=a04;
+  a07=arg[1]? arg[1][1] : 0;
+  a08=(a02?a07:0);
+  a09=arg[0]? arg[0][1] : 0;
+  a10=(a05?a09:0);
+  a08=(a08+a10);
+  if (res[0]!=0) res[0][1]=a08;
+  a10=arg[1]? arg[1][2] : 0;
+  a11=(a02?a10:0);
+  a12=arg[0]? arg[0][2] : 0;
+  a13=(a05?a12:0);
+  a11=(a11+a13);
+  if (res[0]!=0) res[0][2]=a11;
+  a13=arg[1]? arg[1][3] : 0;
+  a14=(a02?a13:0);
+  a15=arg[0]? arg[0][3] : 0;
+  a16=(a05?a15:0);
+  a14=(a14+a16);
+  if (res[0]!=0) res[0][3]=a14;
+  a16=arg[2]? arg[2][74] : 0;
+  a17=(a00<a16);
+  a18=arg[1]? arg[1][4] : 0;
+  a19=(a17?a18:0);
+  a20=(!a17);
+  a21=arg[0]? arg[0][4] : 0;
+  a22=(a20?a21:0);
+  a19=(a19+a22);
+  if (res[0]!=0) res[0][4]=a19;
+  a22=arg[1]? arg[1][5] : 0;
+  a23=(a17?a22:0);
+  a24=arg[0]? arg[0][5] : 0;
+  a25=(a20?a24:0);
+  a23=(a23+a25);
+  if (res[0]!=0) res[0][5]=a23;
+  a25=arg[1]? arg[1][6] : 0;
+  a26=(a17?a25:0);
+  a27=arg[0]? arg[0][6] : 0;
+  a28=(a20?a27:0);
+  a26=(a26+a28);
+  if (res[0]!=0) res[0][6]=a26;
+  a28=arg[1]? arg[1][7] : 0;
+  a29=(a17?a28:0);
+  a30=arg[0]? arg[0][7] : 0;
+  a31=(a20?a30:0);
+  a29=(a29+a31);
+  if (res[0]!=0) res[0][7]=a29;
+  a31=arg[2]? arg[2][79] : 0;
+  a00=(a00<a31);
+  a32=arg[1]? arg[1][8] : 0;
+  a33=(a00?a32:0);
+  a34=(!a00);
+  a35=arg[0]? arg[0][8] : 0;
+  a36=(a34?a35:0);
+  a33=(a33+a36);
+  if (res[0]!=0) res[0][8]=a33;
+  a36=arg[1]? arg[1][9] : 0;
+  a37=(a00?a36:0);
+  a38=arg[0]? arg[0][9] : 0;
+  a39=(a34?a38:0);
+  a37=(a37+a39);
+  if (res[0]!=0) res[0][9]=a37;
+  a39=arg[1]? arg[1][10] : 0;
+  a40=(a00?a39:0);
+  a41=arg[0]? arg[0][10] : 0;
+  a42=(a34?a41:0);
+  a40=(a40+a42);
+  if (res[0]!=0) res[0][10]=a40;
+  a42=arg[1]? arg[1][11] : 0;
+  a43=(a00?a42:0);
+  a44=arg[0]? arg[0][11] : 0;
+  a45=(a34?a44:0);
+  a43=(a43+a45);
+  if (res[0]!=0) res[0][11]=a43;
+  a45=(a04+a08);
+  a45=(a45+a11);
+  a45=(a45+a14);
+  if (res[1]!=0) res[1][0]=a45;
+  a45=7.0710678118654746e-01;
+  a46=arg[2]? arg[2][65] : 0;
+  a47=(a45*a46);
+  a47=(a47*a04);
+  a48=7.0710678118654757e-01;
+  a49=(a48*a46);
+  a50=(a49*a08);
+  a47=(a47+a50);
+  a50=-7.0710678118654746e-01;
+  a51=(a50*a46);
+  a52=(a51*a11);
+  a47=(a47+a52);
+  a52=-7.0710678118654768e-01;
+  a53=(a52*a46);
+  a54=(a53*a14);
+  a47=(a47+a54);
+  if (res[1]!=0) res[1][1]=a47;
+  a49=(a49*a04);
+  a51=(a51*a08);
+  a49=(a49+a51);
+  a53=(a53*a11);
+  a49=(a49+a53);
+  a53=7.0710678118654735e-01;
+  a46=(a53*a46);
+  a46=(a46*a14);
+  a49=(a49+a46);
+  a49=(-a49);
+  if (res[1]!=0) res[1][2]=a49;
+  a49=arg[2]? arg[2][68] : 0;
+  a04=(a49*a04);
+  a08=(a49*a08);
+  a04=(a04-a08);
+  a11=(a49*a11);
+  a04=(a04+a11);
+  a49=(a49*a14);
+  a04=(a04-a49);
+  if (res[1]!=0) res[1][3]=a04;
+  a04=(a19+a23);
+  a04=(a04+a26);
+  a04=(a04+a29);
+  if (res[1]!=0) res[1][4]=a04;
+  a04=arg[2]? arg[2][70] : 0;
+  a49=(a45*a04);
+  a49=(a49*a19);
+  a14=(a48*a04);
+  a11=(a14*a23);
+  a49=(a49+a11);
+  a11=(a50*a04);
+  a08=(a11*a26);
+  a49=(a49+a08);
+  a08=(a52*a04);
+  a46=(a08*a29);
+  a49=(a49+a46);
+  if (res[1]!=0) res[1][5]=a49;
+  a14=(a14*a19);
+  a11=(a11*a23);
+  a14=(a14+a11);
+  a08=(a08*a26);
+  a14=(a14+a08);
+  a04=(a53*a04);
+  a04=(a04*a29);
+  a14=(a14+a04);
+  a14=(-a14);
+  if (res[1]!=0) res[1][6]=a14;
+  a14=arg[2]? arg[2][73] : 0;
+  a19=(a14*a19);
+  a23=(a14*a23);
+  a19=(a19-a23);
+  a26=(a14*a26);
+  a19=(a19+a26);
+  a14=(a14*a29);
+  a19=(a19-a14);
+  if (res[1]!=0) res[1][7]=a19;
+  a19=(a33+a37);
+  a19=(a19+a40);
+  a19=(a19+a43);
+  if (res[1]!=0) res[1][8]=a19;
+  a19=arg[2]? arg[2][75] : 0;
+  a45=(a45*a19);
+  a45=(a45*a33);
+  a48=(a48*a19);
+  a14=(a48*a37);
+  a45=(a45+a14);
+  a50=(a50*a19);
+  a14=(a50*a40);
+  a45=(a45+a14);
+  a52=(a52*a19);
+  a14=(a52*a43);
+  a45=(a45+a14);
+  if (res[1]!=0) res[1][9]=a45;
+  a48=(a48*a33);
+  a50=(a50*a37);
+  a48=(a48+a50);
+  a52=(a52*a40);
+  a48=(a48+a52);
+  a53=(a53*a19);
+  a53=(a53*a43);
+  a48=(a48+a53);
+  a48=(-a48);
+  if (res[1]!=0) res[1][10]=a48;
+  a48=arg[2]? arg[2][78] : 0;
+  a33=(a48*a33);
+  a37=(a48*a37);
+  a33=(a33-a37);
+  a40=(a48*a40);
+  a33=(a33+a40);
+  a48=(a48*a43);
+  a33=(a33-a48);
+  if (res[1]!=0) res[1][11]=a33;
+  a06=(a06-a03);
+  a06=(a02*a06);
+  a01=(a02?a01:0);
+  a03=1.;
+  a05=(a05?a03:0);
+  a01=(a01+a05);
+  a06=(a06/a01);
+  if (res[2]!=0) res[2][0]=a06;
+  a09=(a09-a07);
+  a09=(a02*a09);
+  a09=(a09/a01);
+  if (res[2]!=0) res[2][1]=a09;
+  a12=(a12-a10);
+  a12=(a02*a12);
+  a12=(a12/a01);
+  if (res[2]!=0) res[2][2]=a12;
+  a15=(a15-a13);
+  a02=(a02*a15);
+  a02=(a02/a01);
+  if (res[2]!=0) res[2][3]=a02;
+  a21=(a21-a18);
+  a21=(a17*a21);
+  a16=(a17?a16:0);
+  a20=(a20?a03:0);
+  a16=(a16+a20);
+  a21=(a21/a16);
+  if (res[2]!=0) res[2][4]=a21;
+  a24=(a24-a22);
+  a24=(a17*a24);
+  a24=(a24/a16);
+  if (res[2]!=0) res[2][5]=a24;
+  a27=(a27-a25);
+  a27=(a17*a27);
+  a27=(a27/a16);
+  if (res[2]!=0) res[2][6]=a27;
+  a30=(a30-a28);
+  a17=(a17*a30);
+  a17=(a17/a16);
+  if (res[2]!=0) res[2][7]=a17;
+  a35=(a35-a32);
+  a35=(a00*a35);
+  a31=(a00?a31:0);
+  a34=(a34?a03:0);
+  a31=(a31+a34);
+  a35=(a35/a31);
+  if (res[2]!=0) res[2][8]=a35;
+  a38=(a38-a36);
+  a38=(a00*a38);
+  a38=(a38/a31);
+  if (res[2]!=0) res[2][9]=a38;
+  a41=(a41-a39);
+  a41=(a00*a41);
+  a41=(a41/a31);
+  if (res[2]!=0) res[2][10]=a41;
+  a44=(a44-a42);
+  a00=(a00*a44);
+  a00=(a00/a31);
+  if (res[2]!=0) res[2][11]=a00;
+  return 0;
+}
+
+/* closed_loop_slack_rotors:(x[94],p[80],k[13],taut[3])->(xdot[94],tension[3],guard[3],min_mu) */
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_int i;
+  casadi_real **res1=res+4, *rr, w05, *w06=w+2758, *w07=w+2770, *w08=w+2782, *w09=w+2794, *w10=w+2806, *w11=w+2809, *w12=w+2891, *w13=w+2894, w14;
+  casadi_real w15, w16;
+  const casadi_real **arg1=arg+4, *cr, *cs, *wr00, *wr01, *wr02, *wr03, *wr04, *wr06, *wr17;
+  /* #0: @0 = input[0][0] */
+  wr00 = arg[0] ? arg[0] : casadi_zeros;
+  /* #1: @1 = @0[:82] */
+  wr01 = wr00+0;
+  /* #2: @2 = @0[:76] */
+  wr02 = wr00+0;
+  /* #3: @3 = input[1][0] */
+  wr03 = arg[1] ? arg[1] : casadi_zeros;
+  /* #4: @4 = input[2][0] */
+  wr04 = arg[2] ? arg[2] : casadi_zeros;
+  /* #5: {NULL, @5, @6, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL} = closed_loop_signals(@2, @3, @4) */
+  arg1[0]=wr02;
+  arg1[1]=wr03;
+  arg1[2]=wr04;
+  res1[0]=0;
+  res1[1]=(&w05);
+  res1[2]=w06;
+  res1[3]=0;
+  res1[4]=0;
+  res1[5]=0;
+  res1[6]=0;
+  res1[7]=0;
+  res1[8]=0;
+  res1[9]=0;
+  res1[10]=0;
+  if (casadi_f1(arg1, res1, iw, w, 0)) return 1;
+  /* #6: {@7, NULL, NULL} = rotor_allocation(@6, @3) */
+  arg1[0]=w06;
+  arg1[1]=wr03;
+  res1[0]=w07;
+  res1[1]=0;
+  res1[2]=0;
+  if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
+  /* #7: @6 = @0[82:94] */
+  wr06 = wr00+82;
+  /* #8: {NULL, @8, @9} = rotor_lag(@7, @6, @3) */
+  arg1[0]=w07;
+  arg1[1]=wr06;
+  arg1[2]=wr03;
+  res1[0]=0;
+  res1[1]=w08;
+  res1[2]=w09;
+  if (casadi_f9(arg1, res1, iw, w, 0)) return 1;
+  /* #9: @10 = input[3][0] */
+  casadi_copy(arg[3], 3, w10);
+  /* #10: {@11, @12} = slack_dynamics(@1, @8, @3, @10) */
+  arg1[0]=wr01;
+  arg1[1]=w08;
+  arg1[2]=wr03;
+  arg1[3]=w10;
+  res1[0]=w11;
+  res1[1]=w12;
+  if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
+  /* #11: output[0][0] = @11 */
+  casadi_copy(w11, 82, res[0]);
+  /* #12: output[0][1] = @9 */
+  if (res[0]) casadi_copy(w09, 12, res[0]+82);
+  /* #13: @12 = (@10*@12) */
+  for (i=0, rr=w12, cr=w10, cs=w12; i<3; ++i) (*rr++)  = ((*cr++)*(*cs++));
+  /* #14: output[1][0] = @12 */
+  casadi_copy(w12, 3, res[1]);
+  /* #15: @12 = (@10*@12) */
+  for (i=0, rr=w12, cr=w10, cs=w12; i<3; ++i) (*rr++)  = ((*cr++)*(*cs++));
+  /* #16: @13 = ones(3x1) */
+  casadi_fill(w13, 3, 1.);
+  /* #17: @13 = (@13-@10) */
+  for (i=0, rr=w13, cs=w10; i<3; ++i) (*rr++) -= (*cs++);
+  /* #18: @14 = @3[22] */
+  w14 = wr03[22];
+  /* #19: @15 = @3[36] */
+  w15 = wr03[36];
+  /* #20: @16 = @3[50] */
+  w16 = wr03[50];
+  /* #21: @10 = vertcat(@14, @15, @16) */
+  rr=w10;
+  *rr++ = w14;
+  *rr++ = w15;
+  *rr++ = w16;
+  /* #22: @17 = @0[76:79] */
+  wr17 = wr00+76;
+  /* #23: @10 = (@10-@17) */
+  for (i=0, rr=w10, cs=wr17; i<3; ++i) (*rr++) -= (*cs++);
+  /* #24: @13 = (@13*@10) */
+  for (i=0, rr=w13, cs=w10; i<3; ++i) (*rr++) *= (*cs++);
+  /* #25: @12 = (@12+@13) */
+  for (i=0, rr=w12, cs=w13; i<3; ++i) (*rr++) += (*cs++);
+  /* #26: output[2][0] = @12 */
+  casadi_copy(w12, 3, res[2]);
+  /* #27: output[3][0] = @5 */
+  if (res[3]) res[3][0] = w05;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int closed_loop_slack_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f7(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int closed_loop_slack_rotors_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void closed_loop_slack_rotors_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void closed_loop_slack_rotors_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void closed_loop_slack_rotors_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int closed_loop_slack_rotors_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int closed_loop_slack_rotors_n_out(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_real closed_loop_slack_rotors_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* closed_loop_slack_rotors_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "p";
+    case 2: return "k";
+    case 3: return "taut";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* closed_loop_slack_rotors_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xdot";
+    case 1: return "tension";
+    case 2: return "guard";
+    case 3: return "min_mu";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* closed_loop_slack_rotors_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s15;
+    case 1: return casadi_s5;
+    case 2: return casadi_s6;
+    case 3: return casadi_s7;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* closed_loop_slack_rotors_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s15;
+    case 1: return casadi_s7;
+    case 2: return casadi_s7;
+    case 3: return casadi_s8;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int closed_loop_slack_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 12;
+  if (sz_res) *sz_res = 15;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 2897;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int closed_loop_slack_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 12*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 15*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 2897*sizeof(casadi_real);
   return 0;
 }
 

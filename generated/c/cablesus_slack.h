@@ -6,14 +6,16 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_slack(x[82], p[65], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack(x[82], p[80], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|; 23 instructions
- *   slack_dynamics(x[82], u[12], p[65], taut[3]) -> xdot[82x1], tension[3x1]
+ *   slack_dynamics(x[82], u[12], p[80], taut[3]) -> xdot[82x1], tension[3x1]
  *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 196 instructions
- *   slack_impact(x[82], p[65], taut[3]) -> x_plus[82x1], impulse[3x1]
+ *   slack_impact(x[82], p[80], taut[3]) -> x_plus[82x1], impulse[3x1]
  *     inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses; 51 instructions
- *   slack_energy(x[82], p[65]) -> T[1x1], U[1x1]
+ *   slack_energy(x[82], p[80]) -> T[1x1], U[1x1]
  *     kinetic and potential energy of the slack-cable model; 532 instructions
+ *   closed_loop_slack_rotors(x[94], p[80], k[13], taut[3]) -> xdot[94x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *     closed_loop_slack with the rotors, on [x_slack; rotor_thrust]: xdot, tensions, guards, min |mu_i|; 28 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
  * inside x are flattened row by row.
@@ -109,6 +111,24 @@ int slack_energy_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *
 #define slack_energy_SZ_RES 2
 #define slack_energy_SZ_IW 0
 #define slack_energy_SZ_W 0
+int closed_loop_slack_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int closed_loop_slack_rotors_checkout(void);
+void closed_loop_slack_rotors_release(int mem);
+void closed_loop_slack_rotors_incref(void);
+void closed_loop_slack_rotors_decref(void);
+casadi_int closed_loop_slack_rotors_n_in(void);
+casadi_int closed_loop_slack_rotors_n_out(void);
+casadi_real closed_loop_slack_rotors_default_in(casadi_int i);
+const char* closed_loop_slack_rotors_name_in(casadi_int i);
+const char* closed_loop_slack_rotors_name_out(casadi_int i);
+const casadi_int* closed_loop_slack_rotors_sparsity_in(casadi_int i);
+const casadi_int* closed_loop_slack_rotors_sparsity_out(casadi_int i);
+int closed_loop_slack_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int closed_loop_slack_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define closed_loop_slack_rotors_SZ_ARG 12
+#define closed_loop_slack_rotors_SZ_RES 15
+#define closed_loop_slack_rotors_SZ_IW 0
+#define closed_loop_slack_rotors_SZ_W 2897
 void cablesus_slack_casadi_version(int* major, int* minor, int* patch);
 int cablesus_slack_casadi_int_size(void);
 int cablesus_slack_casadi_real_size(void);

@@ -45,10 +45,11 @@
     return l;
   }
   const cables = [], slackCables = [], quads = [], thrusts = [], qid = [];
+  const QUAD_COLOR = 0x1f77b4, SATURATED_COLOR = 0xa6761d;  // a quadrotor while its rotors are saturated
   for (let i = 0; i < N; i++) {
     cables.push(line(0x000000, false));
     slackCables.push(line(0x555555, true));
-    const q = new THREE.Mesh(new THREE.BoxGeometry(0.16, 0.16, 0.04), new THREE.MeshLambertMaterial({ color: 0x1f77b4 }));
+    const q = new THREE.Mesh(new THREE.BoxGeometry(0.16, 0.16, 0.04), new THREE.MeshLambertMaterial({ color: QUAD_COLOR }));
     q.matrixAutoUpdate = false;
     scene.add(q);
     quads.push(q);
@@ -141,6 +142,7 @@
       slackCables[i].visible = !taut;
       cables[i].material.color = tensionColor(D.tension[j][i]);
       setPose(quads[i], q, D.quad_R[j][i]);
+      quads[i].material.color.setHex(D.saturated && D.saturated[j][i] ? SATURATED_COLOR : QUAD_COLOR);
       setLine(thrusts[i], q, add(q, D.thrust[j][i], 0.05));
       setLine(qid[i], att, add(att, D.q_d[j][i], D.cable_length[i]));
       qid[i].visible = $("qid").checked;
@@ -168,7 +170,8 @@
     { id: "p_rb", title: "|r_b| [m]", series: (j) => [D.rb_norm[j]] },
     { id: "p_h", title: "height error [m]", series: (j) => [D.height_err[j]] },
   ];
-  const SHADE = { slack: "rgba(255,127,14,0.15)", pushing: "rgba(148,103,189,0.18)", stop: "rgba(214,39,40,0.5)" };
+  const SHADE = { slack: "rgba(255,127,14,0.15)", pushing: "rgba(148,103,189,0.18)", saturated: "rgba(166,118,29,0.15)",
+                  stop: "rgba(214,39,40,0.5)" };
   const colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"];
   function drawPlots() {
     for (const pl of plots) {
@@ -204,12 +207,14 @@
   // -- the events on the timeline: one lane per kind, intervals as bars, instants as ticks; a list -----
   const KIND_STYLE = {  // the lane order, and each kind's colour
     slack: "#ff7f0e", release: "#bcbd22", impact: "#d62728", pushing: "#9467bd", clearance: "#17becf",
-    mpc: "#e377c2", stop: "#000000",
+    mpc: "#e377c2", saturated: "#a6761d", stop: "#000000",
   };
   const span = Math.max(1e-12, D.t[F - 1] - D.t[0]);
   const frac = (t) => `${(100 * Math.min(1, Math.max(0, (t - D.t[0]) / span))).toFixed(4)}%`;
-  // a lane per kind, and per cable where an event names one (cable 0's slack intervals apart from cable 1's)
-  const laneOf = (ev) => (ev.cable >= 0 ? `${ev.kind} ${ev.cable}` : ev.kind);
+  // a lane per kind, and per cable or quadrotor where an event names one (cable 0's slack intervals apart from
+  // cable 1's, quadrotor 0's saturation apart from quadrotor 1's)
+  const who = (ev) => (ev.cable >= 0 ? ev.cable : ev.quadrotor >= 0 ? ev.quadrotor : -1);
+  const laneOf = (ev) => (who(ev) >= 0 ? `${ev.kind} ${who(ev)}` : ev.kind);
   const order = Object.keys(KIND_STYLE);
   const rank = (k) => (order.includes(k) ? order.indexOf(k) : order.length);  // a kind from a newer file: last
   const lanes = [...new Set(D.events.map(laneOf))];
@@ -217,7 +222,7 @@
   const laneKind = new Map(D.events.map((ev) => [laneOf(ev), ev]));
   lanes.sort((a, b) => {
     const ea = laneKind.get(a), eb = laneKind.get(b);
-    return rank(ea.kind) - rank(eb.kind) || first.get(ea.kind) - first.get(eb.kind) || ea.cable - eb.cable;
+    return rank(ea.kind) - rank(eb.kind) || first.get(ea.kind) - first.get(eb.kind) || who(ea) - who(eb);
   });
   const colorOf = (k) => KIND_STYLE[k] || "#7f7f7f";
   const when = (ev) => (ev.t1 > ev.t0 ? `t = ${ev.t0.toFixed(4)}\u2013${ev.t1.toFixed(4)} s` : `t = ${ev.t0.toFixed(4)} s`);
@@ -305,7 +310,8 @@
       const end = (l) => { const a = l.geometry.attributes.position; return [a.getX(1), a.getY(1), a.getZ(1)]; };
       return { t: D.t[frame], plate: at(plate.matrix), plate_R: rot(plate.matrix),
                ball: [ball.position.x, ball.position.y, ball.position.z], quads: quads.map((q) => at(q.matrix)),
-               cable_ends: cables.map((c, i) => end(c.visible ? c : slackCables[i])) };
+               cable_ends: cables.map((c, i) => end(c.visible ? c : slackCables[i])),
+               quad_colors: quads.map((q) => `#${q.material.color.getHexString()}`) };
     },
     events: D.events,
     timeline() {  // the marks as laid out on the page: each one's lane, times, pixel extent and colour
@@ -317,6 +323,8 @@
       });
     },
     span: [D.t[0], D.t[F - 1]],
+    colors: { quad: `#${new THREE.Color(QUAD_COLOR).getHexString()}`,
+              saturated: `#${new THREE.Color(SATURATED_COLOR).getHexString()}` },
     reference() {  // the reference path as drawn (null without one): read back from the scene itself
       const r = scene.getObjectByName("reference");
       return r ? Array.from(r.geometry.attributes.position.array) : null;
