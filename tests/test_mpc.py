@@ -93,15 +93,21 @@ def test_commanded_pfl_identity(n, seed):
 @pytest.fixture(scope="module")
 def paper_rti():
     """The run's RTI and its undamped twin (lm_w = 0: plain Gauss-Newton, which converges at a fixed state;
-    the proximal term of the run's RTI vanishes at a converged plan, so both have the same fixed points)."""
+    the proximal term of the run's RTI vanishes at a converged plan, so both have the same fixed points), each
+    QP solved to 1e-9."""
     import dataclasses
 
     from cablesus.mpc import planner
     from cablesus.mpc.rti import build_rti
 
     sc = config.from_document(_doc())
-    undamped = build_rti(sc.n, dataclasses.replace(planner.solver_settings(sc), lm_w=0.0), sc.p)
-    return sc, planner.solver(sc)[0], undamped
+    # each QP to 1e-9: at the run's QP_TOLERANCE (1e-4) an interior-point QP stops on its central path, whose
+    # fixed point is off the exact one in the flat directions (the internal tensions, by about 0.2 N; measured)
+    qp = {"hpipm": {f"res_{r}_max": 1e-9 for r in "gbdm"}}
+    tight = dataclasses.replace(planner.solver_settings(sc), qp_options=qp)
+    damped = build_rti(sc.n, tight, sc.p)
+    undamped = build_rti(sc.n, dataclasses.replace(tight, lm_w=0.0), sc.p, stage=damped.stage)
+    return sc, damped, undamped
 
 
 def _converge(rti, sc, x_bp, X, W, iterations: int = 40):
@@ -116,23 +122,28 @@ def _converge(rti, sc, x_bp, X, W, iterations: int = 40):
 
 
 def test_plan_meets_its_constraints_and_warm_equals_cold(paper_rti):
+    from cablesus.mpc.ocp import first_node_bounds
+
     sc, damped, rti = paper_rti
     x_bp = sc.x0[:sc.layouts.x_bp.size]
     cold = _converge(rti, sc, x_bp, *rti.initial_guess(x_bp))
-    assert cold.success and cold.step_norm < 1e-9
-    s = rti.ocp.settings
-    for k in range(s.nodes):
-        h = np.asarray(rti.ocp.h(cold.X[:, k], cold.W[:, k], sc.p)).ravel()
-        assert (h >= rti.ocp.lh - 1e-6).all() and (h <= rti.ocp.uh + 1e-6).all(), k
-        assert (cold.W[:, k] >= rti.ocp.wmin - 1e-9).all() and (cold.W[:, k] <= rti.ocp.wmax + 1e-9).all()
+    assert cold.step_norm < 1e-9 and np.isfinite(cold.X).all()
+    o = rti.ocp
+    for k in range(o.settings.nodes):
+        h = np.asarray(o.h(cold.X[:, k], cold.W[:, k], sc.p)).ravel()
+        lh = first_node_bounds(o, free=False) if k == 0 else o.lh  # the first node's state is the given one
+        assert (h >= lh - 1e-6).all(), k  # without the slacks, which a feasible plan leaves at 0
+        assert (cold.W[o.nc:, k] <= 1e-6).all()
+        assert (cold.W[:, k] >= o.wmin - 1e-9).all() and (cold.W[:, k] <= o.wmax + 1e-9).all()
+        if k:
+            c = cold.X[o.command, k]
+            assert (c >= o.cmin - 1e-9).all() and (c <= o.cmax + 1e-9).all()
     # warm-started from the cold solution, perturbed: back to the same plan
     warm = _converge(rti, sc, x_bp, cold.X, cold.W + 1e-3, iterations=20)
     assert np.abs(warm.W - cold.W).max() <= 1e-6 and np.abs(warm.X - cold.X).max() <= 1e-6
     # the run's damped RTI, warm-started at that plan, stays on it
     held = _converge(damped, sc, x_bp, cold.X, cold.W, iterations=3)
-    # (to HPIPM's tolerance: the internal tensions z carry a weight of 1e-3, a nearly flat direction of
-    # the QP, so they agree to 1e-3 N while the states agree to 1e-5; measured 1.3e-4 and 3.5e-6)
-    assert np.abs(held.X - cold.X).max() <= 1e-5 and np.abs(held.W - cold.W).max() <= 1e-3
+    assert np.abs(held.X - cold.X).max() <= 1e-6 and np.abs(held.W - cold.W).max() <= 1e-6
 
 
 @pytest.mark.parametrize("n, model", [(3, "rigid"), (3, "slack"), (4, "rigid"), (4, "slack")])
@@ -152,10 +163,23 @@ def test_short_closed_loop_moves_and_holds(n, model):
         assert sig["cable_taut"][late].all()
 
 
-def test_an_infeasible_plan_falls_back_and_is_reported():
-    """tension_min far above what hovering needs: the QP cannot be met; the run goes on, every failure is an
-    event and a nonzero mpc_status."""
-    sc = config.from_document(_doc(t_final=0.2, tension_min=25.0))
+def test_a_failed_sample_falls_back_and_is_reported(monkeypatch):
+    """Every third real-time iteration after the first sample's 30 reported as failed (the QP solver's own word,
+    its success flag): the run goes on, every failure is an event and a nonzero mpc_status.  (The plan's path
+    constraints are soft, so an infeasible bound no longer makes a QP fail: its slacks take it.)"""
+    import dataclasses
+
+    from cablesus.mpc import rti as rti_module
+
+    step, calls = rti_module.RTI.step, []
+
+    def failing(self, *args, **kwargs):
+        r = step(self, *args, **kwargs)
+        calls.append(None)
+        return dataclasses.replace(r, success=False) if len(calls) > 30 and len(calls) % 3 == 0 else r
+
+    monkeypatch.setattr(rti_module.RTI, "step", failing)
+    sc = config.from_document(_doc(t_final=0.2))
     traj = simulate.run(sc)
     assert (traj.mpc.status != 0).any()
     assert set(np.unique(traj.mpc.status)) <= set(mpc.STATUS)
@@ -217,3 +241,44 @@ def test_generated_model_functions(n):
     hv = np.asarray(h(x_bp, U, lam, p, 0.7)).ravel()
     assert np.allclose(hv[:n], np.linalg.norm(mu, axis=1), atol=1e-9)
     assert hv.size == 2 * n + n * (n - 1) // 2
+
+
+def test_with_rotors_the_plan_bounds_each_collective_thrust():
+    """[quadrotor.rotors]: the plan's path constraints gain, per quadrotor, 4 thrust_max_i - |f_i| and
+    |f_i| - 4 thrust_min_i, f_i = mu_i + m_i (a_i + g e3) with a_i its attachment point's acceleration (NumPy
+    here, from the generated tensions); without rotors there are no such rows and the bounds are the old ones."""
+    import dataclasses
+
+    from cablesus.mpc import ocp as mpc_ocp
+    from cablesus.mpc import planner
+
+    rotors = {"arm": 0.17, "thrust_min": 0.3, "thrust_max": 5.0, "yaw_coefficient": 0.016, "time_constant": 0.03}
+    doc = {**_doc(), "quadrotor": [{"rotors": rotors} for _ in range(3)]}
+    sc, ideal = config.from_document(doc), config.from_document(_doc())
+    s = planner.solver_settings(sc)
+    assert s.thrust and not planner.solver_settings(ideal).thrust
+    assert s == dataclasses.replace(planner.solver_settings(ideal), thrust=True)
+    n, lay = sc.n, sc.layouts
+    from cablesus.mpc.model import null_basis
+
+    B0 = null_basis(n, sc.p)
+    h, lh = mpc_ocp.path_constraints(n, B0, s)
+    h0, lh0 = mpc_ocp.path_constraints(n, B0, dataclasses.replace(s, thrust=False))
+    assert lh.size == lh0.size + 2 * n and np.array_equal(lh[:lh0.size], lh0) and (lh[lh0.size:] == 0).all()
+    rng = np.random.default_rng(7)
+    x_bp = samples.problem(31, n=n)[0][:lay.x_bp.size]
+    c = rng.normal(size=3 * n)
+    w = np.r_[rng.normal(size=3 * n), np.zeros(mpc_ocp.n_slacks(s))]
+    x = np.r_[x_bp, c]
+    got = np.asarray(h(x, w, sc.p)).ravel()
+    w0 = w[:3 * n + mpc_ocp.n_slacks(dataclasses.replace(s, thrust=False))]  # one slack less
+    assert np.allclose(got[:lh0.size], np.asarray(h0(x, w0, sc.p)).ravel(), rtol=0, atol=1e-12)
+    mu = np.asarray(mpc_ocp.tensions(n, B0)(x_bp, c, sc.p)).reshape(n, 3)
+    P, X = lay.p.unpack(sc.p), lay.x_bp.unpack(x_bp)
+    R, W, U1, U2 = X["R_p"], X["W_p"], c[:3], c[3:6]
+    for i in range(n):
+        xi = P[f"x_{i}"]
+        a = U1 + R @ (np.cross(W, np.cross(W, xi)) + np.cross(U2, xi)) + P["g"] * np.array([0.0, 0.0, 1.0])
+        f = np.linalg.norm(mu[i] + P[f"m_{i}"] * a)
+        assert abs(got[lh0.size + i] - (4 * 5.0 - f)) <= 1e-9 * (1 + f)
+        assert abs(got[lh0.size + n + i] - (f - 4 * 0.3)) <= 1e-9 * (1 + f)

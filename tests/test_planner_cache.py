@@ -178,7 +178,7 @@ def test_one_solver_per_process_and_model_shared_by_threads_and_the_relaxed_prob
     import threading
 
     from cablesus.mpc import planner
-    from cablesus.mpc.ocp import path_bounds
+    from cablesus.mpc.ocp import clearance_rows, path_bounds
     from cablesus.scenario import config
 
     sc = config.load(EXAMPLES / "hold.toml")
@@ -191,8 +191,12 @@ def test_one_solver_per_process_and_model_shared_by_threads_and_the_relaxed_prob
     relaxed = planner.solver(sc, relaxed=True)[0]
     assert relaxed is not rti and relaxed.stage is rti.stage and relaxed.ocp.step is rti.ocp.step
     assert relaxed.ocp.settings.clearance == 0 < rti.ocp.settings.clearance
-    assert np.array_equal(relaxed.ocp.lh, path_bounds(sc.n, relaxed.ocp.settings)[0])
-    assert relaxed.ocp.lh[-1] == 0 and rti.ocp.lh[-1] == rti.ocp.settings.clearance
+    assert np.array_equal(relaxed.ocp.lh, path_bounds(sc.n, relaxed.ocp.settings))
+    pairs = clearance_rows(sc.n)
+    assert (relaxed.ocp.lh[pairs] == 0).all() and (rti.ocp.lh[pairs] == rti.ocp.settings.clearance).all()
+    outside = np.ones(rti.ocp.lh.size, bool)
+    outside[pairs] = False
+    assert np.array_equal(relaxed.ocp.lh[outside], rti.ocp.lh[outside])
     # the warm start lives in each planner, not in the shared solver
     a, b = planner.Planner(sc), planner.Planner(sc)
     a.sample(0.0, sc.x0[:sc.layouts.x_bp.size], None)

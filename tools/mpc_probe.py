@@ -1,8 +1,8 @@
 """Measure the RTI MPC of ``cablesus.mpc.ocp`` in closed loop and its solve times; compare with ipopt.
 
-The plant is the ideal-PFL prediction model itself (what the inner loops realize when the cables carry
-the desired tensions), integrated by RK4 at 1 ms; the MPC samples at 50 Hz and its command is held
-between samples.  Runs:
+The plant is the plan's own model (what the inner loops realize when the cables carry the desired tensions:
+the ideal-PFL ball-plate system and its command, which moves at the rate the plan chose for its first node),
+integrated by RK4 at 1 ms; the MPC samples at 50 Hz.  Runs:
 
 * hold3:     N = 3, the paper's initial ball-plate state (plate vertical, spinning, ball 1.4 m off), held
              at the origin for 20 s;
@@ -81,11 +81,12 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
         build = 0.0
     s = rti.ocp.settings
     K = s.nodes
-    plant = mpc_model.prediction_step(n, TS, substeps=int(round(TS / 1e-3)))  # RK4 at 1 ms, command held
+    plant = mpc_model.command_step(n, TS, substeps=int(round(TS / 1e-3)))  # RK4 at 1 ms, the command ramping
     lay = layouts(n).x_bp
     node_t = np.arange(K + 1) * s.dt_node
-    x = np.asarray(x0, float).copy()
-    X, W = rti.initial_guess(x)
+    X, W = rti.initial_guess(x0)
+    x = X[:, 0].copy()  # the plan's state: x_bp and the command (at rest: c = 0)
+    nc = rti.ocp.nc
     duals = None  # the QP's multipliers, passed from each RTI to the next (the OSQP run's warm start)
     t_init = time.perf_counter()
     if init == "ipopt":
@@ -115,8 +116,8 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
         if not np.all(np.isfinite(r.w0)):
             break
         X, W = r.X, r.W
-        viol = max(viol, r.max_viol)
-        mu = r.mu0.reshape(n, 3)
+        viol = max(viol, float(rti.violation(r.X, r.W, p)))
+        mu = np.asarray(rti.ocp.tensions(x[:lay.size], r.X[rti.ocp.command, 0], p)).reshape(n, 3)
         nm = np.linalg.norm(mu, axis=1)
         mu_min, mu_max = min(mu_min, nm.min()), max(mu_max, nm.max())
         cone_now = float(np.degrees(np.arccos(np.clip(mu[:, 2] / nm, -1, 1))).max())
@@ -125,7 +126,7 @@ def closed_loop(name: str, n: int, x0: np.ndarray, ref_of_t, t_end: float, setti
         if bad:
             bad_samples += 1
             last_bad = t
-        x = reorthonormalize(np.array(plant(x, r.w0, p)).ravel(), n)
+        x = reorthonormalize(np.array(plant(x, r.w0[:nc] * TS / s.dt_node, p)).ravel(), n)
         rb_max = max(rb_max, float(np.linalg.norm(x[lay.slice("r_b")])))
         log.append((t + TS, x.copy()))
     tf = steps * TS
@@ -235,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             "max_viol", "mu_min", "mu_max", "cone_max_deg", "bad_mu_samples", "last_bad_t", "rb_max", "rb_max_after_1s",
             "final_rb",
             "final_tilt_deg", "final_pos_err", "final_speed", "build_s", "init_s"]
-    print("\nclosed loop (plant = ideal-PFL model, RK4 1 ms; MPC at 50 Hz, command held)")
+    print("\nclosed loop (plant = the plan's model, RK4 1 ms; MPC at 50 Hz, the command ramping)")
     for r in results:
         print("  " + "  ".join(f"{c}={_fmt(r[c])}" for c in cols))
     if "ipopt" in runs:

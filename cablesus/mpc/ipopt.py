@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from cablesus.mpc.ocp import OCP, REF_SIZE
+from cablesus.mpc.ocp import OCP, REF_SIZE, first_node_bounds
 
 
 @dataclass
@@ -36,7 +36,9 @@ class IpoptBaseline:
         v, g, lbg, ubg, J = [], [], [], [], 0
         for k in range(K):
             v += [Xs[k], Ws[k]]
-            J += 0.5 * ca.sumsqr(ocp.residual(Xs[k], Ws[k], REF[:, k]))
+            slack = Ws[k][ocp.nc:]
+            J += (0.5 * ca.sumsqr(ocp.residual(Xs[k], Ws[k], REF[:, k])) + ocp.settings.slack_linear * ca.sum1(slack)
+                  + 0.5 * ocp.settings.slack_quadratic * ca.sumsqr(slack))
             if k == 0:
                 g.append(Xs[0] - x_hat)
                 lbg.append(np.zeros(nx))
@@ -44,9 +46,9 @@ class IpoptBaseline:
             g.append(ocp.step(Xs[k], Ws[k], p) - Xs[k + 1])
             lbg.append(np.zeros(nx))
             ubg.append(np.zeros(nx))
-            g.append(ocp.h(Xs[k], Ws[k], p))
-            lbg.append(ocp.lh)
-            ubg.append(ocp.uh)
+            g.append(ocp.h(Xs[k], Ws[k], p) + ca.mtimes(ca.DM(ocp.sigma), slack))  # h + S slack >= lh
+            lbg.append(first_node_bounds(ocp, free=False) if k == 0 else ocp.lh)
+            ubg.append(np.full(ocp.lh.size, np.inf))
         v.append(Xs[K])
         J += 0.5 * ca.sumsqr(ocp.terminal(Xs[K], REF[:, K]))
         opts = {"ipopt": {"print_level": 0, "tol": 1e-8, "max_iter": 500, "sb": "yes"}, "print_time": False}
@@ -55,11 +57,18 @@ class IpoptBaseline:
         self.solver = ca.nlpsol("mpc_ipopt", "ipopt", {"x": ca.vertcat(*v), "p": ca.vertcat(x_hat, p, ca.vec(REF)),
                                                       "f": J, "g": ca.vertcat(*g)}, opts)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        self.lbx = np.concatenate([np.r_[np.full(nx, -np.inf), ocp.wmin] for _ in range(K)] + [np.full(nx, -np.inf)])
-        self.ubx = np.concatenate([np.r_[np.full(nx, np.inf), ocp.wmax] for _ in range(K)] + [np.full(nx, np.inf)])
+        xlo, xhi = np.full(nx, -np.inf), np.full(nx, np.inf)  # the command's bounds; the ball-plate state free
+        xlo[ocp.command], xhi[ocp.command] = ocp.cmin, ocp.cmax
+        free = np.full(nx, np.inf)  # node 0 is x_hat, which may start outside them
+        self.lbx = np.concatenate([np.r_[-free if k == 0 else xlo, ocp.wmin] for k in range(K)] + [xlo])
+        self.ubx = np.concatenate([np.r_[free if k == 0 else xhi, ocp.wmax] for k in range(K)] + [xhi])
 
     def solve(self, x_hat, p, ref, X, W) -> IpoptResult:
+        """From the plan (X, W) at the plan's state x_hat (or x_bp, ``cablesus.mpc.rti.plan_start``)."""
+        from cablesus.mpc.rti import plan_start
+
         K, nx, nw = self.ocp.settings.nodes, self.ocp.nx, self.ocp.nw
+        x_hat = plan_start(self.ocp, x_hat)
         X, W = np.asarray(X, float), np.asarray(W, float)
         v0 = np.concatenate([np.r_[X[:, k], W[:, k]] for k in range(K)] + [X[:, K]])
         par = np.r_[np.asarray(x_hat, float).ravel(), np.asarray(p, float).ravel(),

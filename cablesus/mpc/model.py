@@ -1,7 +1,11 @@
 """The planner's prediction model at run time: the generated model functions of the family, wrapped for the OCP.
 
 derive/mpc_model.py derives ``mpc_prediction_step``, ``mpc_tensions`` and ``mpc_path_constraints`` into the
-generated family; here they are loaded (no derivation, no SymPy) and given the OCP's input w = [U; z].
+generated family; here they are loaded (no derivation, no SymPy) and composed into the plan's model: the
+ball-plate state followed by the command c = [U; z] the inner loops are given (U the plate's accelerations,
+z the internal tensions' coordinates), which moves at the rate the plan chooses (cablesus/mpc/ocp.py says
+why).  Every rate here is read off the generated functions themselves (the ball-plate state's rate is the
+derivative of the generated RK4 step in its step length at 0), so nothing of the model is restated.
 """
 
 from __future__ import annotations
@@ -51,6 +55,43 @@ def generated(n: int, name: str) -> ca.Function:
     from cablesus.model.family import family_of
 
     return loader.load(name, "casadi", family=family_of(n))
+
+
+def model_rates(n: int) -> ca.Function:
+    """``f(x_bp, U, p) -> xdot``: the ideal-PFL ball-plate model's rate, exactly: the generated RK4 step's
+    derivative in its length dt at dt = 0 (the first stage of RK4 is the rate itself)."""
+    step = generated(n, "mpc_prediction_step")
+    lay = layouts(n)
+    x, U, p, dt = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("U", 6), ca.SX.sym("p", lay.p.size), ca.SX.sym("dt")
+    rate = ca.substitute(ca.jacobian(step(x, U, p, dt), dt), dt, ca.SX(0))
+    return ca.Function("mpc_model_rates", [x, U, p], [ca.cse(rate)], ["x_bp", "U", "p"], ["xdot"])
+
+
+def command_step(n: int, dt: float, substeps: int = 1) -> ca.Function:
+    """``F(x_plan, d, p) -> x_next``: the plan's state [x_bp; c] over dt when its command c = [U; z] changes
+    by d (``n_input`` entries) at a constant rate: c(t) = c + (t / dt) d exactly, and x_bp by ``substeps``
+    generated RK4 steps, each with U at the substep's midpoint (second order in the ramp, as RK4 is in the
+    state)."""
+    step = generated(n, "mpc_prediction_step")
+    lay = layouts(n)
+    nb, nc = lay.x_bp.size, n_input(n)
+    x, d, p = ca.SX.sym("x_plan", nb + nc), ca.SX.sym("d", nc), ca.SX.sym("p", lay.p.size)
+    xb, c = x[:nb], x[nb:]
+    for j in range(substeps):
+        xb = step(xb, c[:6] + (j + 0.5) / substeps * d[:6], p, dt / substeps)
+    return ca.Function("mpc_command_step", [x, d, p], [ca.vertcat(xb, c + d)], ["x_plan", "d", "p"], ["x_next"])
+
+
+def tension_rates(n: int, B0: np.ndarray) -> ca.Function:
+    """``(mu, dmu)(x_bp, c, r, p)``: the desired tensions of the command c = [U; z] (``tensions``) and their
+    time derivative while x_bp moves under the ideal PFL of U and c at the rate r: what the cable loop asks
+    the cables to follow (3N each, inertial)."""
+    lay = layouts(n)
+    nc = n_input(n)
+    x, c, r, p = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("c", nc), ca.SX.sym("r", nc), ca.SX.sym("p", lay.p.size)
+    mu = tensions(n, B0)(x, c, p)
+    dmu = ca.jtimes(mu, ca.vertcat(x, c), ca.vertcat(model_rates(n)(x, c[:6], p), r))
+    return ca.Function("mpc_tension_rates", [x, c, r, p], [mu, dmu], ["x_bp", "c", "r", "p"], ["mu", "dmu"])
 
 
 def prediction_step(n: int, dt: float, substeps: int = 1) -> ca.Function:

@@ -1,9 +1,15 @@
 """The planner, one sample at a time: its solver for a scenario, the plan, the warm start and the fallbacks.
 
+The plan's state is the ball-plate state followed by the command the inner loops are given
+(cablesus/mpc/ocp.py), so every plan starts from the command in force: at the first sample the one whose
+desired tensions lie along the *actual* cables (``cable_command``), later the command filter's own value
+one sample ahead, which the planner predicts exactly (``CommandFilter``).  The filter's target is the
+plan's command one filter delay ahead, so the filter's output follows the plan.
+
 A failed sample never stops the run silently.  Its status is recorded
 (``STATUS``) and the command falls back: to the same step without the
 clearance constraint, else to the last successful plan at the node nearest
-to now while that plan lasts, else to hover (U = 0, no internal tension).
+to now while that plan lasts, else to the command in force, held.
 """
 
 from __future__ import annotations
@@ -18,12 +24,19 @@ from cablesus.mpc.model import allocation_matrix
 from cablesus.scenario.config import Loaded
 from cablesus.scenario.initial import align_attitudes, align_cables
 
-FIRST_ITERATIONS = 15  # RTI iterations of each problem at the first sample (no plan to warm-start from)
+SLEW = 0.5
+"""How far (in the command's units, 2-norm) a target may lead the command filter beyond its own ramp
+(``CommandFilter.reach``)."""
+REST = 1e-6
+"""The command filter is at rest when every derivative, over omega^j, is below this (in the command's units)."""
+FIRST_DAMPING = (10.0,) * 5 + (3.0,) * 5 + (1.0,) * 5
+"""The first sample's RTI iterations of each problem (no plan to warm-start from), each with its factor on
+the Levenberg-Marquardt weights: from a guess, short steps first."""
 CLEARANCE_MARGIN = 0.05  # m: the plan keeps the quadrotors this much further apart than simulation.clearance
 
 STATUS = {0: "solved", 1: "the QP solver did not converge: the last plan, shifted, is applied",
           2: "the QP solver returned a non-finite step: the last plan, shifted, is applied",
-          3: "no plan left to fall back on: hover (U = 0, no internal tension) is applied",
+          3: "no plan left to fall back on: the command in force is held",
           4: "the QP with the clearance constraint failed: the plan without it is applied"}
 """``mpc_status`` codes of the trajectory file: 0 a solve that succeeded, one nonzero code per failure."""
 
@@ -39,13 +52,14 @@ def filter_order(sc: Loaded) -> int:
 
 
 def solver_settings(sc: Loaded):
-    """The OCP's settings for a scenario's [mpc] table (the rest are ``MPCSettings``' defaults)."""
+    """The OCP's settings for a scenario's [mpc] table (the rest are ``MPCSettings``' defaults); with rotors
+    the plan bounds each quadrotor's collective thrust by its rotors'."""
     from cablesus.mpc.ocp import MPCSettings
 
     m = sc.control.mpc
     return MPCSettings(dt_node=m.horizon / m.nodes, nodes=m.nodes, ts=1.0 / m.rate, tension_min=m.tension_min,
-                       tension_max=m.tension_max, cone_deg=m.cone,
-                       clearance=sc.settings.clearance + CLEARANCE_MARGIN)
+                       tension_max=m.tension_max, cone_deg=m.cone, cable_rate=m.cable_rate,
+                       clearance=sc.settings.clearance + CLEARANCE_MARGIN, thrust=sc.rotors)
 
 
 _BUILT: dict[tuple, tuple] = {}
@@ -87,141 +101,231 @@ def reference_nodes(sc: Loaded, times: np.ndarray) -> np.ndarray:
     return np.vstack([pos.T, vel.T, acc.T])
 
 
+class CommandFilter:
+    """The generated closed loop's command filter over one sample, exactly: c' = F c + G target is linear and
+    acts on every entry of the command alike, so its state one sample ahead is Phi c + Gamma target.
+
+    F and G are read off the generated ``c_rate`` (one entry's chain, at unit states); Phi and Gamma are the
+    sample's transition of [c; target] (target held), by RK4 on 2^10 substeps (a linear system: the 4th-order
+    Taylor polynomial of each substep, to rounding)."""
+
+    def __init__(self, sc: Loaded) -> None:
+        from cablesus.layout import command_size
+        from cablesus.model import loader
+
+        self.order, self.nv = filter_order(sc), command_size(sc.n)
+        signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+        omega = sc.control.mpc.command_bandwidth
+        m = self.order + 1  # the chain of entry 0 and its target
+        M = np.zeros((m, m))
+        for j in range(m):
+            c, target = np.zeros(self.order * self.nv), np.zeros(self.nv)
+            if j < self.order:
+                c[j * self.nv] = 1.0
+            else:
+                target[0] = 1.0
+            rate = np.asarray(signals.call({"x": sc.x0, "p": sc.p, "k": sc.k, "c": c, "target": target,
+                                            "omega": omega})["c_rate"]).ravel()
+            M[:self.order, j] = rate[::self.nv][:self.order]
+        h = M / 2 ** 10 / sc.control.mpc.rate
+        T = np.eye(m) + h @ (np.eye(m) + h / 2 @ (np.eye(m) + h / 3 @ (np.eye(m) + h / 4)))
+        for _ in range(10):
+            T = T @ T
+        self.Phi, self.Gamma = T[:self.order, :self.order], T[:self.order, self.order]
+        self.delay = self.order / omega
+        """The filter's delay (s) to a slow target: its output follows target(t - order / omega)."""
+
+    def reach(self, c: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``target``, but within SLEW of the filter's output when the filter is at rest (every derivative 0:
+        its start).  From rest, a jump of the target is a jump of the command's fifth derivative alone,
+        omega^5 (target - v), on states that are all 0: the driver's first step, judged on that derivative
+        against the absolute tolerance, collapses below 1e-9 s for a jump of about 3 (measured).  Once the
+        filter moves, its derivatives set that step's scale, and the target is the plan's."""
+        C = c.reshape(self.order, self.nv)
+        scale = (self.order / self.delay) ** np.arange(self.order)  # omega^j: each derivative in the command's units
+        if np.abs(C[1:] / scale[1:, None]).max() > REST:
+            return target
+        e = target - C[0]
+        size = np.linalg.norm(e)
+        return target if size <= SLEW else C[0] + e * (SLEW / size)
+
+    def ahead(self, c: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """The filter's state one sample after c, the target held."""
+        C = c.reshape(self.order, self.nv)
+        return (self.Phi @ C + np.outer(self.Gamma, target)).ravel()
+
+
 class Planner:
-    """One sample at a time: the plan, its warm start (the plan and each QP's duals) and the fallbacks."""
+    """One sample at a time: the plan, its warm start (the plan and each QP's duals), the command filter's
+    state as the plan sees it, and the fallbacks."""
 
     def __init__(self, sc: Loaded) -> None:
         self.sc = sc
         self.rti, self.ipopt = solver(sc)
         self.relaxed = solver(sc, relaxed=True)[0]
         self.duals: dict = {self.rti: None, self.relaxed: None}  # the last QP's, per RTI (RTIStep.duals)
-        s = self.rti.ocp.settings
+        o = self.rti.ocp
+        s = o.settings
         self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
         self.X = self.W = None
-        self.plan_t = math.nan  # when the last good plan starts
+        self.plan_t = self.t_plan = math.nan  # when the last good plan starts, when this sample's does
+        self.filter = CommandFilter(sc)
+        self.c = self.held = None  # the filter's state at this sample as predicted, and the target it holds
+        # the target leads the plan by the filter's delay, less half a sample (a target is held over one)
+        self.lead = max(0.0, self.filter.delay - self.ts / 2)
         from cablesus.mpc.model import prediction_step
 
         self.ahead = prediction_step(sc.n, self.ts, 2)
 
-    def target(self, w: np.ndarray) -> np.ndarray:
-        """v = [U1; U2; lam_null] for the generated closed loop, from the OCP's input w = [U; z]."""
-        return np.concatenate([w[:6], self.rti.ocp.B0 @ w[6:]])
+    def target(self, command: np.ndarray) -> np.ndarray:
+        """v = [U1; U2; lam_null] for the generated closed loop, from the plan's command c = [U; z]."""
+        return np.concatenate([command[:6], self.rti.ocp.B0 @ command[6:]])
 
-    def rollout(self, x_bp: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, v: np.ndarray) -> np.ndarray:
+        """The plan's command c = [U; z] of v (its null-space part in B0's coordinates)."""
+        return np.concatenate([v[:6], self.rti.ocp.B0.T @ v[6:]])
+
+    def planned(self, X: np.ndarray, after: float) -> np.ndarray:
+        """The command of plan X ``after`` seconds into it (linear between nodes, held after the last)."""
+        o = self.rti.ocp
+        s = min(max(after / self.dt_node, 0.0), float(self.K))
+        k = min(int(s), self.K - 1)
+        return (1 - (s - k)) * X[o.command, k] + (s - k) * X[o.command, k + 1]
+
+    def rollout(self, x_plan: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The first plan's guess: the prediction model under the paper's attitude law (U2 = -k2 eta -
         k1 W_p, eta = vee(R_p - R_p^T) / 2) and a PD law on the position about the reference (the paper's
-        height gains k5, k6), within the input bounds. A straight line from a tilted, spinning plate
-        (the paper's start) lets the first Gauss-Newton steps level it the long way round, through the
-        upside-down plate; this rollout levels it the short way."""
+        height gains k5, k6), the command moving to it as fast as its bounds allow, and the internal
+        tensions to 0.  A straight line from a tilted, spinning plate (the paper's start) lets the first
+        Gauss-Newton steps level it the long way round, through the upside-down plate; this rollout
+        levels it the short way."""
         o = self.rti.ocp
         lay, k = self.sc.layouts.x_bp, self.sc.layouts.k.unpack(self.sc.k)
         k1, k2, k5, k6 = (float(k[name][0]) for name in ("k1", "k2", "k5", "k6"))
         X = np.empty((o.nx, self.K + 1))
         W = np.zeros((o.nw, self.K))
-        X[:, 0] = x_bp
+        X[:, 0] = x_plan
         for j in range(self.K):
-            s = lay.unpack(X[:, j])
+            s = lay.unpack(X[:lay.size, j])
             R = s["R_p"]
             eta = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
             U2 = -k2 * eta - k1 * s["W_p"]
             U1 = ref[6:9, j] - k5 * (s["v_p"] - ref[3:6, j]) - k6 * (s["o_p"] - ref[0:3, j])
-            W[:6, j] = np.clip(np.concatenate([U1, U2]), o.wmin[:6], o.wmax[:6])
+            goal = np.clip(np.concatenate([U1, U2, np.zeros(o.nc - 6)]), o.cmin, o.cmax)
+            W[:o.nc, j] = np.clip(goal - X[o.command, j], o.wmin[:o.nc], o.wmax[:o.nc])
             X[:, j + 1] = np.asarray(o.step(X[:, j], W[:, j], self.sc.p)).ravel()
         return X, W
 
-    def _step(self, rti, x_bp, ref, X, W, shift: float):
+    def _step(self, rti, x_plan, ref, X, W, shift: float, free: bool = False, damping: float = 1.0):
         """One real-time iteration of ``rti`` from the plan (X, W), warm-started at its last duals."""
-        r = rti.step(x_bp, self.sc.p, ref, X, W, shift=shift, duals=self.duals[rti])
+        r = rti.step(x_plan, self.sc.p, ref, X, W, shift=shift, duals=self.duals[rti], free_command=free,
+                     damping=damping)
         self.duals[rti] = r.duals
         return r
 
-    def _iterate(self, rti, x_bp, ref, X, W, shift, times: int):
-        """``times`` real-time iterations from (X, W); stops at the first failure. (step, X, W)."""
+    def _iterate(self, rti, x_plan, ref, X, W, shift, damping, free: bool):
+        """One real-time iteration from (X, W) per entry of ``damping`` (its Levenberg-Marquardt factor); stops
+        at the first failure. (step, X, W)."""
         r = None
-        for _ in range(times):
-            r = self._step(rti, x_bp, ref, X, W, shift)
+        for factor in damping:
+            r = self._step(rti, x_plan, ref, X, W, shift, free, factor)
             shift = 0.0
             if not r.success or not np.isfinite(r.w0).all():
                 break
             X, W = r.X, r.W
         return r, X, W
 
-    def sample(self, t: float, x_bp: np.ndarray, v_now: np.ndarray | None) -> tuple[np.ndarray, float, int, int]:
-        """(target, solve seconds, QP iterations, status) for the plan that starts at the next sample.
+    def start(self, x_bp: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The first sample's command and whether the plan may choose it: the command along the actual
+        cables of the scenario's initial state (``cable_command``) with the tensions of the first guess's
+        command along them; free when every cable starts "commanded" (the plan sets them)."""
+        sc, o = self.sc, self.rti.ocp
+        free = len(sc.commanded[0]) == sc.n
+        lay = sc.layouts
+        x = np.concatenate([x_bp, sc.x0[lay.x_bp.size:lay.x.size]])
+        ref = reference_nodes(sc, np.zeros(1))
+        X, _ = self.rollout(np.concatenate([x_bp, np.zeros(o.nc)]), np.repeat(ref, self.K + 1, axis=1))
+        mu = np.asarray(o.tensions(x_bp, X[o.command, 1], sc.p)).reshape(sc.n, 3)
+        return cable_command(sc, x, mu), free
 
-        The command filter moves towards the plan from the next sample on, so the plan starts there:
-        from the state predicted one sample ahead under the command now in force (the ideal-PFL model),
-        with the reference from t + ts on."""
-        p = self.sc.p
+    def sample(self, t: float, x_bp: np.ndarray, v_now: np.ndarray | None) -> tuple[np.ndarray, float, int, int]:
+        """(target, solve seconds, QP iterations, status) for the filter over the next sample.
+
+        The plan starts at the next sample: from the ball-plate state predicted one sample ahead under
+        the command now in force (the ideal-PFL model), with the command the filter will have there, and
+        the reference from t + ts on.  ``v_now``: the filter's command now (None at the first sample, whose
+        target is the command along the actual cables: the filter holds it over the first sample)."""
+        p, o = self.sc.p, self.rti.ocp
         start = time.perf_counter()
-        if v_now is not None:
-            w_now = np.concatenate([v_now[:6], np.zeros(self.rti.ocp.nw - 6)])
-            x_bp = np.asarray(self.ahead(x_bp, w_now, p)).ravel()
+        first = self.X is None and self.c is None
+        free = False
+        if first:
+            v0, free = self.start(x_bp)
+            self.c, self.held = np.concatenate([v0, np.zeros((self.filter.order - 1) * v0.size)]), v0
+        elif v_now is not None:
+            self.c[:v_now.size] = v_now  # the driver's value (the prediction's, to the integrator's tolerance)
+        c_next = self.filter.ahead(self.c, self.held)
+        v_mid = 0.5 * (self.c[:self.filter.nv] + c_next[:self.filter.nv])
+        x_ahead = np.asarray(self.ahead(x_bp, np.concatenate([v_mid[:6], np.zeros(o.nc - 6)]), p)).ravel()
+        x_plan = np.concatenate([x_ahead, self.command(c_next[:self.filter.nv])])
         t = t + self.ts
+        self.t_plan = t
         ref = reference_nodes(self.sc, t + self.dt_node * np.arange(self.K + 1))
         if self.X is None:
             # the first sample: iterate the relaxed problem (no clearance, which a start such as the paper's
             # vertical plate violates by far) from the paper's own law rolled out, then the full one
-            _, X, W = self._iterate(self.relaxed, x_bp, ref, *self.rollout(x_bp, ref), 0.0, FIRST_ITERATIONS)
-            _, X, W = self._iterate(self.rti, x_bp, ref, X, W, 0.0, FIRST_ITERATIONS)
+            _, X, W = self._iterate(self.relaxed, x_plan, ref, *self.rollout(x_plan, ref), 0.0, FIRST_DAMPING, free)
+            _, X, W = self._iterate(self.rti, x_plan, ref, X, W, 0.0, FIRST_DAMPING, free)
             shift = 0.0
         else:
             X, W, shift = self.X, self.W, (t - self.plan_t) / self.dt_node
         if self.ipopt is not None:
-            res = self.ipopt.solve(x_bp, p, ref, X, W)
+            res = self.ipopt.solve(x_plan, p, ref, X, W)
             ok, iters, w0, Xn, Wn = res.success, res.iterations, res.W[:, 0], res.X, res.W
             status = 0 if ok else 1
         else:
-            r = self._step(self.rti, x_bp, ref, X, W, shift)
+            r = self._step(self.rti, x_plan, ref, X, W, shift, free)
             ok, iters, w0, Xn, Wn, status = r.success, r.qp_iter, r.w0, r.X, r.W, 0
             if not (ok and np.isfinite(r.w0).all()):  # the same step without the clearance constraint
-                r = self._step(self.relaxed, x_bp, ref, X, W, shift)
+                r = self._step(self.relaxed, x_plan, ref, X, W, shift, free)
                 ok, iters, w0, Xn, Wn, status = r.success, iters + r.qp_iter, r.w0, r.X, r.W, 4
         elapsed = time.perf_counter() - start
         finite = np.isfinite(w0).all() and np.isfinite(Xn).all() and np.isfinite(Wn).all()
         if ok and finite:
             self.X, self.W, self.plan_t = Xn, Wn, t
-            return self.target(w0), elapsed, iters, status
+            if first:  # the filter starts at rest on the plan's first command, and holds it over the first sample
+                target = self.target(Xn[o.command, 0])
+                self.c = np.concatenate([target, np.zeros((self.filter.order - 1) * target.size)])
+            else:
+                target = self.target(self.planned(Xn, self.lead))
+            return self._hold(target), elapsed, iters, status
         status = 1 if finite else 2
-        if self.W is not None:  # the last good plan, at the node nearest to now
-            node = int(round((t - self.plan_t) / self.dt_node))
-            if node < self.K:
-                return self.target(self.W[:, node]), elapsed, iters, status
-        return np.zeros(6 + 3 * self.sc.n), elapsed, iters, 3
+        if self.X is not None and t - self.plan_t < self.K * self.dt_node:  # the last good plan, now
+            return self._hold(self.target(self.planned(self.X, t - self.plan_t + self.lead))), elapsed, iters, status
+        return self._hold(self.c[:self.filter.nv].copy()), elapsed, iters, 3
+
+    def _hold(self, target: np.ndarray) -> np.ndarray:
+        """``target`` held over the next sample, within the filter's reach (``CommandFilter.reach``): the
+        filter's state there as the planner predicts it."""
+        if self.X is not None and self.held is not None and self.c is not None:
+            target = self.filter.reach(self.c, target)
+            self.c = self.filter.ahead(self.c, target)
+        self.held = target
+        return target
 
 
-def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x0, v0): where the command filter starts (at rest), and the initial state with every "commanded" cable and
-    quadrotor attitude set from the predictive controller's own commands.
-
-    Cables set "commanded" start along the first plan's tensions.  Then v0 is the command whose desired
-    tensions lie along the *actual* cables, with the plan's tension along each (at least tension_min):
-    any tensions are some command, since the wrench (U) and the null space (lam_null) span all of them.
-    So the inner loops start with no cable error, and the filter turns the cables to the plan smoothly
-    instead of the paper's step (its literal state has cables 80 deg off their commands)."""
-    from cablesus.layout import command_size
+def cable_command(sc: Loaded, x: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """The command v = [U; lam_null] whose desired tensions lie along the cables q_i of the rigid state x,
+    with mu_i's tension along each (at least tension_min): any tensions are some command, since the wrench
+    (U) and the null space (lam_null) span all of them.  So the inner loops are asked for no cable error."""
     from cablesus.model import loader
 
-    lay, n, nv, order = sc.layouts, sc.n, command_size(sc.n), filter_order(sc)
-    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
-    omega = sc.control.mpc.command_bandwidth
-
-    def evaluate(x_: np.ndarray, v: np.ndarray) -> dict:
-        """The signals with the filter at [v; 0...] (v may carry the first derivative too)."""
-        c = np.concatenate([v, np.zeros(order * nv - v.size)])
-        return {k: np.asarray(val).ravel() for k, val in
-                signals.call({"x": x_, "p": sc.p, "k": sc.k, "c": c, "target": v[:nv], "omega": omega}).items()}
-
+    lay, n = sc.layouts, sc.n
     vals = lay.x.unpack(x)
-    cables, attitudes = sc.commanded
-    mu_plan = evaluate(x, target)["tension"].reshape(n, 3)
-    align_cables(vals, mu_plan, cables)
-    x = lay.x.pack(vals)
-    # tensions along the actual cables -> lam (plate frame) -> wrench -> U, and lam's null-space part
     q = np.array([vals[f"q_{i}"] for i in range(n)])
-    T = np.maximum(np.einsum("ij,ij->i", q, mu_plan), sc.control.mpc.tension_min)
+    T = np.maximum(np.einsum("ij,ij->i", q, mu), sc.control.mpc.tension_min)
     R = vals["R_p"]
-    lam = np.concatenate([R.T @ (T[i] * q[i]) for i in range(n)])
+    lam = np.concatenate([R.T @ (T[i] * q[i]) for i in range(n)])  # tensions along the cables, plate frame
     A = allocation_matrix(n, sc.p)
     wrench_body = A @ lam
     M11, M12, M22, N1, N2 = (np.asarray(m) for m in
@@ -232,6 +336,35 @@ def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.n
     wrench = np.concatenate([R @ wrench_body[:3], wrench_body[3:]])
     U = np.linalg.solve(S, wrench - c0)
     lam_null = lam - A.T @ np.linalg.solve(A @ A.T, A @ lam)
-    v0 = np.concatenate([U, lam_null])
+    return np.concatenate([U, lam_null])
+
+
+def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x0, v0): where the command filter starts (at rest), and the initial state with every "commanded" cable and
+    quadrotor attitude set from the predictive controller's own commands.
+
+    Cables set "commanded" start along the first target's tensions.  Then v0 is the command whose desired
+    tensions lie along the *actual* cables (``cable_command``), with the target's tension along each: the
+    first sample's target is that command itself (``Planner.sample``), so v0 is the target, and the inner
+    loops start with no cable error whatever the cables' directions."""
+    from cablesus.layout import command_size
+    from cablesus.model import loader
+
+    lay, n, nv, order = sc.layouts, sc.n, command_size(sc.n), filter_order(sc)
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+    omega = sc.control.mpc.command_bandwidth
+
+    def evaluate(x_: np.ndarray, v: np.ndarray) -> dict:
+        """The signals with the filter at rest at v."""
+        c = np.concatenate([v, np.zeros(order * nv - v.size)])
+        return {k: np.asarray(val).ravel() for k, val in
+                signals.call({"x": x_, "p": sc.p, "k": sc.k, "c": c, "target": v[:nv], "omega": omega}).items()}
+
+    vals = lay.x.unpack(x)
+    cables, attitudes = sc.commanded
+    mu_plan = evaluate(x, target)["tension"].reshape(n, 3)
+    align_cables(vals, mu_plan, cables)
+    x = lay.x.pack(vals)
+    v0 = cable_command(sc, x, mu_plan)
     align_attitudes(vals, evaluate(x, v0)["thrust"].reshape(n, 3), attitudes)
     return lay.x.pack(vals), v0

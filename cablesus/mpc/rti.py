@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from cablesus.layout import layouts
+from cablesus.layout import VectorLayout
 from cablesus.layout.so3 import flat, hat, mat
-from cablesus.mpc.ocp import DEFAULT_HPIPM, OCP, REF_SIZE, MPCSettings, build_ocp
+from cablesus.mpc.ocp import DEFAULT_HPIPM, OCP, REF_SIZE, MPCSettings, build_ocp, first_node_bounds
 
 
 def _reorthonormalize(Rflat):
@@ -34,10 +34,10 @@ def _shift(M, s, last_hold: bool):
 
 
 # ----------------------------------------------------------------------------- RTI
-RTI_PREPARE_INPUTS = ["x_hat", "p", "ref", "X", "W", "shift"]
+RTI_PREPARE_INPUTS = ["x_hat", "p", "ref", "X", "W", "shift", "free", "damping"]
 RTI_PREPARE_OUTPUTS = ["h", "g", "a", "lba", "uba", "lbx", "ubx", "X_guess", "W_guess"]
 RTI_FINISH_INPUTS = ["x_hat", "p", "X_guess", "W_guess", "d"]
-RTI_FINISH_OUTPUTS = ["w0", "mu0", "X_plan", "W_plan", "step_norm", "max_viol"]
+RTI_FINISH_OUTPUTS = ["w0", "mu0", "X_plan", "W_plan", "step_norm"]
 
 
 @dataclass
@@ -45,9 +45,9 @@ class RTIStep:
     """What one real-time iteration returns (``RTI.step``)."""
 
     w0: np.ndarray
-    """[U (6); z (3N-6)] to apply now."""
+    """The command's rate on the first node."""
     mu0: np.ndarray
-    """The desired tensions w0 means at x_hat (3N, inertial, cable i's force on the plate)."""
+    """The desired tensions of the plan's first command (3N, inertial, cable i's force on the plate)."""
     X: np.ndarray
     W: np.ndarray
     """The new plan (nx x nodes+1, nw x nodes): pass it back next sample."""
@@ -57,23 +57,20 @@ class RTIStep:
     qp_iter: int
     step_norm: float
     """max |QP step|: how far this iteration moved the plan (repeated iterations converge when small)."""
-    max_viol: float
-    """Largest violation of the *nonlinear* path constraints and input bounds along the new plan."""
     duals: tuple[np.ndarray, np.ndarray]
     """The QP's multipliers (lam_a, lam_x): pass them back with the plan next step (a warm start)."""
 
 
-def tangent_maps(n: int) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """The QP's local coordinates of x_bp (16: 3 per rotation, as ``VectorLayout.tangent_size``).
+def tangent_maps(X: VectorLayout) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The QP's local coordinates of the plan's state ``X`` (3 per rotation, as ``VectorLayout.tangent_size``).
 
     * ``plus(x_bar, d) -> x``: x_bar moved by d; R_p <- R_p exp(hat(d_R)) (Rodrigues, stays on SO(3));
     * ``minus(x, x_bar) -> d``: its inverse to first order; d_R = vee(R_bar^T R - R^T R_bar) / 2;
-    * ``basis(x_bar) -> E`` (22 x 16): d plus(x_bar, d) / dd at d = 0.
+    * ``basis(x_bar) -> E`` (size x tangent size): d plus(x_bar, d) / dd at d = 0.
 
     Planning in these coordinates removes the 6 directions of the 9 rotation entries that only leave
-    SO(3): the QP has 16 states instead of 22 (its IPM iteration costs ~(nx + nu)^3 per node).
+    SO(3) (its IPM iteration costs ~(nx + nu)^3 per node).
     """
-    X = layouts(n).x_bp
     nt = X.tangent_size
     xb, xs, d = ca.SX.sym("x_bar", X.size), ca.SX.sym("x", X.size), ca.SX.sym("d", nt)
     plus, minus = [], []
@@ -123,8 +120,8 @@ class RTI:
       assemble the structured QP in the step d = [dx0 dw0 dx1 dw1 ... dxN], dx in the 16 local
       coordinates of ``tangent_maps`` (dx0 = x_hat (-) X_guess[:, 0] by equal bounds);
     * ``qp(h, g, a, lba, uba, lbx, ubx, lam_a0, lam_x0) -> (x = d, lam_a, lam_x, cost)``;
-    * ``finish(x_hat, p, X_guess, W_guess, d) -> (w0, mu0, X_plan, W_plan, step_norm, max_viol)``: the
-      full step (X_plan = X_guess (+) dX), the tensions of w0 and the nonlinear violations.
+    * ``finish(x_hat, p, X_guess, W_guess, d) -> (w0, mu0, X_plan, W_plan, step_norm)``: the full step
+      (X_plan = X_guess (+) dX) and the first command's tensions; ``violation(X, W, p)`` measures a plan.
 
     Three calls, not one: CasADi 3.8.2 segfaults when the HPIPM conic is embedded in an MX Function
     (measured here, with and without x0/lam inputs), and calling it directly also gives its stats.
@@ -138,7 +135,7 @@ class RTI:
 
     def __init__(self, ocp: OCP, compile: bool = True, stage: ca.Function | None = None) -> None:
         self.ocp = ocp
-        plus, minus, basis = tangent_maps(ocp.n)
+        plus, minus, basis = tangent_maps(ocp.layout)
         if stage is None:
             stage = stage_linearization(ocp, minus, basis)
             if compile:
@@ -149,32 +146,47 @@ class RTI:
         self.prepare = qp_assembly(ocp, stage, minus, basis)
         self.qp = qp_solver(ocp, self.prepare)
         self.finish = step_application(ocp, plus)
+        self.violation = plan_violation(ocp)
         self.na = self.prepare.size1_out("a")
         self.nv = self.prepare.size1_out("g")
         self._qp_lock = threading.Lock()
 
     def initial_guess(self, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A plan to start from: hold x_hat, w = 0 (zero accelerations, minimum-norm tensions)."""
+        """A plan to start from: hold x_hat (``plan_start``), at rest."""
         K = self.ocp.settings.nodes
-        return np.tile(np.asarray(x_hat, float).reshape(-1, 1), (1, K + 1)), np.zeros((self.ocp.nw, K))
+        x_hat = plan_start(self.ocp, x_hat)
+        return np.tile(x_hat.reshape(-1, 1), (1, K + 1)), np.zeros((self.ocp.nw, K))
 
     def step(self, x_hat, p, ref, X, W, shift: float | None = None,
-             duals: tuple[np.ndarray, np.ndarray] | None = None) -> RTIStep:
+             duals: tuple[np.ndarray, np.ndarray] | None = None, free_command: bool = False,
+             damping: float = 1.0) -> RTIStep:
         """One RTI from the previous plan (X, W) and the previous QP's ``duals`` (``RTIStep.duals``; None:
-        zeros); shift defaults to ts / dt_node (a new sample)."""
+        zeros); shift defaults to ts / dt_node (a new sample).  ``x_hat``: the plan's state now (or x_bp,
+        ``plan_start``); ``free_command``: the first command is the plan's to choose (within its bounds),
+        not x_hat's (a start whose cables the plan sets); ``damping`` multiplies the Levenberg-Marquardt
+        weights (the first sample's iterations from a guess start damped harder)."""
         s = self.ocp.settings
         sh = s.ts / s.dt_node if shift is None else shift
         lam_a, lam_x = (np.zeros(self.na), np.zeros(self.nv)) if duals is None else duals
-        H, g, A, lba, uba, lbx, ubx, Xg, Wg = self.prepare(x_hat, p, ref, X, W, sh)
+        x_hat = plan_start(self.ocp, x_hat)
+        free = np.zeros(self.ocp.layout.tangent_size)
+        if free_command:
+            free[-self.ocp.nc:] = 1.0
+        H, g, A, lba, uba, lbx, ubx, Xg, Wg = self.prepare(x_hat, p, ref, X, W, sh, free, damping)
         # the duals warm-start the active-set / ADMM solvers; HPIPM's IPM ignores them.  The lock keeps the
         # stats read with the solve they belong to when planners on several threads share this QP solver.
         with self._qp_lock:
-            sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, lam_a0=lam_a, lam_x0=lam_x)
-            st = self.qp.stats()
-        w0, mu0, Xn, Wn, sn, mv = self.finish(x_hat, p, Xg, Wg, sol["x"])
+            try:
+                sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, lam_a0=lam_a, lam_x0=lam_x)
+                st = self.qp.stats()
+            except RuntimeError as exc:  # a QP CasADi refuses (non-finite data): a failed step, not a stop
+                return RTIStep(np.full(self.ocp.nw, np.nan), np.full(3 * self.ocp.n, np.nan), np.array(Xg),
+                               np.array(Wg), f"refused: {str(exc).splitlines()[-1]}", False, -1, np.inf,
+                               (lam_a, lam_x))
+        w0, mu0, Xn, Wn, sn = self.finish(x_hat, p, Xg, Wg, sol["x"])
         return RTIStep(np.array(w0).ravel(), np.array(mu0).ravel(), np.array(Xn), np.array(Wn),
                        str(st.get("return_status")),
-                       bool(st.get("success")), int(st.get("iter_count", -1) or -1), float(sn), float(mv),
+                       bool(st.get("success")), int(st.get("iter_count", -1) or -1), float(sn),
                        (np.array(sol["lam_a"]).ravel(), np.array(sol["lam_x"]).ravel()))
 
 
@@ -225,9 +237,10 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
     stages = stage.map(K, "serial")
     x_hat, p_in = ca.MX.sym("x_hat", nx), ca.MX.sym("p", o.np_)
     REF, Xp, Wp = ca.MX.sym("ref", REF_SIZE, K + 1), ca.MX.sym("X", nx, K + 1), ca.MX.sym("W", nw, K)
-    sh = ca.MX.sym("shift")
+    sh, free, damping = ca.MX.sym("shift"), ca.MX.sym("free", nt), ca.MX.sym("damping")
     nv = (K + 1) * nt + K * nw
-    sR = layouts(o.n).x_bp.slice("R_p")
+    sR = o.layout.slice("R_p")
+    cs, nb = o.command, nt - (o.command.stop - o.command.start)  # the command: the last entries, Euclidean
     Xg = _shift(Xp, sh, last_hold=False)
     Xg = ca.vertcat(Xg[:sR.start, :], ca.horzcat(*[_reorthonormalize(Xg[sR, k]) for k in range(K + 1)]),
                     Xg[sR.stop:, :])
@@ -235,27 +248,45 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
     A_, B_, b_, C_, D_, h_, H_, g_ = stages(Xg[:, :K], Wg, Xg[:, 1:], REF[:, :K], ca.repmat(p_in, 1, K))
     HN, gN = term(Xg[:, K], REF[:, K])
     As, Bs, Cs, Ds = (ca.horzsplit(M, M.shape[1] // K) for M in (A_, B_, C_, D_))
-    lm = ca.DM(np.diag(np.r_[np.full(nt, s.lm_x), np.full(nw, s.lm_w)]))
-    H = ca.diagcat(*[Hk + lm for Hk in ca.horzsplit(H_, nt + nw)], HN + ca.DM(np.eye(nt) * s.lm_x))
-    g = ca.vertcat(ca.vec(g_), gN)
-    lh, uh = ca.DM(o.lh), ca.DM(np.where(np.isinf(o.uh), BIG, o.uh))
+    # the slack (the decision's last entry): no least-squares term, its cost and its column added here
+    lm_state = np.r_[np.full(nb, s.lm_x), np.full(nt - nb, s.lm_c)]
+    nc, ns = o.nc, nw - o.nc
+    lm = damping * ca.DM(np.diag(np.r_[lm_state, np.full(nc, s.lm_w), np.zeros(ns)])) \
+        + ca.DM(np.diag(np.r_[np.zeros(nt + nc), np.full(ns, s.slack_quadratic)]))
+    H = ca.diagcat(*[Hk + lm for Hk in ca.horzsplit(H_, nt + nw)], HN + damping * ca.DM(np.diag(lm_state)))
+    g = ca.vertcat(*[g_[:, k] + ca.vertcat(ca.DM.zeros(nt + nc), s.slack_linear + s.slack_quadratic * Wg[nc:, k])
+                     for k in range(K)], gN)
+    sigma = ca.horzcat(ca.DM.zeros(nh, nc), ca.DM(o.sigma))
+    lh, uh = ca.DM(o.lh), BIG * ca.DM.ones(nh)
+    fixed = ca.DM(np.clip(first_node_bounds(o, free=False), -BIG, BIG))
+    chosen = free[nt - 1]  # the first command is the plan's: every bound on the first node
     rows, lba, uba, off = [], [], [], 0
     for k in range(K):
         right = nv - off - 2 * nt - nw
         rows.append(ca.horzcat(*([ca.MX(nt, off)] if off else []), As[k], Bs[k], -ca.MX.eye(nt),
                                *([ca.MX(nt, right)] if right else [])))
-        rows.append(ca.horzcat(*([ca.MX(nh, off)] if off else []), Cs[k], Ds[k], ca.MX(nh, nv - off - nt - nw)))
-        # A dx + B dw - dx' = x_bar' (-) F(x_bar, w_bar): the gap the step closes
-        lba += [b_[:, k], lh - h_[:, k]]
-        uba += [b_[:, k], uh - h_[:, k]]
+        rows.append(ca.horzcat(*([ca.MX(nh, off)] if off else []), Cs[k], Ds[k] + sigma,
+                               ca.MX(nh, nv - off - nt - nw)))
+        # A dx + B dw - dx' = x_bar' (-) F(x_bar, w_bar): the gap the step closes; h + sigma slack >= lh
+        lo = lh if k else fixed + chosen * (lh - fixed)
+        # (at most uh: a row the guess misses by more than BIG, as a diverging run's, is only as binding as BIG)
+        lba += [b_[:, k], ca.fmin(lo - h_[:, k] - ca.mtimes(ca.DM(o.sigma), Wg[nc:, k]), uh)]
+        uba += [b_[:, k], uh]
         off += nt + nw
     Aqp = ca.vertcat(*rows)
     d0 = minus(x_hat, Xg[:, 0])
-    lbx, ubx = [d0], [d0]
+
+    def state_box(k):  # the command's bounds on node k's step; the ball-plate state is free
+        return (ca.vertcat(-BIG * ca.DM.ones(nb), ca.DM(o.cmin) - Xg[cs, k]),
+                ca.vertcat(BIG * ca.DM.ones(nb), ca.DM(o.cmax) - Xg[cs, k]))
+
+    lo0, hi0 = state_box(0)  # node 0: x_hat, but where ``free`` the plan chooses (within the bounds)
+    lbx, ubx = [d0 + free * (lo0 - d0)], [d0 + free * (hi0 - d0)]
     for k in range(K):
-        lbx += [ca.DM(o.wmin) - Wg[:, k], -BIG * ca.DM.ones(nt)]
-        ubx += [ca.DM(o.wmax) - Wg[:, k], BIG * ca.DM.ones(nt)]
-    return ca.Function("mpc_rti_prepare", [x_hat, p_in, REF, Xp, Wp, sh],
+        lo, hi = state_box(k + 1)
+        lbx += [ca.DM(o.wmin) - Wg[:, k], lo]
+        ubx += [ca.DM(o.wmax) - Wg[:, k], hi]
+    return ca.Function("mpc_rti_prepare", [x_hat, p_in, REF, Xp, Wp, sh, free, damping],
                        [H, g, Aqp, ca.vertcat(*lba), ca.vertcat(*uba), ca.vertcat(*lbx), ca.vertcat(*ubx), Xg, Wg],
                        RTI_PREPARE_INPUTS, RTI_PREPARE_OUTPUTS)
 
@@ -263,14 +294,13 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
 def qp_solver(o: OCP, prepare: ca.Function) -> ca.Function:
     """The CasADi conic of the QP that ``prepare`` assembles (its sparsity), with ``_qp_options``."""
     s = o.settings
-    nt = layouts(o.n).x_bp.tangent_size
+    nt = o.layout.tangent_size
     return ca.conic("mpc_qp", s.qp_solver, {"h": prepare.sparsity_out("h"), "a": prepare.sparsity_out("a")},
                     _qp_options(s, s.nodes, nt, o.nw, o.h.size1_out(0)))
 
 
 def step_application(o: OCP, plus: ca.Function) -> ca.Function:
-    """``finish`` (``RTI``): the full step applied to the guess, the tensions of w0 and the largest violation
-    of the nonlinear path constraints and input bounds along the new plan."""
+    """``finish`` (``RTI``): the full step applied to the guess, and the tensions of the first command."""
     K, nx, nw = o.settings.nodes, o.nx, o.nw
     nt = plus.size1_in("d")
     nv = (K + 1) * nt + K * nw
@@ -280,20 +310,42 @@ def step_application(o: OCP, plus: ca.Function) -> ca.Function:
     dW = ca.horzcat(*[d[k * (nt + nw) + nt:(k + 1) * (nt + nw)] for k in range(K)])
     Xn = plus.map(K + 1)(Xg_in, dX)
     Wn = Wg_in + dW
-    w0 = Wn[:, 0]
-    uh = ca.DM(np.where(np.isinf(o.uh), BIG, o.uh))
-    hv_new = o.h.map(K, "serial")(Xn[:, :K], Wn, ca.repmat(p_in, 1, K))
-    viol = ca.vertcat(ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.lh), 1, K) - hv_new)),
-                      ca.vec(ca.fmax(0, hv_new - ca.repmat(uh, 1, K))),
-                      ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.wmin), 1, K) - Wn)),
-                      ca.vec(ca.fmax(0, Wn - ca.repmat(ca.DM(o.wmax), 1, K))))
-    return ca.Function("mpc_rti_finish", [x_hat, p_in, Xg_in, Wg_in, d],
-                       [w0, o.tensions(x_hat, w0, p_in), Xn, Wn, ca.mmax(ca.fabs(d)), ca.mmax(viol)],
+    mu0 = o.tensions(Xn[:o.command.start, 0], Xn[o.command, 0], p_in)
+    return ca.Function("mpc_rti_finish", [x_hat, p_in, Xg_in, Wg_in, d], [Wn[:, 0], mu0, Xn, Wn, ca.mmax(ca.fabs(d))],
                        RTI_FINISH_INPUTS, RTI_FINISH_OUTPUTS)
+
+
+def plan_violation(o: OCP) -> ca.Function:
+    """``violation(X, W, p) -> v``: the largest violation of the *nonlinear* path constraints (without the
+    slacks) and of the bounds along a plan (its first node's state is the one in force: only the rows of
+    ``rate_rows`` count there).  A diagnostic (tools/mpc_probe.py): a sample does not need it."""
+    K, nx, nw = o.settings.nodes, o.nx, o.nw
+    X, W, p = ca.MX.sym("X", nx, K + 1), ca.MX.sym("W", nw, K), ca.MX.sym("p", o.np_)
+    h = o.h.map(K, "serial")(X[:, :K], W, ca.repmat(p, 1, K))
+    counts = np.ones((o.lh.size, K))
+    counts[:, 0] = np.isfinite(first_node_bounds(o, free=False))
+    C = X[o.command, 1:]
+    viol = ca.vertcat(ca.vec(ca.DM(counts) * ca.fmax(0, ca.repmat(ca.DM(o.lh), 1, K) - h)),
+                      ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.wmin[:o.nc]), 1, K) - W[:o.nc, :])),
+                      ca.vec(ca.fmax(0, W[:o.nc, :] - ca.repmat(ca.DM(o.wmax[:o.nc]), 1, K))),
+                      ca.vec(ca.fmax(0, ca.repmat(ca.DM(o.cmin), 1, K) - C)),
+                      ca.vec(ca.fmax(0, C - ca.repmat(ca.DM(o.cmax), 1, K))))
+    return ca.Function("mpc_plan_violation", [X, W, p], [ca.mmax(viol)], ["X", "W", "p"], ["v"])
 
 
 BIG = 1e8
 """Stands for an infinite bound in the QP (HPIPM's interface replaces inf by 1e8 anyway)."""
+
+
+def plan_start(o: OCP, x_hat: np.ndarray) -> np.ndarray:
+    """The plan's state: ``x_hat`` itself, or x_bp followed by the command at rest (c = 0: no acceleration,
+    minimum-norm tensions)."""
+    x_hat = np.asarray(x_hat, float).ravel()
+    if x_hat.size == o.command.start:
+        return np.concatenate([x_hat, np.zeros(o.nc)])
+    if x_hat.size != o.nx:
+        raise ValueError(f"the plan's state has {o.nx} entries (x_bp: {o.command.start}), got {x_hat.size}")
+    return x_hat
 
 
 def build_rti(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray | None = None,

@@ -30,7 +30,10 @@ class MPCOptions:
     tension_max: float = setting(30.0, "positive", "N", "largest desired |mu_i| on every predicted node")
     cone: float = setting(45.0, "positive", "deg", "half-angle about e3 of the cone every mu_i stays in")
     horizon: float = setting(1.2, "positive", "s", "prediction horizon")
-    nodes: int = setting(24, "count", "", "OCP intervals over the horizon")
+    nodes: int = setting(16, "count", "", "OCP intervals over the horizon")
+    cable_rate: float = setting(10.0, "positive", "rad/s", "how fast the plan may turn a desired tension (a "
+                                                          "cable's direction): each horizontal component of "
+                                                          "d/dt (mu_i/|mu_i|) within +-cable_rate")
     command_bandwidth: float = setting(60.0, "positive", "rad/s", "the pole (of order 5) of the filter that "
                                                                    "takes the command to each plan's value, smoothly")
     solver: str = setting("rti", ("rti", "ipopt"), "", "one real-time iteration per sample (HPIPM), or "

@@ -1,0 +1,101 @@
+"""The predictive controller from starts it used to refuse (issue 24; docs/vehicles.md, "The planner from anywhere").
+
+Kinds of check: *regression* (starts whose step size collapsed below 1e-9 s at t = 0: the team hovering with its
+cables vertical and still under a tilted, spinning plate, rigid and slack cables; the paper's printed start,
+its cables 80 degrees off their commands) and *property* (the first command is the one along the actual
+cables, the command filter leaves rest by at most SLEW, the planned commands are finite and inside their
+bounds).  Short runs: a few seconds each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cablesus.layout import command_size
+from cablesus.mpc import planner
+from cablesus.run import simulate
+from cablesus.scenario import config
+
+
+def _rotation(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+PRACTICAL = {"R_p": (_rotation([1.0, 0.4, 0.0], np.radians(35.0)) @ _rotation([0, 0, 1], 0.7)).tolist(),
+             "W_p": [0.6, -0.9, 0.5], "r_b": [0.08, -0.06], "v_b": [0.0, 0.0],
+             **{f"q_{i}": [0.0, 0.0, 1.0] for i in range(3)}, **{f"w_{i}": [0.0, 0.0, 0.0] for i in range(3)}}
+"""One of issue 24's practical starts: the plate tilted 35 degrees and spinning at 1.2 rad/s, the ball 0.1 m out,
+the team hovering with its cables vertical and still (each quadrotor along its command)."""
+
+
+def _run(initial: dict, model: str, t_final: float = 0.3):
+    doc = {"controller": {"kind": "mpc"}, "reference": {"position": [0.0, 0.0, 0.0]}, "initial": initial,
+           "simulation": {"t_final": t_final, "cable_model": model}}
+    sc = config.from_document(doc)
+    return sc, simulate.run(sc)
+
+
+@pytest.mark.parametrize("model", ["rigid", "slack"])
+def test_vertical_still_cables_start_along_the_actual_cables(model):
+    sc, traj = _run(PRACTICAL, model)
+    assert traj.complete, traj.stop_reason
+    log, nv = traj.mpc, command_size(sc.n)
+    assert (log.status == 0).all()
+    assert np.isfinite(log.command).all() and np.isfinite(traj.x).all()
+    # the first target is the command whose desired tensions lie along the actual (vertical) cables: the
+    # filter starts at rest on it, so the inner loops are asked for no cable error at t = 0
+    _, v0 = planner.initial_command(sc, sc.x0, log.command[0])
+    assert np.abs(log.command[0] - v0).max() <= 1e-8 * (1 + np.abs(v0).max())
+    assert np.abs(log.filter[0, :nv] - v0).max() <= 1e-12 * (1 + np.abs(v0).max())
+    assert not log.filter[0, nv:].any()
+    from cablesus.model import loader
+
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+    mu = np.asarray(signals.call({"x": sc.x0, "p": sc.p, "k": sc.k, "c": log.filter[0], "target": log.command[0],
+                                  "omega": log.omega})["tension"]).reshape(sc.n, 3)
+    assert np.abs(mu[:, :2]).max() <= 1e-9 * np.abs(mu).max() and (mu[:, 2] >= sc.control.mpc.tension_min - 1e-9).all()
+    # the first sample holds it; the next leaves rest by at most SLEW
+    assert np.linalg.norm(log.command[1] - log.command[0]) <= planner.SLEW + 1e-9
+    # every planned command inside the plan's bounds
+    o = planner.solver(sc)[0].ocp
+    U = log.command[:, :6]
+    assert (np.abs(U[:, :3]) <= o.settings.U1_max + 1e-6).all() and (np.abs(U[:, 3:]) <= o.settings.U2_max + 1e-6).all()
+
+
+@pytest.mark.parametrize("model", ["rigid", "slack"])
+def test_the_papers_printed_start_runs(model):
+    """The paper's start as printed (cables q_1 = q_2, 80 degrees off their commands; the plate vertical and
+    spinning at 2.4 rad/s; the ball 1.41 m out): it used to stop at t = 0."""
+    sc, traj = _run({}, model)
+    assert traj.complete, traj.stop_reason
+    assert (traj.mpc.status == 0).all() and np.isfinite(traj.mpc.command).all()
+    assert np.linalg.norm(traj.mpc.command[1] - traj.mpc.command[0]) <= planner.SLEW + 1e-9
+
+
+def test_the_filter_model_is_the_generated_filter():
+    """The planner's one-sample transition of the command filter (CommandFilter) against the generated closed
+    loop's filter integrated by the compiled driver, from a state in motion."""
+    from cablesus.driver_contract import Status
+    from cablesus.layout import commanded_state
+    from cablesus.run import integrate
+
+    sc = config.from_document({"controller": {"kind": "mpc"}, "simulation": {"t_final": 0.02}})
+    f = planner.CommandFilter(sc)
+    rng = np.random.default_rng(3)
+    nv, order = f.nv, f.order
+    scale = (order / f.delay) ** np.arange(order)
+    c = (0.1 * rng.normal(size=(order, nv)) * scale[:, None]).ravel()
+    target = rng.normal(size=nv)
+    x, _ = planner.initial_command(sc, sc.x0, np.zeros(nv))
+    lay = commanded_state(sc.layouts.x, sc.n, order)
+    res = integrate.integrate("closed_loop_mpc", [None, sc.p, sc.k, target, sc.control.mpc.command_bandwidth],
+                              np.concatenate([x, c]), lay, method_name="lie-dop853", family=sc.family,
+                              **{**sc.settings.driver(), "t_final": 1.0 / sc.control.mpc.rate, "rtol": 1e-12,
+                                 "atol": 1e-12})
+    assert res.status is Status.DONE
+    got = f.ahead(c, target).reshape(order, nv) / scale[:, None]
+    want = res.x[-1, sc.layouts.x.size:].reshape(order, nv) / scale[:, None]
+    assert np.abs(got - want).max() <= 1e-8 * (1 + np.abs(want).max())
