@@ -164,6 +164,36 @@ def slack_run(tmp_path_factory):
     return _run(tmp, str(tmp / "slack.toml"), "0.15", "slack")
 
 
+def test_a_slack_cable_draws_its_quadrotor_at_its_distance(slack_run, browser):
+    """The paper's start with slack cables: at the record where a cable is slackest (l_i - rho_i: tens of
+    centimetres by 0.15 s), each quadrotor is drawn along its cable q_i at its own cable's distance rho_i from its
+    attachment, not at l_i nor at another cable's distance (there they all differ by centimetres)."""
+    import tomllib
+
+    html, run = slack_run
+    doc = tomllib.loads(str(run["scenario"]))
+    n = run["distance"].shape[1]
+    lengths = np.array([float(doc["quadrotor"][i]["cable_length"]) for i in range(n)])
+    gap = lengths - run["distance"]
+    j = int(np.argmax(gap.max(axis=1)))
+    rho, x = run["distance"][j], run["x"][j]
+    slackest = int(np.argmax(gap[j]))
+    assert gap[j, slackest] > 0.1 and not run["cable_taut"][j, slackest], gap[j]
+    assert all(abs(rho[i] - rho[m]) > 0.01 for i in range(n) for m in range(n) if m != i), rho  # a wrong one shows
+    R, o = x[6:15].reshape(3, 3), x[0:3]
+    page, errors, _ = _open(browser, html)
+    assert page.evaluate(f"window.cablesusViewer.seek({float(run['t'][j])})") == pytest.approx(run["t"][j], abs=1e-6)
+    shown, drawn = page.evaluate("window.cablesusViewer.pose()"), page.evaluate("window.cablesusViewer.drawn()")
+    for i in range(n):
+        att, q = o + R @ np.array(doc["quadrotor"][i]["attachment"]), x[22 + 18 * i:25 + 18 * i]
+        for where in (shown["quads"][i], drawn["quads"][i], drawn["cable_ends"][i]):
+            d = np.asarray(where) - att
+            assert abs(np.linalg.norm(d) - rho[i]) <= 1e-5, (i, np.linalg.norm(d), rho[i], lengths[i])
+            assert np.abs(d / np.linalg.norm(d) - q).max() <= 1e-5, i
+    assert errors == []
+    page.close()
+
+
 def _file_marks(run: dict) -> list[tuple[str, float, float]]:
     """The marks a page should show for a file with its events as data: (kind, t0, t1), read here from the
     file's own keys (an instant's t1 is its t0), with the stop of a partial run at its last record."""

@@ -92,6 +92,17 @@ def held(traj: simulate.Trajectory, sc) -> tuple[bool, dict[str, float]]:
     return traj.complete and all(figures[k] <= HOLD[k] for k in HOLD), figures
 
 
+def saturated_after(traj: simulate.Trajectory, sc, after: float = 1.0) -> float:
+    """The percentage of the time after ``after`` seconds in which any quadrotor's rotors saturate (the records'
+    intervals weighted by their length)."""
+    t = traj.t
+    sat = simulate.signals(traj, sc)["saturated"].any(axis=1)
+    dt = np.diff(t, append=t[-1])
+    late = t >= after
+    total = dt[late].sum()
+    return float(100.0 * (dt * sat)[late].sum() / total) if total > 0 else 0.0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("kind", choices=["practical", "violent", "paper", "grid"])
@@ -113,10 +124,11 @@ def main(argv: list[str] | None = None) -> int:
         count += ok
         ms = traj.mpc.solve_time[1:] * 1e3
         solves.append(ms)
+        sat = f"; saturated {saturated_after(traj, sc):.1f} % of the time after 1 s" if sc.rotors else ""
         median = f"{np.median(ms):.2f} ms" if ms.size else "-"
         print(f"{j:2d} {what}: {'held' if ok else 'not held'}; {traj.stop_reason}; |r_b| {f['r_b']:.2g} m, "
               f"attitude {f['attitude_deg']:.2g} deg, |o_p - o_d| {f['position']:.2g} m, |v_p| {f['speed']:.2g} m/s; "
-              f"{time.perf_counter() - t0:.1f} s wall, solve median {median}", flush=True)
+              f"{time.perf_counter() - t0:.1f} s wall, solve median {median}{sat}", flush=True)
     ms = np.concatenate(solves)
     print(f"{args.kind}, {args.cable} cables, {t_final:g} s: held {count}/{len(runs)}; solves (all samples but "
           f"each run's first) median {np.median(ms):.2f} ms, 99th percentile {np.percentile(ms, 99):.2f} ms, "
