@@ -178,6 +178,34 @@ def test_a_sweep_with_rotors_takes_no_mismatch(tmp_path, capsys):
     assert "sweep.mismatch: a team with [quadrotor.rotors] takes no model mismatch yet" in err
 
 
+def test_a_sweep_row_gives_the_seconds_its_rotors_saturate(rigid, tmp_path):
+    """The sweep's ``saturated_time``: the seconds of the run in which some quadrotor saturates, as the run's
+    own ``saturated`` records give them (here about 0.2 s: quadrotor 1 turning back 30 degrees); NaN for ideal
+    actuators."""
+    from cablesus import sweep
+
+    sc, traj, run = rigid
+    dt = np.diff(traj.t, append=traj.t[-1])
+    want = float(dt[run["saturated"].any(axis=1)].sum())
+    assert 0.05 < want < traj.t[-1] - 0.05  # the run saturates for part of the time: the figure can be wrong
+    base = team()
+    (tmp_path / "base.toml").write_text(tomlkit.dumps(base))
+    ideal = {k: v for k, v in base.items()}
+    ideal["quadrotor"] = [{key: val for key, val in q.items() if key != "rotors"} for q in base["quadrotor"]]
+    (tmp_path / "ideal.toml").write_text(tomlkit.dumps(ideal))
+    rows = {}
+    for name in ("base", "ideal"):
+        (tmp_path / f"{name}_sweep.toml").write_text(
+            f'scenario = "{name}.toml"\n[sweep]\nmethod = "grid"\nt_final = {traj.t[-1]}\n'
+            '[[sweep.vary]]\nkey = "initial.r_b[0]"\nvalues = [0.08]\n')
+        out = tmp_path / f"{name}_out"
+        assert cli.main(["sweep", str(tmp_path / f"{name}_sweep.toml"), "--out", str(out), "--quiet",
+                         "--threads", "1"]) == 0
+        rows[name] = sweep.read_results(out)
+    assert rows["base"]["saturated_time"][0] == pytest.approx(want, rel=1e-9, abs=1e-12)
+    assert np.isnan(rows["ideal"]["saturated_time"][0])
+
+
 def test_a_singular_start_with_rotors_keeps_their_keys():
     doc = team()
     doc["simulation"]["min_tension_command"] = 1000.0

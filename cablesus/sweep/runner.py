@@ -99,7 +99,19 @@ def _run_one_simulated(spec: SweepSpec, sc: config.Loaded, p_plant: np.ndarray, 
         slack_rows = ~traj.cables["cable_taut"].all(axis=1)
         dt = np.diff(traj.t, append=traj.t[-1])
         out.update(slack_time=float(dt[slack_rows].sum()), impacts=sum(e.kind == EventKind.IMPACT for e in traj.events))
+    if sc.rotors:
+        out["saturated_time"] = saturated_time(traj, sc)
     return out
+
+
+def saturated_time(traj, sc: config.Loaded) -> float:
+    """The seconds of a run with rotors during which some quadrotor's rotors saturate (``saturated``: the
+    command is not the demand), each record standing for the interval up to the next."""
+    from cablesus.run import simulate
+
+    sat = simulate.signals(traj, sc)["saturated"].any(axis=1)
+    dt = np.diff(traj.t, append=traj.t[-1])
+    return float(dt[sat].sum())
 
 
 def run_batch(spec_dict: dict[str, Any], run_ids: list[int], threads: int = 1) -> list[dict[str, Any]]:
@@ -150,4 +162,5 @@ def _summary(r: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
             "settle_time": r["settle"] if converged else float("nan"),
             "min_tension": r["min_T"], "max_tension": r["max_T"], "min_mu": r["min_mu"],
             "steps": r["steps"], "wall_s": time.perf_counter() - r["t0"], "message": r["stop"],
-            "slack_time": r.get("slack_time", 0.0), "impacts": r.get("impacts", 0), "final_position_error": pos}
+            "slack_time": r.get("slack_time", 0.0), "impacts": r.get("impacts", 0), "final_position_error": pos,
+            "saturated_time": r.get("saturated_time", float("nan"))}

@@ -19,7 +19,8 @@ SCHEMA_FIXED = [("run_id", "int64"), ("status", "string"), ("converged", "bool")
                 ("final_height_error", "float64"), ("final_vx", "float64"), ("final_vy", "float64"),
                 ("settle_time", "float64"), ("min_tension", "float64"), ("max_tension", "float64"),
                 ("min_mu", "float64"), ("steps", "int64"), ("wall_s", "float64"), ("message", "string"),
-                ("slack_time", "float64"), ("impacts", "int64"), ("final_position_error", "float64")]
+                ("slack_time", "float64"), ("impacts", "int64"), ("final_position_error", "float64"),
+                ("saturated_time", "float64")]
 
 
 def schema(spec: SweepSpec) -> Any:
