@@ -117,7 +117,7 @@ def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None 
     extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
     command = {"c": x[ns + nr:], "target": extra[0], "omega": extra[1]} if commanded else {}
     out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
-    stage = None if rotors is None else rotors[0].actuate(out["u"], x[ns:ns + nr], p)
+    stage = None if rotors is None else rotors[0].actuate(out["u"], x[ns:ns + nr], p, k)
     if slack is None:
         xdot = out["xdot"] if rotors is None else drive(rotors[1], x[:nx], out["u"], p, rotors=stage)
         plant_outs, plant_names = [], []
@@ -146,7 +146,7 @@ def rotor_body(name: str, signals: ca.Function, n: int, stage: RotorStage, plant
     ins = dict(zip(signals.name_in(), args))
     x, p = ins["x"], ins["p"]
     out = signals.call({**ins, "x": x[:nx]})
-    act = stage.actuate(out["u"], x[nx:nx + nr], p)
+    act = stage.actuate(out["u"], x[nx:nx + nr], p, ins["k"])
     tension = drive(plant["cable_tension"], x[:nx], out["u"], p, rotors=act)
     values = {**out, "xdot": ca.vertcat(drive(plant["full_dynamics"], x[:nx], out["u"], p, rotors=act), act.rate),
               "rotor_command": act.command, "rotor_thrust": act.applied, "u_applied": act.u_applied,

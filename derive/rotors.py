@@ -31,8 +31,12 @@ exact one and smooth, so the closed loop stays smooth for the adaptive integrato
 derivatives; with delta = 0 the same code is the exact rule (``allocation_function(n, delta=0)``, for
 measuring what the smoothing changes).
 
-The lag: d f_j/dt = (command_j - f_j) / tau_i with tau_i = time_constant_i > 0; with tau_i = 0 the applied
-thrust is the command and f_j does not move.  The plant receives [f_i; M_i] = B [applied thrusts].
+The lag: d f_j/dt = (drive_j - f_j) / tau_i with tau_i = time_constant_i > 0; with tau_i = 0 the applied
+thrust is the command and f_j does not move.  The plant receives [f_i; M_i] = B [applied thrusts].  The motor
+is driven at drive_j = command_j, or with the controller's lead k_lead > 0 (a gain: the inner loops know each
+rotor's thrust, as from RPM telemetry) at drive_j = clamp(command_j + k_lead (command_j - f_j), lo, hi),
+smoothed as above: inside the range the thrust then follows its command with the time constant
+tau_i / (1 + k_lead).
 """
 
 from __future__ import annotations
@@ -158,12 +162,15 @@ def allocation_function(n: int, delta: float = DELTA) -> ca.Function:
 
 
 def lag_function(n: int) -> ca.Function:
-    """``rotor_lag(command, thrust, p) -> applied, u_applied, rate`` (4N each): the motors' first-order lag
-    (tau_i = 0: the command is applied and the thrusts do not move) and the wrench [f_i; M_i] of the applied
-    thrusts.  Called by the rotor closed loops only (not a function of the interface)."""
+    """``rotor_lag(command, thrust, p, k) -> applied, u_applied, rate`` (4N each): the motors' first-order lag
+    toward their drive (the command, or with k_lead > 0 the command led by its excess over the thrust; module
+    doc), tau_i = 0: the command is applied and the thrusts do not move; and the wrench [f_i; M_i] of the
+    applied thrusts.  Called by the rotor closed loops only (not a function of the interface)."""
     lay = layouts(n)
     m = ROTORS_PER_QUADROTOR * n
     command, thrust, p = ca.SX.sym("command", m), ca.SX.sym("thrust", m), ca.SX.sym("p", lay.p.size)
+    k = ca.SX.sym("k", lay.k.size)
+    lead = fields(lay.k, k)["k_lead"]
     applied, wrench, rate = [], [], []
     for i, rp in enumerate(_rotor_parameters(n, p)):
         cmd, f = command[4 * i:4 * i + 4], thrust[4 * i:4 * i + 4]
@@ -171,12 +178,15 @@ def lag_function(n: int) -> ca.Function:
         lagging = tau > 0
         now = ca.if_else(lagging, f, cmd)
         applied.append(now)
+        led = ca.vertcat(*[smooth_clamp(cmd[j] + lead * (cmd[j] - f[j]), rp["thrust_min"], rp["thrust_max"],
+                                        DELTA) for j in range(ROTORS_PER_QUADROTOR)])
+        drive = ca.if_else(lead > 0, led, cmd)  # without a lead the command itself, exactly
         # no division by a zero tau, even in a branch that is discarded
-        rate.append(lagging * (cmd - f) / ca.if_else(lagging, tau, 1))
+        rate.append(lagging * (drive - f) / ca.if_else(lagging, tau, 1))
         wrench.append(_mix(mixer_rows(rp["rotor_arm"], rp["yaw_coefficient"]), now))
-    return ca.Function("rotor_lag", [command, thrust, p], ca.cse([ca.vertcat(*applied), ca.vertcat(*wrench),
-                                                                  ca.vertcat(*rate)]),
-                       ["command", "thrust", "p"], ["applied", "u_applied", "rate"])
+    return ca.Function("rotor_lag", [command, thrust, p, k], ca.cse([ca.vertcat(*applied), ca.vertcat(*wrench),
+                                                                     ca.vertcat(*rate)]),
+                       ["command", "thrust", "p", "k"], ["applied", "u_applied", "rate"])
 
 
 @dataclass(frozen=True)
@@ -204,8 +214,9 @@ class RotorStage:
     def build(cls, n: int) -> RotorStage:
         return cls(allocation_function(n), lag_function(n))
 
-    def actuate(self, u, thrust, p) -> Actuation:
-        """The stage under the controller's ``u`` with the rotors' thrusts ``thrust`` (the state rotor_thrust)."""
+    def actuate(self, u, thrust, p, k) -> Actuation:
+        """The stage under the controller's ``u`` with the rotors' thrusts ``thrust`` (the state rotor_thrust)
+        and the gains ``k`` (the lead on the lag)."""
         command, demand, shortfall = self.allocation(u, p)
-        applied, u_applied, rate = self.lag(command, thrust, p)
+        applied, u_applied, rate = self.lag(command, thrust, p, k)
         return Actuation(u, command, demand, shortfall, applied, u_applied, rate)

@@ -40,7 +40,8 @@ def _gains(rng: np.random.Generator) -> np.ndarray:
     from cablesus.layout import K
 
     vals = {f"k{j}": rng.uniform(0.5, 6.0) for j in range(1, 9)}
-    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5), z_d=1.0, k_int=0.0)
+    vals.update(kR=rng.uniform(0.5, 5.0), kW=rng.uniform(0.5, 3.0), eps=rng.uniform(0.05, 0.5), z_d=1.0, k_int=0.0,
+                k_lead=0.0)
     return K.pack(vals)
 
 

@@ -815,20 +815,23 @@ def slack_dynamics(x_slack: np.ndarray, u: np.ndarray, p: np.ndarray, taut) -> t
 # broken variant and check that the closed-loop tests notice.
 NK = 12  # gains k1 k2 k3 k4 k5 k6 k7 k8 kR kW eps z_d (interface.md)
 NK_INT = 13  # ... optionally followed by k_int (internal tension; 0 = the paper)
-K_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
+NK_LEAD = 14  # ... and k_lead (the lead on the motors' lag, with rotors; 0 = none)
+K_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int", "k_lead")
 E1 = np.array([1.0, 0.0, 0.0])
 
 
 def unpack_k(k: np.ndarray) -> dict:
-    """Gains vector (12 or 13) -> dict of named gains (interface.md order).
+    """Gains vector (12, 13 or 14) -> dict of named gains (interface.md order).
 
     The 13th entry, k_int, is the internal-tension gain; it is 0.0 when k has
     only the interface's 12 entries (the paper's minimum-norm allocation).
+    The 14th, k_lead, leads each motor on its lag (:func:`motor_drive`); 0.0 when absent.
     """
     k = np.asarray(k, dtype=float)
-    assert k.shape in ((NK,), (NK_INT,)), k.shape
+    assert k.shape in ((NK,), (NK_INT,), (NK_LEAD,)), k.shape
     out = {n: float(v) for n, v in zip(K_NAMES, k)}
     out.setdefault("k_int", 0.0)
+    out.setdefault("k_lead", 0.0)
     return out
 
 
@@ -1267,10 +1270,19 @@ def rotor_allocation(u: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarr
             np.array([a.shortfall for a in al]))
 
 
-def motor_lag_rate(command: np.ndarray, thrust: np.ndarray, tau: float) -> np.ndarray:
-    """d f_j/dt = (command_j - f_j)/tau; 0 with tau = 0 (no lag: the state is not moved)."""
+def motor_drive(command: np.ndarray, thrust: np.ndarray, lead: float, lo: float, hi: float) -> np.ndarray:
+    """What each motor is driven at: its command, or with the controller's lead k_lead > 0 the command plus
+    k_lead times its excess over the rotor's thrust, clipped to the rotor's range [lo, hi]."""
     command, thrust = np.asarray(command, dtype=float), np.asarray(thrust, dtype=float)
-    return (command - thrust) / tau if tau > 0 else np.zeros_like(thrust)
+    return np.clip(command + lead * (command - thrust), lo, hi) if lead > 0 else command
+
+
+def motor_lag_rate(command: np.ndarray, thrust: np.ndarray, tau: float, lead: float = 0.0, lo: float = -np.inf,
+                   hi: float = np.inf) -> np.ndarray:
+    """d f_j/dt = (drive_j - f_j)/tau with drive = :func:`motor_drive` (the command without a lead); 0 with
+    tau = 0 (no lag: the state is not moved)."""
+    thrust = np.asarray(thrust, dtype=float)
+    return (motor_drive(command, thrust, lead, lo, hi) - thrust) / tau if tau > 0 else np.zeros_like(thrust)
 
 
 def applied_thrust(command: np.ndarray, thrust: np.ndarray, tau: float) -> np.ndarray:
@@ -1302,10 +1314,13 @@ def _rotor_stage(base_x: np.ndarray, thrust: np.ndarray, p: np.ndarray, k: np.nd
         u = controller(base_x, p, k)["u"]
     u = np.asarray(u, dtype=float)
     command, demand, shortfall = rotor_allocation(u, p)
-    taus = [r.time_constant for r in rotor_params(p)]
+    rots = rotor_params(p)
+    taus = [r.time_constant for r in rots]
+    lead = unpack_k(k)["k_lead"]
     s = [slice(N_ROTORS * i, N_ROTORS * i + N_ROTORS) for i in range(len(taus))]
     applied = np.concatenate([applied_thrust(command[s[i]], thrust[s[i]], taus[i]) for i in range(len(taus))])
-    rates = np.concatenate([motor_lag_rate(command[s[i]], thrust[s[i]], taus[i]) for i in range(len(taus))])
+    rates = np.concatenate([motor_lag_rate(command[s[i]], thrust[s[i]], taus[i], lead, rots[i].thrust_min,
+                                           rots[i].thrust_max) for i in range(len(taus))])
     return dict(u=u, rotor_command=command, demand=demand, shortfall=shortfall, rotor_thrust=applied,
                 u_applied=team_wrench(applied, p), rotor_rate=rates)
 

@@ -17,12 +17,12 @@ N = 3  # the contract's sizes below are written out for N = 3
 
 # -- the offsets of docs/interface.md, by hand (not from cablesus.layout) -------------------
 
-P_SIZE, K_SIZE, X_SIZE = 17 + 21 * N, 13, 22 + 18 * N  # p: the rotors (5 per quadrotor) last
+P_SIZE, K_SIZE, X_SIZE = 17 + 21 * N, 14, 22 + 18 * N  # p: the rotors (5 per quadrotor) last
 ROTORS_AT = 17 + 16 * N
 """p[ROTORS_AT:]: arm, thrust_min, thrust_max, yaw_coefficient, time_constant of each quadrotor; a document
 without [quadrotor.rotors] (the one below) leaves them at their (inert) defaults."""
 ROTOR_DEFAULTS = [0.17, 0.0, 5.0, 0.016, 0.03] * N
-GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int"]
+GAIN_ORDER = ["k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int", "k_lead"]
 X_BLOCKS = {"o_p": (0, 3), "v_p": (3, 3), "R_p": (6, 9), "W_p": (15, 3), "r_b": (18, 2), "v_b": (20, 2)}
 for _i in range(N):
     X_BLOCKS.update({f"q_{_i}": (22 + 18 * _i, 3), f"w_{_i}": (25 + 18 * _i, 3),
@@ -112,7 +112,7 @@ def distinct_document() -> dict:
              "drag": [0.101 + 0.013 * i, 0.0311 + 0.0017 * i]}
             for i in range(N)],
         "gains": {"k1": 4.1, "k2": 3.9, "k3": 2.2, "k4": 1.3, "k5": 3.3, "k6": 2.45, "k7": 880.0, "k8": 61.0,
-                  "kR": 8.7, "kW": 2.6, "eps": 0.11, "z_d": 0.37, "k_int": 0.013},
+                  "kR": 8.7, "kW": 2.6, "eps": 0.11, "z_d": 0.37, "k_int": 0.013, "k_lead": 1.7},
         "simulation": {"t_final": 1.25, "rtol": 3e-9, "atol": 4e-9, "dt": 2e-4, "dt_max": 4e-3,
                        "record_dt": 0.02, "min_tension_command": 2e-6},
     }

@@ -16,7 +16,7 @@ from cablesus.scenario.values import ScenarioError
 
 # The table is generated from the default scenario document (what ``cablesus config`` prints), so a
 # key added later gets its cases without an edit here.  Every scalar is positive except these:
-SIGNED = {"gains.z_d", "gains.k_int"}  # k_int >= 0 has its own case below
+SIGNED = {"gains.z_d", "gains.k_int", "gains.k_lead"}  # k_int, k_lead >= 0 have their own cases below
 # where inf is a valid value (no upper bound) the finite rule is checked with nan only
 INF_ALLOWED_SECTIONS = {"simulation"}
 
@@ -145,6 +145,7 @@ def scenario_cases() -> dict[str, tuple[dict, str, str]]:
     n = len(base["quadrotor"])
     cases["quadrotor: too few"] = ({"quadrotor": [{}] * 2}, "quadrotor", "at least 3")
     cases["gains.k_int: -1"] = ({"gains": {"k_int": -1.0}}, "gains.k_int", ">= 0")
+    cases["gains.k_lead: -1"] = ({"gains": {"k_lead": -1.0}}, "gains.k_lead", ">= 0")
     cases["gains.k_int: > 0 with the predictive controller"] = (
         {"controller": {"kind": "mpc"}, "gains": {"k_int": 0.5}}, "gains.k_int", "must be 0 with controller.kind")
     # coincident attachments make A A^T singular (collinear ones are in test_any_n.py)

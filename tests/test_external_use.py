@@ -54,16 +54,16 @@ def test_c_example_matches_python(tmp_path):
     assert bad.returncode == 2 and "cannot open" in bad.stderr
 
 
-# docs/interface.md: names and shapes (k: its 12 gains plus the appended k_int), independent of the manifest
+# docs/interface.md: names and shapes (k: its 12 gains plus the appended k_int and k_lead), independent of the manifest
 CONTRACT = {
     "full_dynamics": ([76, 12, 80], [(76, 1)]),
     "ball_plate_blocks": ([22, 80], [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
     "energy": ([76, 80], [(1, 1), (1, 1)]),
-    "controller": ([76, 80, 13], [(12, 1), (9, 1), (9, 1)]),
-    "closed_loop": ([76, 80, 13], [(76, 1)]),
+    "controller": ([76, 80, 14], [(12, 1), (9, 1), (9, 1)]),
+    "closed_loop": ([76, 80, 14], [(76, 1)]),
     "cable_tension": ([76, 12, 80], [(3, 1)]),
     "full_dynamics_jac": ([76, 12, 80], [(76, 76), (76, 12)]),
-    "closed_loop_jac": ([76, 80, 13], [(76, 76)]),
+    "closed_loop_jac": ([76, 80, 14], [(76, 76)]),
 }
 
 _PLAIN = r"""

@@ -28,15 +28,15 @@ CONTRACT = {  # docs/interface.md, the functions table
     "cable_tension": (["x", "u", "p"], [76, 12, 80], ["tension"], [(3, 1)]),
     # the rotors (docs/derivation.md, the rotor stage): x = [x (76) or x_slack (82); rotor_thrust (12); c (75)]
     "rotor_allocation": (["u", "p"], [12, 80], ["command", "demand", "shortfall"], [(12, 1), (12, 1), (3, 1)]),
-    "closed_loop_rotors_signals": (["x", "p", "k"], [88, 80, 13], ROTOR_SIGNALS, ROTOR_SHAPES),
-    "closed_loop_rotors": (["x", "p", "k"], [88, 80, 13], ["xdot", "min_mu"], [(88, 1), (1, 1)]),
-    "closed_loop_slack_rotors": (["x", "p", "k", "taut"], [94, 80, 13, 3], ["xdot", "tension", "guard", "min_mu"],
+    "closed_loop_rotors_signals": (["x", "p", "k"], [88, 80, 14], ROTOR_SIGNALS, ROTOR_SHAPES),
+    "closed_loop_rotors": (["x", "p", "k"], [88, 80, 14], ["xdot", "min_mu"], [(88, 1), (1, 1)]),
+    "closed_loop_slack_rotors": (["x", "p", "k", "taut"], [94, 80, 14, 3], ["xdot", "tension", "guard", "min_mu"],
                                  [(94, 1), (3, 1), (3, 1), (1, 1)]),
-    "closed_loop_mpc_rotors_signals": (["x", "p", "k", "c", "target", "omega"], [88, 80, 13, 75, 15, 1],
+    "closed_loop_mpc_rotors_signals": (["x", "p", "k", "c", "target", "omega"], [88, 80, 14, 75, 15, 1],
                                        [*ROTOR_SIGNALS, "c_rate"], [*ROTOR_SHAPES, (75, 1)]),
-    "closed_loop_mpc_rotors": (["x", "p", "k", "target", "omega"], [163, 80, 13, 15, 1], ["xdot", "min_mu"],
+    "closed_loop_mpc_rotors": (["x", "p", "k", "target", "omega"], [163, 80, 14, 15, 1], ["xdot", "min_mu"],
                                [(163, 1), (1, 1)]),
-    "closed_loop_slack_mpc_rotors": (["x", "p", "k", "taut", "target", "omega"], [169, 80, 13, 3, 15, 1],
+    "closed_loop_slack_mpc_rotors": (["x", "p", "k", "taut", "target", "omega"], [169, 80, 14, 3, 15, 1],
                                      ["xdot", "tension", "guard", "min_mu"], [(169, 1), (3, 1), (3, 1), (1, 1)]),
 }
 
@@ -108,7 +108,7 @@ def test_c_files_carry_the_banner():
 
 def test_layout_matches_contract():
     """Offsets of docs/interface.md, written out independently of the layout module."""
-    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 80, 13, 22)
+    assert (X.size, U.size, P.size, K.size, X_BP.size) == (76, 12, 80, 14, 22)
     expect_x = {"o_p": 0, "v_p": 3, "R_p": 6, "W_p": 15, "r_b": 18, "v_b": 20}
     for i in range(3):
         expect_x.update({f"q_{i}": 22 + 18 * i, f"w_{i}": 25 + 18 * i, f"R_{i}": 28 + 18 * i,
@@ -128,7 +128,7 @@ def test_layout_matches_contract():
     assert (rotors.names[:-1], rotors.slice("rotor_thrust")) == (X.names, slice(76, 88))
     assert rotor_state(slack_state(3), 3).slice("rotor_thrust") == slice(82, 94)
     assert rotor_state(X, 3) is rotors  # cached, as slack_state
-    assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int")
+    assert K.names == ("k1", "k2", "k3", "k4", "k5", "k6", "k7", "k8", "kR", "kW", "eps", "z_d", "k_int", "k_lead")
 
 
 def test_layout_pack_unpack_roundtrip():

@@ -3,7 +3,7 @@
 Kinds of check: *regression* (starts whose step size collapsed below 1e-9 s at t = 0: the team hovering with its
 cables vertical and still under a tilted, spinning plate, rigid and slack cables; the paper's printed start,
 its cables 80 degrees off their commands) and *property* (the first command is the one along the actual
-cables, the command filter leaves rest by at most SLEW, the planned commands are finite and inside their
+cables, the command filter leaves rest by at most [mpc] first_move, the planned commands are finite and inside their
 bounds).  Short runs: a few seconds each.
 """
 
@@ -57,8 +57,8 @@ def test_vertical_still_cables_start_along_the_actual_cables(model):
     mu = np.asarray(signals.call({"x": sc.x0, "p": sc.p, "k": sc.k, "c": log.filter[0], "target": log.command[0],
                                   "omega": log.omega})["tension"]).reshape(sc.n, 3)
     assert np.abs(mu[:, :2]).max() <= 1e-9 * np.abs(mu).max() and (mu[:, 2] >= sc.control.mpc.tension_min - 1e-9).all()
-    # the first sample holds it; the next leaves rest by at most SLEW
-    assert np.linalg.norm(log.command[1] - log.command[0]) <= planner.SLEW + 1e-9
+    # the first sample holds it; the next leaves rest by at most [mpc] first_move
+    assert np.linalg.norm(log.command[1] - log.command[0]) <= sc.control.mpc.first_move + 1e-9
     # every planned command inside the plan's bounds
     o = planner.solver(sc)[0].ocp
     U = log.command[:, :6]
@@ -72,7 +72,7 @@ def test_the_papers_printed_start_runs(model):
     sc, traj = _run({}, model)
     assert traj.complete, traj.stop_reason
     assert (traj.mpc.status == 0).all() and np.isfinite(traj.mpc.command).all()
-    assert np.linalg.norm(traj.mpc.command[1] - traj.mpc.command[0]) <= planner.SLEW + 1e-9
+    assert np.linalg.norm(traj.mpc.command[1] - traj.mpc.command[0]) <= sc.control.mpc.first_move + 1e-9
 
 
 def test_the_filter_model_is_the_generated_filter():
@@ -99,3 +99,32 @@ def test_the_filter_model_is_the_generated_filter():
     got = f.ahead(c, target).reshape(order, nv) / scale[:, None]
     want = res.x[-1, sc.layouts.x.size:].reshape(order, nv) / scale[:, None]
     assert np.abs(got - want).max() <= 1e-8 * (1 + np.abs(want).max())
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_the_filter_target_is_held_or_ramped_over_each_sample(steps):
+    """``[mpc] target_steps``: with 1 each sample's target is held over the sample (the default); with m > 1 the
+    driver holds m steps ramping from the last sample's target to this one's, ending on it; and in both the
+    planner's prediction of the filter one sample ahead (CommandFilter.ahead with the ramp) is the compiled
+    driver's filter state at the next sample."""
+    doc = {"controller": {"kind": "mpc"}, "reference": {"position": [0.0, 0.0, 0.0]},
+           "mpc": {"target_steps": steps}, "simulation": {"t_final": 0.12, "record_dt": 7e-4}}
+    sc = config.from_document(doc)
+    traj = simulate.run(sc)
+    assert traj.complete, traj.stop_reason
+    log, f = traj.mpc, planner.CommandFilter(sc)
+    ts = 1.0 / sc.control.mpc.rate
+    for j in range(2, len(log.t) - 1):
+        phase = (traj.t - log.t[j]) / (ts / steps)  # records on a step's boundary end one step, start the next
+        inside = (traj.t > log.t[j]) & (traj.t < log.t[j + 1]) & (np.abs(phase - np.round(phase)) > 1e-6)
+        want = f.ramp(log.command[j - 1], log.command[j])
+        step = np.floor(phase[inside]).astype(int)
+        assert np.abs(log.target[inside] - want[step]).max() <= 1e-12 * (1 + np.abs(want).max())
+        if steps > 1:
+            assert len({tuple(r) for r in log.target[inside]}) == steps  # each step its own target
+        # the filter at the next sample as the planner predicts it from this one's
+        at = np.flatnonzero(np.isclose(traj.t, log.t[j]))[0]
+        nxt = np.flatnonzero(np.isclose(traj.t, log.t[j + 1]))[0]
+        scale = np.repeat((f.order / f.delay) ** np.arange(f.order), f.nv)
+        predicted = f.ahead(log.filter[at], log.command[j], log.command[j - 1] if steps > 1 else None)
+        assert np.abs((predicted - log.filter[nxt]) / scale).max() <= 1e-6 * (1 + np.abs(log.filter[nxt] / scale).max())

@@ -460,6 +460,6 @@ def test_gains_length_is_checked():
     x, _, p = random_problem(3, 0)
     k = random_gains(np.random.default_rng(0))
     with pytest.raises(AssertionError):
-        ref.controller(x, p, np.r_[k, 0.0, 0.0])
+        ref.controller(x, p, np.r_[k, 0.0, 0.0, 0.0])
     with pytest.raises(AssertionError):
         ref.controller(x, p, k[:11])

@@ -550,6 +550,35 @@ def test_closed_loop_rotors_is_the_reference_chain(n, seed):
     assert rel(xdot, got["xdot"]) <= 1e-14 and rel(min_mu, got["min_mu"]) <= 1e-14
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_lead_drives_each_motor_past_its_command(n, seed):
+    """With k_lead > 0 each lagging rotor's rate is (drive - thrust)/tau, drive = clip(command + k_lead (command
+    - thrust), lo, hi) (the reference's motor_drive), within the command's bound times (1 + k_lead) plus one
+    smoothing of the clip, over tau; the applied thrusts, the plant and the controller are untouched by it;
+    k_lead = 0 gives the rates without a lead exactly."""
+    x, p, k, rots, thrust = loop_problem(seed, n, tau=0.04)
+    lead = 1.0 + seed
+    kl = k.copy()
+    kl[layouts(n).k.slice("k_lead")] = lead
+    x_r = np.r_[x, thrust]
+    got, base = _signals(n, x_r, p, kl), _signals(n, x_r, p, k)
+    u = col(generated("controller", n)(x, p, k)[0])
+    want = ref.closed_loop_rotors(x_r, p, kl, u=u)
+    taus = np.repeat([r.time_constant for r in rots], 4)
+    lagged = taus > 0
+    assert lagged.any()
+    bound = ((1 + lead) * _command_bound(u, rots) + DELTA)[lagged] / taus[lagged]
+    assert np.all(np.abs(got["xdot"][layouts(n).x.size:][lagged] - want["xdot"][layouts(n).x.size:][lagged]) <= bound)
+    # the lead moves the rates (the state's thrusts are off their commands), nothing else
+    assert not np.allclose(got["xdot"][layouts(n).x.size:][lagged], base["xdot"][layouts(n).x.size:][lagged])
+    for name in ("u", "rotor_command", "rotor_thrust", "u_applied", "shortfall", "cable_tension"):
+        assert np.array_equal(got[name], base[name]), name
+    assert np.array_equal(got["xdot"][:layouts(n).x.size], base["xdot"][:layouts(n).x.size])
+    no_lead = ref.closed_loop_rotors(x_r, p, k, u=u)["xdot"][layouts(n).x.size:]
+    assert np.all(np.abs(base["xdot"][layouts(n).x.size:][lagged] - no_lead[lagged])
+                  <= _command_bound(u, rots)[lagged] / taus[lagged])
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_closed_loop_rotors_where_nothing_saturates(n, seed):
     """Rotors with +-1e7 N of range: the whole xdot against the reference to 1e-9, with tau > 0 (the

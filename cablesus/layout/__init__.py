@@ -315,6 +315,9 @@ _GAINS = VectorLayout(
         _gain("z_d", 0.0, "target plate height", "m", "finite"),
         _gain("k_int", 0.0, "internal tension: null-space pull spreading the cables (0: the paper)", "N",
               "nonnegative"),
+        _gain("k_lead", 0.0, "lead on the motors' lag (with [quadrotor.rotors]): each motor is driven at its "
+              "command plus k_lead times the command's excess over its thrust, within the rotor's range (0: none)",
+              "", "nonnegative"),
     ],
     "controller gains",
 )

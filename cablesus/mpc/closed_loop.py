@@ -69,9 +69,21 @@ class _Samples:
         self.log = MPCRun(np.zeros(samples), np.zeros(samples), np.zeros(samples, int), np.zeros(samples, int),
                           np.zeros((samples, 6 + 3 * sc.n)))
         self.done = 0
+        self.steps = sc.control.mpc.target_steps  # the sampler's calls per sample: the target's ramp
+        self.targets: list[np.ndarray] = []  # the target held over each of the sampler's steps
 
     def __call__(self, j: int, t: float, x: np.ndarray) -> segments.Hold:
-        """Sample j at t: the state x is the plant's (and, after the first sample, the filter's)."""
+        """Step j at t (the sampler runs ``target_steps`` times per sample): at a sample's first step the plan
+        and the first target of its ramp, at the others the ramp's next target; the state x is the plant's
+        (and, after the first sample, the filter's)."""
+        if j % self.steps:
+            target = self.planner.steps[j % self.steps]
+            self.targets.append(target)
+            return segments.Hold(x, (target, self.omega), [])
+        return self._sample(j // self.steps, t, x)
+
+    def _sample(self, j: int, t: float, x: np.ndarray) -> segments.Hold:
+        """Sample j at t: the plan, and the filter's first target over the sample's first step."""
         lay, nv = self.sc.layouts, self.nv
         x_now, c_now = x[:self.base_size], (x[self.base_size:] if j else None)
         target, took, iters, code = self.planner.sample(t, x_now[:lay.x_bp.size], None if c_now is None else c_now[:nv])
@@ -80,11 +92,13 @@ class _Samples:
             x_now = np.concatenate([x_rigid, x_now[lay.x.size:]])
             c_now = np.concatenate([v0, np.zeros((self.order - 1) * nv)])
             if self.rotor_thrust is not None:  # every rotor at its command for the inner loops' first u
-                x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, target)
+                x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, self.planner.steps[0])
         log = self.log
         log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t, took, iters, code, target
         self.done = j + 1
-        return segments.Hold(np.concatenate([x_now, c_now]), (target, self.omega),
+        first = self.planner.steps[0]
+        self.targets.append(first)
+        return segments.Hold(np.concatenate([x_now, c_now]), (first, self.omega),
                              [fallback_event(t, code)] if code else [])
 
     def _rotor_start(self, x: np.ndarray, c: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -99,7 +113,7 @@ class _Samples:
         for name in ("t", "solve_time", "iterations", "status", "command"):
             setattr(log, name, getattr(log, name)[:self.done])
         log.filter = np.ascontiguousarray(res.x[:, self.base_size:])
-        log.target, log.omega = log.command[res.sample], self.omega
+        log.target, log.omega = np.asarray(self.targets)[res.sample], self.omega
         return log
 
 
@@ -126,7 +140,7 @@ def run(sc: Loaded, progress=None) -> tuple[integrate.Result, MPCRun]:
     else:
         loop = segments.Loop(rotors.loop("closed_loop_mpc", sc.rotors), (sc.p, sc.k), xl)
     res = segments.run(loop, x0, s.driver(), method=s.integrator, family=sc.family,
-                       sampler=segments.Sampler(rate, samples), progress=progress)
+                       sampler=segments.Sampler(rate * sc.control.mpc.target_steps, samples), progress=progress)
     log = samples.finish(res)
     res.x = np.ascontiguousarray(res.x[:, :base.size])
     return res, log

@@ -24,9 +24,6 @@ from cablesus.mpc.model import allocation_matrix
 from cablesus.scenario.config import Loaded
 from cablesus.scenario.initial import align_attitudes, align_cables
 
-SLEW = 0.5
-"""How far (in the command's units, 2-norm) a target may lead the command filter beyond its own ramp
-(``CommandFilter.reach``)."""
 REST = 1e-6
 """The command filter is at rest when every derivative, over omega^j, is below this (in the command's units)."""
 FIRST_DAMPING = (10.0,) * 5 + (3.0,) * 5 + (1.0,) * 5
@@ -59,7 +56,9 @@ def solver_settings(sc: Loaded):
     m = sc.control.mpc
     return MPCSettings(dt_node=m.horizon / m.nodes, nodes=m.nodes, ts=1.0 / m.rate, tension_min=m.tension_min,
                        tension_max=m.tension_max, cone_deg=m.cone, cable_rate=m.cable_rate,
-                       clearance=sc.settings.clearance + CLEARANCE_MARGIN, thrust=sc.rotors)
+                       clearance=sc.settings.clearance + CLEARANCE_MARGIN, thrust=sc.rotors,
+                       U1_rate_max=m.accel_rate, U2_rate_max=m.angular_accel_rate, z_rate_max=m.tension_rate,
+                       w_W=m.spin_weight)
 
 
 _BUILT: dict[tuple, tuple] = {}
@@ -103,11 +102,12 @@ def reference_nodes(sc: Loaded, times: np.ndarray) -> np.ndarray:
 
 class CommandFilter:
     """The generated closed loop's command filter over one sample, exactly: c' = F c + G target is linear and
-    acts on every entry of the command alike, so its state one sample ahead is Phi c + Gamma target.
+    acts on every entry of the command alike, so its state one sample ahead is Phi c + Gamma target (the target
+    held), or, with ``[mpc] target_steps`` = m > 1, m steps of Phi_m c + Gamma_m target_i along the target's ramp.
 
     F and G are read off the generated ``c_rate`` (one entry's chain, at unit states); Phi and Gamma are the
-    sample's transition of [c; target] (target held), by RK4 on 2^10 substeps (a linear system: the 4th-order
-    Taylor polynomial of each substep, to rounding)."""
+    transition of [c; target] (target held) over a sample or a step, by RK4 on 2^10 substeps (a linear system:
+    the 4th-order Taylor polynomial of each substep, to rounding)."""
 
     def __init__(self, sc: Loaded) -> None:
         from cablesus.layout import command_size
@@ -127,17 +127,30 @@ class CommandFilter:
             rate = np.asarray(signals.call({"x": sc.x0, "p": sc.p, "k": sc.k, "c": c, "target": target,
                                             "omega": omega})["c_rate"]).ravel()
             M[:self.order, j] = rate[::self.nv][:self.order]
-        h = M / 2 ** 10 / sc.control.mpc.rate
-        T = np.eye(m) + h @ (np.eye(m) + h / 2 @ (np.eye(m) + h / 3 @ (np.eye(m) + h / 4)))
-        for _ in range(10):
-            T = T @ T
-        self.Phi, self.Gamma = T[:self.order, :self.order], T[:self.order, self.order]
+        self.steps = sc.control.mpc.target_steps
+        self.Phi, self.Gamma = self._transition(M, sc.control.mpc.rate * self.steps)
+        self.first_move = sc.control.mpc.first_move
         self.delay = self.order / omega
         """The filter's delay (s) to a slow target: its output follows target(t - order / omega)."""
 
+    def _transition(self, M: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi, Gamma): the filter's transition over 1 / ``rate`` seconds with its target held."""
+        m = M.shape[0]
+        h = M / 2 ** 10 / rate
+        T = np.eye(m) + h @ (np.eye(m) + h / 2 @ (np.eye(m) + h / 3 @ (np.eye(m) + h / 4)))
+        for _ in range(10):
+            T = T @ T
+        return T[:self.order, :self.order], T[:self.order, self.order]
+
+    def ramp(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """The targets of a sample's steps (``target_steps`` x nv): from ``start`` (the last sample's) to ``end``
+        in equal steps, ``end`` last; one step, ``end`` held."""
+        frac = np.arange(1, self.steps) / self.steps
+        return np.vstack([start[None, :] + frac[:, None] * (end - start)[None, :], end[None, :]])
+
     def reach(self, c: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """``target``, but within SLEW of the filter's output when the filter is at rest (every derivative 0:
-        its start).  From rest, a jump of the target is a jump of the command's fifth derivative alone,
+        """``target``, but within ``[mpc] first_move`` of the filter's output when the filter is at rest (every
+        derivative 0: its start).  From rest, a jump of the target is a jump of the command's fifth derivative alone,
         omega^5 (target - v), on states that are all 0: the driver's first step, judged on that derivative
         against the absolute tolerance, collapses below 1e-9 s for a jump of about 3 (measured).  Once the
         filter moves, its derivatives set that step's scale, and the target is the plan's."""
@@ -147,12 +160,15 @@ class CommandFilter:
             return target
         e = target - C[0]
         size = np.linalg.norm(e)
-        return target if size <= SLEW else C[0] + e * (SLEW / size)
+        return target if size <= self.first_move else C[0] + e * (self.first_move / size)
 
-    def ahead(self, c: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """The filter's state one sample after c, the target held."""
+    def ahead(self, c: np.ndarray, target: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+        """The filter's state one sample after c, its target ramped from ``start`` to ``target`` in the sample's
+        steps (``ramp``; None: held at ``target``)."""
         C = c.reshape(self.order, self.nv)
-        return (self.Phi @ C + np.outer(self.Gamma, target)).ravel()
+        for step in self.ramp(target if start is None else start, target):
+            C = self.Phi @ C + np.outer(self.Gamma, step)
+        return C.ravel()
 
 
 class Planner:
@@ -171,8 +187,10 @@ class Planner:
         self.plan_t = self.t_plan = math.nan  # when the last good plan starts, when this sample's does
         self.filter = CommandFilter(sc)
         self.c = self.held = None  # the filter's state at this sample as predicted, and the target it holds
-        # the target leads the plan by the filter's delay, less half a sample (a target is held over one)
-        self.lead = max(0.0, self.filter.delay - self.ts / 2)
+        self.steps = None  # this sample's targets, one per step (CommandFilter.ramp)
+        # the target leads the plan by the filter's delay, less half a step (a target is held over one); a
+        # ramp's last step ends the sample, so its target is the plan's there
+        self.lead = max(0.0, self.filter.delay - self.ts / (2 * self.filter.steps))
         from cablesus.mpc.model import prediction_step
 
         self.ahead = prediction_step(sc.n, self.ts, 2)
@@ -307,10 +325,12 @@ class Planner:
     def _hold(self, target: np.ndarray) -> np.ndarray:
         """``target`` held over the next sample, within the filter's reach (``CommandFilter.reach``): the
         filter's state there as the planner predicts it."""
+        start = target
         if self.X is not None and self.held is not None and self.c is not None:
             target = self.filter.reach(self.c, target)
-            self.c = self.filter.ahead(self.c, target)
-        self.held = target
+            start = self.held
+            self.c = self.filter.ahead(self.c, target, start)
+        self.held, self.steps = target, self.filter.ramp(start, target)
         return target
 
 

@@ -36,6 +36,18 @@ class MPCOptions:
                                                           "d/dt (mu_i/|mu_i|) within +-cable_rate")
     command_bandwidth: float = setting(60.0, "positive", "rad/s", "the pole (of order 5) of the filter that "
                                                                    "takes the command to each plan's value, smoothly")
+    accel_rate: float = setting(100.0, "positive", "m/s^3", "how fast the plan may change its plate "
+                                                            "acceleration command U1 (each entry)")
+    angular_accel_rate: float = setting(1000.0, "positive", "rad/s^3", "how fast the plan may change its plate "
+                                                                       "angular acceleration command U2 (each entry)")
+    tension_rate: float = setting(500.0, "positive", "N/s", "how fast the plan may change its internal "
+                                                            "tensions (each coordinate)")
+    first_move: float = setting(0.5, "positive", "", "how far (in the command's units, 2-norm) the first "
+                                                     "target may lead the command filter at rest")
+    spin_weight: float = setting(0.3, "positive", "s^2/rad^2", "the plan's weight on the plate's angular "
+                                                               "velocity W_p (per node)")
+    target_steps: int = setting(1, "steps", "", "steps of the filter's target within a sample: 1 holds each "
+                                                "sample's target, more ramp it from the last one in that many")
     solver: str = setting("rti", ("rti", "ipopt"), "", "one real-time iteration per sample (HPIPM), or "
                                                         "ipopt to convergence (the baseline)")
 

@@ -134,7 +134,8 @@ def read_inertia(value: Any, key: str) -> np.ndarray:
 
 def setting(default: Any, rule: str | tuple[str, ...], unit: str, doc: str, driver: bool = True) -> Any:
     """One declared setting of a table (a dataclass field): its default, rule ("positive",
-    "positive_or_inf", "count", or the allowed choices), unit and meaning; ``driver``: a keyword of the
+    "positive_or_inf", "count" (an integer >= 2), "steps" (an integer >= 1), or the allowed choices), unit and
+    meaning; ``driver``: a keyword of the
     integration driver (cablesus.run.integrate)."""
     return field(default=default, metadata={"rule": rule, "unit": unit, "doc": doc, "driver": driver})
 
@@ -149,9 +150,10 @@ def read_table(cls, section: dict[str, Any], where: str) -> dict[str, Any]:
                 raise ScenarioError(key, f"must be one of {', '.join(rule)}, got {value!r}"
                                     + suggestion(str(value), rule))
             values[f.name] = value
-        elif rule == "count":
-            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
-                raise ScenarioError(key, f"must be an integer >= 2, got {value!r}")
+        elif rule in ("count", "steps"):
+            least = 2 if rule == "count" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ScenarioError(key, f"must be an integer >= {least}, got {value!r}")
             values[f.name] = value
         else:
             values[f.name] = read_number(value, key, positive=True, allow_inf=rule == "positive_or_inf")

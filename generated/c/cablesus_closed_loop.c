@@ -6,21 +6,21 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_signals(x[76], p[80], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *   closed_loop_signals(x[76], p[80], k[14]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
  *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 40065 instructions
- *   controller(x[76], p[80], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
+ *   controller(x[76], p[80], k[14]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
- *   closed_loop(x[76], p[80], k[13]) -> xdot[76x1]
+ *   closed_loop(x[76], p[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
- *   closed_loop_no_feedforward(x[76], p[80], k[13]) -> xdot[76x1]
+ *   closed_loop_no_feedforward(x[76], p[80], k[14]) -> xdot[76x1]
  *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 5162 instructions
- *   controller_health(x[76], p[80], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *   controller_health(x[76], p[80], k[14]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
- *   attitude_errors(x[76], p[80], k[13]) -> e_R[9x1], e_W[9x1]
+ *   attitude_errors(x[76], p[80], k[14]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 6 instructions
- *   closed_loop_rotors_signals(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *   closed_loop_rotors_signals(x[88], p[80], k[14]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
  *     closed_loop_signals with the rotors between the controller and the plant, on rotor_state(x) = [x; rotor_thrust]: xdot (the thrusts' first-order lag toward rotor_allocation's command; none for time_constant 0), min |mu_i|, u, the rotors' command, the applied thrusts, their wrench u_applied, shortfall, thrust vectors, mu_i, |mu_i|, actual tensions (under u_applied), their min, cond(A A^T), e_R, e_W; 29 instructions
- *   closed_loop_rotors(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1]
+ *   closed_loop_rotors(x[88], p[80], k[14]) -> xdot[88x1], min_mu[1x1]
  *     full_dynamics under the rotors' wrench with the thrusts' lag, on [x; rotor_thrust]: xdot, min |mu_i|; 13 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -168,7 +168,7 @@ CASADI_SYMBOL_EXPORT int cablesus_closed_loop_casadi_real_size(void) { return (i
 
 static const casadi_int casadi_s0[3] = {76, 1, 1};
 static const casadi_int casadi_s1[3] = {80, 1, 1};
-static const casadi_int casadi_s2[3] = {13, 1, 1};
+static const casadi_int casadi_s2[3] = {14, 1, 1};
 static const casadi_int casadi_s3[3] = {1, 1, 1};
 static const casadi_int casadi_s4[3] = {12, 1, 1};
 static const casadi_int casadi_s5[3] = {9, 1, 1};
@@ -178,7 +178,7 @@ static const casadi_int casadi_s7[3] = {88, 1, 1};
 static const casadi_real casadi_zeros[88] = 
   {0.};
 
-/* closed_loop_signals:(x[76],p[80],k[13])->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
+/* closed_loop_signals:(x[76],p[80],k[14])->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -40573,7 +40573,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_signals_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* controller:(x[76],p[80],k[13])->(u[12],thrust[9],tension[9]) */
+/* controller:(x[76],p[80],k[14])->(u[12],thrust[9],tension[9]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+3, *w3=w+2758, *w4=w+2770, *w5=w+2779;
   const casadi_real **arg1=arg+3, *wr0, *wr1, *wr2;
@@ -40687,7 +40687,7 @@ CASADI_SYMBOL_EXPORT int controller_work_bytes(casadi_int *sz_arg, casadi_int* s
   return 0;
 }
 
-/* closed_loop:(x[76],p[80],k[13])->(xdot[76]) */
+/* closed_loop:(x[76],p[80],k[14])->(xdot[76]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+1, *w3=w+2758;
   const casadi_real **arg1=arg+3, *wr0, *wr1, *wr2;
@@ -40793,7 +40793,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_work_bytes(casadi_int *sz_arg, casadi_int* 
   return 0;
 }
 
-/* closed_loop_no_feedforward:(x[76],p[80],k[13])->(xdot[76]) */
+/* closed_loop_no_feedforward:(x[76],p[80],k[14])->(xdot[76]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -46065,7 +46065,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_no_feedforward_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* controller_health:(x[76],p[80],k[13])->(min_mu,cond_AAt,min_tension,mu_norm[3],cable_tension[3]) */
+/* controller_health:(x[76],p[80],k[14])->(min_mu,cond_AAt,min_tension,mu_norm[3],cable_tension[3]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+5, w3, *w4=w+2758, *w5=w+2761, w6, w7;
   const casadi_real **arg1=arg+3, *wr0, *wr1, *wr2;
@@ -46187,7 +46187,7 @@ CASADI_SYMBOL_EXPORT int controller_health_work_bytes(casadi_int *sz_arg, casadi
   return 0;
 }
 
-/* attitude_errors:(x[76],p[80],k[13])->(e_R[9],e_W[9]) */
+/* attitude_errors:(x[76],p[80],k[14])->(e_R[9],e_W[9]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *w3=w+2758, *w4=w+2767;
   const casadi_real **arg1=arg+3, *wr0, *wr1, *wr2;
@@ -47389,13 +47389,13 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* rotor_lag:(command[12],thrust[12],p[80])->(applied[12],u_applied[12],rate[12]) */
+/* rotor_lag:(command[12],thrust[12],p[80],k[14])->(applied[12],u_applied[12],rate[12]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
-  casadi_real a48, a49, a50, a51, a52, a53, a54;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55;
   a00=0.;
   a01=arg[2]? arg[2][69] : 0;
   a02=(a00<a01);
@@ -47452,96 +47452,96 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a29=(a29+a31);
   if (res[0]!=0) res[0][7]=a29;
   a31=arg[2]? arg[2][79] : 0;
-  a00=(a00<a31);
-  a32=arg[1]? arg[1][8] : 0;
-  a33=(a00?a32:0);
-  a34=(!a00);
-  a35=arg[0]? arg[0][8] : 0;
-  a36=(a34?a35:0);
-  a33=(a33+a36);
-  if (res[0]!=0) res[0][8]=a33;
-  a36=arg[1]? arg[1][9] : 0;
-  a37=(a00?a36:0);
-  a38=arg[0]? arg[0][9] : 0;
-  a39=(a34?a38:0);
-  a37=(a37+a39);
-  if (res[0]!=0) res[0][9]=a37;
-  a39=arg[1]? arg[1][10] : 0;
-  a40=(a00?a39:0);
-  a41=arg[0]? arg[0][10] : 0;
-  a42=(a34?a41:0);
-  a40=(a40+a42);
-  if (res[0]!=0) res[0][10]=a40;
-  a42=arg[1]? arg[1][11] : 0;
-  a43=(a00?a42:0);
-  a44=arg[0]? arg[0][11] : 0;
-  a45=(a34?a44:0);
-  a43=(a43+a45);
-  if (res[0]!=0) res[0][11]=a43;
-  a45=(a04+a08);
-  a45=(a45+a11);
-  a45=(a45+a14);
-  if (res[1]!=0) res[1][0]=a45;
-  a45=7.0710678118654746e-01;
-  a46=arg[2]? arg[2][65] : 0;
-  a47=(a45*a46);
-  a47=(a47*a04);
-  a48=7.0710678118654757e-01;
-  a49=(a48*a46);
-  a50=(a49*a08);
-  a47=(a47+a50);
-  a50=-7.0710678118654746e-01;
-  a51=(a50*a46);
-  a52=(a51*a11);
-  a47=(a47+a52);
-  a52=-7.0710678118654768e-01;
-  a53=(a52*a46);
-  a54=(a53*a14);
-  a47=(a47+a54);
-  if (res[1]!=0) res[1][1]=a47;
-  a49=(a49*a04);
-  a51=(a51*a08);
-  a49=(a49+a51);
-  a53=(a53*a11);
-  a49=(a49+a53);
-  a53=7.0710678118654735e-01;
-  a46=(a53*a46);
-  a46=(a46*a14);
-  a49=(a49+a46);
-  a49=(-a49);
-  if (res[1]!=0) res[1][2]=a49;
-  a49=arg[2]? arg[2][68] : 0;
-  a04=(a49*a04);
-  a08=(a49*a08);
+  a32=(a00<a31);
+  a33=arg[1]? arg[1][8] : 0;
+  a34=(a32?a33:0);
+  a35=(!a32);
+  a36=arg[0]? arg[0][8] : 0;
+  a37=(a35?a36:0);
+  a34=(a34+a37);
+  if (res[0]!=0) res[0][8]=a34;
+  a37=arg[1]? arg[1][9] : 0;
+  a38=(a32?a37:0);
+  a39=arg[0]? arg[0][9] : 0;
+  a40=(a35?a39:0);
+  a38=(a38+a40);
+  if (res[0]!=0) res[0][9]=a38;
+  a40=arg[1]? arg[1][10] : 0;
+  a41=(a32?a40:0);
+  a42=arg[0]? arg[0][10] : 0;
+  a43=(a35?a42:0);
+  a41=(a41+a43);
+  if (res[0]!=0) res[0][10]=a41;
+  a43=arg[1]? arg[1][11] : 0;
+  a44=(a32?a43:0);
+  a45=arg[0]? arg[0][11] : 0;
+  a46=(a35?a45:0);
+  a44=(a44+a46);
+  if (res[0]!=0) res[0][11]=a44;
+  a46=(a04+a08);
+  a46=(a46+a11);
+  a46=(a46+a14);
+  if (res[1]!=0) res[1][0]=a46;
+  a46=7.0710678118654746e-01;
+  a47=arg[2]? arg[2][65] : 0;
+  a48=(a46*a47);
+  a48=(a48*a04);
+  a49=7.0710678118654757e-01;
+  a50=(a49*a47);
+  a51=(a50*a08);
+  a48=(a48+a51);
+  a51=-7.0710678118654746e-01;
+  a52=(a51*a47);
+  a53=(a52*a11);
+  a48=(a48+a53);
+  a53=-7.0710678118654768e-01;
+  a54=(a53*a47);
+  a55=(a54*a14);
+  a48=(a48+a55);
+  if (res[1]!=0) res[1][1]=a48;
+  a50=(a50*a04);
+  a52=(a52*a08);
+  a50=(a50+a52);
+  a54=(a54*a11);
+  a50=(a50+a54);
+  a54=7.0710678118654735e-01;
+  a47=(a54*a47);
+  a47=(a47*a14);
+  a50=(a50+a47);
+  a50=(-a50);
+  if (res[1]!=0) res[1][2]=a50;
+  a50=arg[2]? arg[2][68] : 0;
+  a04=(a50*a04);
+  a08=(a50*a08);
   a04=(a04-a08);
-  a11=(a49*a11);
+  a11=(a50*a11);
   a04=(a04+a11);
-  a49=(a49*a14);
-  a04=(a04-a49);
+  a50=(a50*a14);
+  a04=(a04-a50);
   if (res[1]!=0) res[1][3]=a04;
   a04=(a19+a23);
   a04=(a04+a26);
   a04=(a04+a29);
   if (res[1]!=0) res[1][4]=a04;
   a04=arg[2]? arg[2][70] : 0;
-  a49=(a45*a04);
-  a49=(a49*a19);
-  a14=(a48*a04);
+  a50=(a46*a04);
+  a50=(a50*a19);
+  a14=(a49*a04);
   a11=(a14*a23);
-  a49=(a49+a11);
-  a11=(a50*a04);
+  a50=(a50+a11);
+  a11=(a51*a04);
   a08=(a11*a26);
-  a49=(a49+a08);
-  a08=(a52*a04);
-  a46=(a08*a29);
-  a49=(a49+a46);
-  if (res[1]!=0) res[1][5]=a49;
+  a50=(a50+a08);
+  a08=(a53*a04);
+  a47=(a08*a29);
+  a50=(a50+a47);
+  if (res[1]!=0) res[1][5]=a50;
   a14=(a14*a19);
   a11=(a11*a23);
   a14=(a14+a11);
   a08=(a08*a26);
   a14=(a14+a08);
-  a04=(a53*a04);
+  a04=(a54*a04);
   a04=(a04*a29);
   a14=(a14+a04);
   a14=(-a14);
@@ -47555,100 +47555,351 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a14*a29);
   a19=(a19-a14);
   if (res[1]!=0) res[1][7]=a19;
-  a19=(a33+a37);
-  a19=(a19+a40);
-  a19=(a19+a43);
+  a19=(a34+a38);
+  a19=(a19+a41);
+  a19=(a19+a44);
   if (res[1]!=0) res[1][8]=a19;
   a19=arg[2]? arg[2][75] : 0;
-  a45=(a45*a19);
-  a45=(a45*a33);
-  a48=(a48*a19);
-  a14=(a48*a37);
-  a45=(a45+a14);
-  a50=(a50*a19);
-  a14=(a50*a40);
-  a45=(a45+a14);
-  a52=(a52*a19);
-  a14=(a52*a43);
-  a45=(a45+a14);
-  if (res[1]!=0) res[1][9]=a45;
-  a48=(a48*a33);
-  a50=(a50*a37);
-  a48=(a48+a50);
-  a52=(a52*a40);
-  a48=(a48+a52);
+  a46=(a46*a19);
+  a46=(a46*a34);
+  a49=(a49*a19);
+  a14=(a49*a38);
+  a46=(a46+a14);
+  a51=(a51*a19);
+  a14=(a51*a41);
+  a46=(a46+a14);
   a53=(a53*a19);
-  a53=(a53*a43);
-  a48=(a48+a53);
-  a48=(-a48);
-  if (res[1]!=0) res[1][10]=a48;
-  a48=arg[2]? arg[2][78] : 0;
-  a33=(a48*a33);
-  a37=(a48*a37);
-  a33=(a33-a37);
-  a40=(a48*a40);
-  a33=(a33+a40);
-  a48=(a48*a43);
-  a33=(a33-a48);
-  if (res[1]!=0) res[1][11]=a33;
-  a06=(a06-a03);
-  a06=(a02*a06);
+  a14=(a53*a44);
+  a46=(a46+a14);
+  if (res[1]!=0) res[1][9]=a46;
+  a49=(a49*a34);
+  a51=(a51*a38);
+  a49=(a49+a51);
+  a53=(a53*a41);
+  a49=(a49+a53);
+  a54=(a54*a19);
+  a54=(a54*a44);
+  a49=(a49+a54);
+  a49=(-a49);
+  if (res[1]!=0) res[1][10]=a49;
+  a49=arg[2]? arg[2][78] : 0;
+  a34=(a49*a34);
+  a38=(a49*a38);
+  a34=(a34-a38);
+  a41=(a49*a41);
+  a34=(a34+a41);
+  a49=(a49*a44);
+  a34=(a34-a49);
+  if (res[1]!=0) res[1][11]=a34;
+  a34=arg[3]? arg[3][13] : 0;
+  a00=(a00<a34);
+  a49=(a06-a03);
+  a49=(a34*a49);
+  a49=(a06+a49);
+  a44=arg[2]? arg[2][66] : 0;
+  a41=(a49+a44);
+  a49=(a49-a44);
+  a49=casadi_sq(a49);
+  a38=1.0000000000000000e-08;
+  a49=(a49+a38);
+  a49=sqrt(a49);
+  a41=(a41+a49);
+  a49=2.;
+  a41=(a41/a49);
+  a54=arg[2]? arg[2][67] : 0;
+  a19=(a41+a54);
+  a41=(a41-a54);
+  a41=casadi_sq(a41);
+  a41=(a41+a38);
+  a41=sqrt(a41);
+  a19=(a19-a41);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a41=(!a00);
+  a06=(a41?a06:0);
+  a19=(a19+a06);
+  a19=(a19-a03);
+  a19=(a02*a19);
   a01=(a02?a01:0);
   a03=1.;
   a05=(a05?a03:0);
   a01=(a01+a05);
-  a06=(a06/a01);
-  if (res[2]!=0) res[2][0]=a06;
-  a09=(a09-a07);
-  a09=(a02*a09);
-  a09=(a09/a01);
-  if (res[2]!=0) res[2][1]=a09;
-  a12=(a12-a10);
-  a12=(a02*a12);
-  a12=(a12/a01);
-  if (res[2]!=0) res[2][2]=a12;
-  a15=(a15-a13);
-  a02=(a02*a15);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][0]=a19;
+  a19=(a09-a07);
+  a19=(a34*a19);
+  a19=(a09+a19);
+  a05=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a05=(a05+a19);
+  a05=(a05/a49);
+  a19=(a05+a54);
+  a05=(a05-a54);
+  a05=casadi_sq(a05);
+  a05=(a05+a38);
+  a05=sqrt(a05);
+  a19=(a19-a05);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a09=(a41?a09:0);
+  a19=(a19+a09);
+  a19=(a19-a07);
+  a19=(a02*a19);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][1]=a19;
+  a19=(a12-a10);
+  a19=(a34*a19);
+  a19=(a12+a19);
+  a07=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a07=(a07+a19);
+  a07=(a07/a49);
+  a19=(a07+a54);
+  a07=(a07-a54);
+  a07=casadi_sq(a07);
+  a07=(a07+a38);
+  a07=sqrt(a07);
+  a19=(a19-a07);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a12=(a41?a12:0);
+  a19=(a19+a12);
+  a19=(a19-a10);
+  a19=(a02*a19);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][2]=a19;
+  a19=(a15-a13);
+  a19=(a34*a19);
+  a19=(a15+a19);
+  a10=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a10=(a10+a19);
+  a10=(a10/a49);
+  a19=(a10+a54);
+  a10=(a10-a54);
+  a10=casadi_sq(a10);
+  a10=(a10+a38);
+  a10=sqrt(a10);
+  a19=(a19-a10);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a15=(a41?a15:0);
+  a19=(a19+a15);
+  a19=(a19-a13);
+  a02=(a02*a19);
   a02=(a02/a01);
   if (res[2]!=0) res[2][3]=a02;
-  a21=(a21-a18);
-  a21=(a17*a21);
+  a02=(a21-a18);
+  a02=(a34*a02);
+  a02=(a21+a02);
+  a01=arg[2]? arg[2][71] : 0;
+  a19=(a02+a01);
+  a02=(a02-a01);
+  a02=casadi_sq(a02);
+  a02=(a02+a38);
+  a02=sqrt(a02);
+  a19=(a19+a02);
+  a19=(a19/a49);
+  a02=arg[2]? arg[2][72] : 0;
+  a13=(a19+a02);
+  a19=(a19-a02);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a13=(a13-a19);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a21=(a41?a21:0);
+  a13=(a13+a21);
+  a13=(a13-a18);
+  a13=(a17*a13);
   a16=(a17?a16:0);
   a20=(a20?a03:0);
   a16=(a16+a20);
-  a21=(a21/a16);
-  if (res[2]!=0) res[2][4]=a21;
-  a24=(a24-a22);
-  a24=(a17*a24);
-  a24=(a24/a16);
-  if (res[2]!=0) res[2][5]=a24;
-  a27=(a27-a25);
-  a27=(a17*a27);
-  a27=(a27/a16);
-  if (res[2]!=0) res[2][6]=a27;
-  a30=(a30-a28);
-  a17=(a17*a30);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][4]=a13;
+  a13=(a24-a22);
+  a13=(a34*a13);
+  a13=(a24+a13);
+  a20=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a20=(a20+a13);
+  a20=(a20/a49);
+  a13=(a20+a02);
+  a20=(a20-a02);
+  a20=casadi_sq(a20);
+  a20=(a20+a38);
+  a20=sqrt(a20);
+  a13=(a13-a20);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a24=(a41?a24:0);
+  a13=(a13+a24);
+  a13=(a13-a22);
+  a13=(a17*a13);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][5]=a13;
+  a13=(a27-a25);
+  a13=(a34*a13);
+  a13=(a27+a13);
+  a22=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a22=(a22+a13);
+  a22=(a22/a49);
+  a13=(a22+a02);
+  a22=(a22-a02);
+  a22=casadi_sq(a22);
+  a22=(a22+a38);
+  a22=sqrt(a22);
+  a13=(a13-a22);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a27=(a41?a27:0);
+  a13=(a13+a27);
+  a13=(a13-a25);
+  a13=(a17*a13);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][6]=a13;
+  a13=(a30-a28);
+  a13=(a34*a13);
+  a13=(a30+a13);
+  a25=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a25=(a25+a13);
+  a25=(a25/a49);
+  a13=(a25+a02);
+  a25=(a25-a02);
+  a25=casadi_sq(a25);
+  a25=(a25+a38);
+  a25=sqrt(a25);
+  a13=(a13-a25);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a30=(a41?a30:0);
+  a13=(a13+a30);
+  a13=(a13-a28);
+  a17=(a17*a13);
   a17=(a17/a16);
   if (res[2]!=0) res[2][7]=a17;
-  a35=(a35-a32);
-  a35=(a00*a35);
-  a31=(a00?a31:0);
-  a34=(a34?a03:0);
-  a31=(a31+a34);
-  a35=(a35/a31);
-  if (res[2]!=0) res[2][8]=a35;
-  a38=(a38-a36);
-  a38=(a00*a38);
-  a38=(a38/a31);
-  if (res[2]!=0) res[2][9]=a38;
-  a41=(a41-a39);
-  a41=(a00*a41);
-  a41=(a41/a31);
-  if (res[2]!=0) res[2][10]=a41;
-  a44=(a44-a42);
-  a00=(a00*a44);
-  a00=(a00/a31);
-  if (res[2]!=0) res[2][11]=a00;
+  a17=(a36-a33);
+  a17=(a34*a17);
+  a17=(a36+a17);
+  a16=arg[2]? arg[2][76] : 0;
+  a13=(a17+a16);
+  a17=(a17-a16);
+  a17=casadi_sq(a17);
+  a17=(a17+a38);
+  a17=sqrt(a17);
+  a13=(a13+a17);
+  a13=(a13/a49);
+  a17=arg[2]? arg[2][77] : 0;
+  a28=(a13+a17);
+  a13=(a13-a17);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a28=(a28-a13);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a36=(a41?a36:0);
+  a28=(a28+a36);
+  a28=(a28-a33);
+  a28=(a32*a28);
+  a31=(a32?a31:0);
+  a35=(a35?a03:0);
+  a31=(a31+a35);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][8]=a28;
+  a28=(a39-a37);
+  a28=(a34*a28);
+  a28=(a39+a28);
+  a35=(a28+a16);
+  a28=(a28-a16);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a35=(a35+a28);
+  a35=(a35/a49);
+  a28=(a35+a17);
+  a35=(a35-a17);
+  a35=casadi_sq(a35);
+  a35=(a35+a38);
+  a35=sqrt(a35);
+  a28=(a28-a35);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a39=(a41?a39:0);
+  a28=(a28+a39);
+  a28=(a28-a37);
+  a28=(a32*a28);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][9]=a28;
+  a28=(a42-a40);
+  a28=(a34*a28);
+  a28=(a42+a28);
+  a37=(a28+a16);
+  a28=(a28-a16);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a37=(a37+a28);
+  a37=(a37/a49);
+  a28=(a37+a17);
+  a37=(a37-a17);
+  a37=casadi_sq(a37);
+  a37=(a37+a38);
+  a37=sqrt(a37);
+  a28=(a28-a37);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a42=(a41?a42:0);
+  a28=(a28+a42);
+  a28=(a28-a40);
+  a28=(a32*a28);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][10]=a28;
+  a28=(a45-a43);
+  a34=(a34*a28);
+  a34=(a45+a34);
+  a28=(a34+a16);
+  a34=(a34-a16);
+  a34=casadi_sq(a34);
+  a34=(a34+a38);
+  a34=sqrt(a34);
+  a28=(a28+a34);
+  a28=(a28/a49);
+  a34=(a28+a17);
+  a28=(a28-a17);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a34=(a34-a28);
+  a34=(a34/a49);
+  a00=(a00?a34:0);
+  a41=(a41?a45:0);
+  a00=(a00+a41);
+  a00=(a00-a43);
+  a32=(a32*a00);
+  a32=(a32/a31);
+  if (res[2]!=0) res[2][11]=a32;
   return 0;
 }
 
@@ -54585,7 +54836,7 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* closed_loop_rotors_signals:(x[88],p[80],k[13])->(xdot[88],min_mu,u[12],rotor_command[12],rotor_thrust[12],u_applied[12],shortfall[3],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
+/* closed_loop_rotors_signals:(x[88],p[80],k[14])->(xdot[88],min_mu,u[12],rotor_command[12],rotor_thrust[12],u_applied[12],shortfall[3],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+15, *w02=w+2758, w05, *w06=w+2834, *w07=w+2846, *w08=w+2855, *w09=w+2864, w10, *w11=w+2867, *w12=w+2876, *w13=w+2885, *w14=w+2897;
   casadi_real *w16=w+2900, *w17=w+2912, *w18=w+2924;
@@ -54625,10 +54876,11 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
   /* #7: @15 = @0[76:88] */
   wr15 = wr00+76;
-  /* #8: {@16, @17, @18} = rotor_lag(@13, @15, @3) */
+  /* #8: {@16, @17, @18} = rotor_lag(@13, @15, @3, @4) */
   arg1[0]=w13;
   arg1[1]=wr15;
   arg1[2]=wr03;
+  arg1[3]=wr04;
   res1[0]=w16;
   res1[1]=w17;
   res1[2]=w18;
@@ -54772,7 +55024,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* closed_loop_rotors_signals_sparsity_out(c
 }
 
 CASADI_SYMBOL_EXPORT int closed_loop_rotors_signals_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 6;
+  if (sz_arg) *sz_arg = 7;
   if (sz_res) *sz_res = 26;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 2936;
@@ -54780,14 +55032,14 @@ CASADI_SYMBOL_EXPORT int closed_loop_rotors_signals_work(casadi_int *sz_arg, cas
 }
 
 CASADI_SYMBOL_EXPORT int closed_loop_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 7*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 26*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 2936*sizeof(casadi_real);
   return 0;
 }
 
-/* closed_loop_rotors:(x[88],p[80],k[13])->(xdot[88],min_mu) */
+/* closed_loop_rotors:(x[88],p[80],k[14])->(xdot[88],min_mu) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *w2=w+2758, w5, *w6=w+2834, *w7=w+2846, *w8=w+2858, *w9=w+2870;
   const casadi_real **arg1=arg+3, *wr0, *wr1, *wr2, *wr3, *wr4, *wr6;
@@ -54826,10 +55078,11 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
   /* #7: @6 = @0[76:88] */
   wr6 = wr0+76;
-  /* #8: {NULL, @8, @9} = rotor_lag(@7, @6, @3) */
+  /* #8: {NULL, @8, @9} = rotor_lag(@7, @6, @3, @4) */
   arg1[0]=w7;
   arg1[1]=wr6;
   arg1[2]=wr3;
+  arg1[3]=wr4;
   res1[0]=0;
   res1[1]=w8;
   res1[2]=w9;
@@ -54911,7 +55164,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* closed_loop_rotors_sparsity_out(casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int closed_loop_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 6;
+  if (sz_arg) *sz_arg = 7;
   if (sz_res) *sz_res = 13;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 2882;
@@ -54919,7 +55172,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_rotors_work(casadi_int *sz_arg, casadi_int*
 }
 
 CASADI_SYMBOL_EXPORT int closed_loop_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 7*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 13*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 2882*sizeof(casadi_real);

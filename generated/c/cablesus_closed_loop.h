@@ -6,21 +6,21 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_signals(x[76], p[80], k[13]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *   closed_loop_signals(x[76], p[80], k[14]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
  *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 40065 instructions
- *   controller(x[76], p[80], k[13]) -> u[12x1], thrust[9x1], tension[9x1]
+ *   controller(x[76], p[80], k[14]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
- *   closed_loop(x[76], p[80], k[13]) -> xdot[76x1]
+ *   closed_loop(x[76], p[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
- *   closed_loop_no_feedforward(x[76], p[80], k[13]) -> xdot[76x1]
+ *   closed_loop_no_feedforward(x[76], p[80], k[14]) -> xdot[76x1]
  *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 5162 instructions
- *   controller_health(x[76], p[80], k[13]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
+ *   controller_health(x[76], p[80], k[14]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
- *   attitude_errors(x[76], p[80], k[13]) -> e_R[9x1], e_W[9x1]
+ *   attitude_errors(x[76], p[80], k[14]) -> e_R[9x1], e_W[9x1]
  *     quadrotor attitude errors e_R_i and e_W_i (3 each, stacked) under the controller; 6 instructions
- *   closed_loop_rotors_signals(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
+ *   closed_loop_rotors_signals(x[88], p[80], k[14]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
  *     closed_loop_signals with the rotors between the controller and the plant, on rotor_state(x) = [x; rotor_thrust]: xdot (the thrusts' first-order lag toward rotor_allocation's command; none for time_constant 0), min |mu_i|, u, the rotors' command, the applied thrusts, their wrench u_applied, shortfall, thrust vectors, mu_i, |mu_i|, actual tensions (under u_applied), their min, cond(A A^T), e_R, e_W; 29 instructions
- *   closed_loop_rotors(x[88], p[80], k[13]) -> xdot[88x1], min_mu[1x1]
+ *   closed_loop_rotors(x[88], p[80], k[14]) -> xdot[88x1], min_mu[1x1]
  *     full_dynamics under the rotors' wrench with the thrusts' lag, on [x; rotor_thrust]: xdot, min |mu_i|; 13 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -167,7 +167,7 @@ const casadi_int* closed_loop_rotors_signals_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_rotors_signals_sparsity_out(casadi_int i);
 int closed_loop_rotors_signals_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_rotors_signals_SZ_ARG 6
+#define closed_loop_rotors_signals_SZ_ARG 7
 #define closed_loop_rotors_signals_SZ_RES 26
 #define closed_loop_rotors_signals_SZ_IW 0
 #define closed_loop_rotors_signals_SZ_W 2936
@@ -185,7 +185,7 @@ const casadi_int* closed_loop_rotors_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_rotors_sparsity_out(casadi_int i);
 int closed_loop_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_rotors_SZ_ARG 6
+#define closed_loop_rotors_SZ_ARG 7
 #define closed_loop_rotors_SZ_RES 13
 #define closed_loop_rotors_SZ_IW 0
 #define closed_loop_rotors_SZ_W 2882

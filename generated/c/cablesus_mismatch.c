@@ -6,9 +6,9 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_mismatch_signals(x[76], p_plant[80], p_nominal[80], k[13]) -> xdot[76x1], min_mu[1x1], cable_tension[3x1]
+ *   closed_loop_mismatch_signals(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1], min_mu[1x1], cable_tension[3x1]
  *     xdot, min |mu_i| and actual tensions with the controller on p_nominal and the plant on p_plant; 42643 instructions
- *   closed_loop_mismatch(x[76], p_plant[80], p_nominal[80], k[13]) -> xdot[76x1]
+ *   closed_loop_mismatch(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch; 6 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -105,14 +105,14 @@ CASADI_SYMBOL_EXPORT int cablesus_mismatch_casadi_real_size(void) { return (int)
 
 static const casadi_int casadi_s0[3] = {76, 1, 1};
 static const casadi_int casadi_s1[3] = {80, 1, 1};
-static const casadi_int casadi_s2[3] = {13, 1, 1};
+static const casadi_int casadi_s2[3] = {14, 1, 1};
 static const casadi_int casadi_s3[3] = {1, 1, 1};
 static const casadi_int casadi_s4[3] = {3, 1, 1};
 
 static const casadi_real casadi_zeros[80] = 
   {0.};
 
-/* closed_loop_mismatch_signals:(x[76],p_plant[80],p_nominal[80],k[13])->(xdot[76],min_mu,cable_tension[3]) */
+/* closed_loop_mismatch_signals:(x[76],p_plant[80],p_nominal[80],k[14])->(xdot[76],min_mu,cable_tension[3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -43077,7 +43077,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_mismatch_signals_work_bytes(casadi_int *sz_
   return 0;
 }
 
-/* closed_loop_mismatch:(x[76],p_plant[80],p_nominal[80],k[13])->(xdot[76]) */
+/* closed_loop_mismatch:(x[76],p_plant[80],p_nominal[80],k[14])->(xdot[76]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+1, *w4=w+2823;
   const casadi_real **arg1=arg+4, *wr0, *wr1, *wr2, *wr3;

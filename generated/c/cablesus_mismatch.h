@@ -6,9 +6,9 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_mismatch_signals(x[76], p_plant[80], p_nominal[80], k[13]) -> xdot[76x1], min_mu[1x1], cable_tension[3x1]
+ *   closed_loop_mismatch_signals(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1], min_mu[1x1], cable_tension[3x1]
  *     xdot, min |mu_i| and actual tensions with the controller on p_nominal and the plant on p_plant; 42643 instructions
- *   closed_loop_mismatch(x[76], p_plant[80], p_nominal[80], k[13]) -> xdot[76x1]
+ *   closed_loop_mismatch(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch; 6 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices

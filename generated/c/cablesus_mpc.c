@@ -6,11 +6,11 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_mpc_signals(x[76], p[80], k[13], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *   closed_loop_mpc_signals(x[76], p[80], k[14], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
  *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 73777 instructions
- *   closed_loop_mpc(x[151], p[80], k[13], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
+ *   closed_loop_mpc(x[151], p[80], k[14], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
  *     closed_loop_mpc_signals on the commanded state [x; c], with target and omega: xdot = [xdot; c_rate], min |mu_i|; 11 instructions
- *   closed_loop_slack_mpc(x[157], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_mpc(x[157], p[80], k[14], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; c] with target and omega: xdot = [xdot of x_slack; c_rate]; 28 instructions
  *   mpc_prediction_step(x_bp[22], U[6], p[80], dt[1]) -> x_next[22x1]
  *     the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system with U held (docs/transport.md); 604 instructions
@@ -22,11 +22,11 @@
  *     per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p); 1111 instructions
  *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[80], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
  *     H_x, H_U, H_lam: the Jacobians of mpc_path_constraints; 13095 instructions
- *   closed_loop_mpc_rotors_signals(x[88], p[80], k[13], c[75], target[15], omega[1]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *   closed_loop_mpc_rotors_signals(x[88], p[80], k[14], c[75], target[15], omega[1]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
  *     closed_loop_mpc_signals with the rotors, on [x; rotor_thrust] (c, target, omega as in closed_loop_mpc_signals): the outputs of closed_loop_rotors_signals and c_rate; 33 instructions
- *   closed_loop_mpc_rotors(x[163], p[80], k[13], target[15], omega[1]) -> xdot[163x1], min_mu[1x1]
+ *   closed_loop_mpc_rotors(x[163], p[80], k[14], target[15], omega[1]) -> xdot[163x1], min_mu[1x1]
  *     closed_loop_mpc with the rotors, on [x; rotor_thrust; c]: xdot = [xdot; thrusts' rate; c_rate], min |mu_i|; 17 instructions
- *   closed_loop_slack_mpc_rotors(x[169], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[169x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_mpc_rotors(x[169], p[80], k[14], taut[3], target[15], omega[1]) -> xdot[169x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack_mpc with the rotors, on [x_slack; rotor_thrust; c]: xdot, tensions, guards, min |mu_i|; 32 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
@@ -423,7 +423,7 @@ CASADI_SYMBOL_EXPORT int cablesus_mpc_casadi_real_size(void) { return (int) size
 
 static const casadi_int casadi_s0[3] = {76, 1, 1};
 static const casadi_int casadi_s1[3] = {80, 1, 1};
-static const casadi_int casadi_s2[3] = {13, 1, 1};
+static const casadi_int casadi_s2[3] = {14, 1, 1};
 static const casadi_int casadi_s3[3] = {75, 1, 1};
 static const casadi_int casadi_s4[3] = {15, 1, 1};
 static const casadi_int casadi_s5[3] = {1, 1, 1};
@@ -729,7 +729,7 @@ static const casadi_int casadi_s24[3] = {169, 1, 1};
 static const casadi_real casadi_zeros[169] = 
   {0.};
 
-/* closed_loop_mpc_signals:(x[76],p[80],k[13],c[75],target[15],omega)->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9],c_rate[75]) */
+/* closed_loop_mpc_signals:(x[76],p[80],k[14],c[75],target[15],omega)->(xdot[76],min_mu,u[12],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9],c_rate[75]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0000, a0001, a0002, a0003, a0004, a0005, a0006, a0007, a0008, a0009, a0010, a0011;
   casadi_real a0012, a0013, a0014, a0015, a0016, a0017, a0018, a0019, a0020, a0021, a0022, a0023;
@@ -74929,7 +74929,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_mpc_signals_work_bytes(casadi_int *sz_arg, 
   return 0;
 }
 
-/* closed_loop_mpc:(x[151],p[80],k[13],target[15],omega)->(xdot[151],min_mu) */
+/* closed_loop_mpc:(x[151],p[80],k[14],target[15],omega)->(xdot[151],min_mu) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, w6, *w7=w+3775, w8, *w9=w+3851;
   const casadi_real **arg1=arg+5, *wr0, *wr1, *wr2, *wr3, *wr4, *wr5;
@@ -80245,7 +80245,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* closed_loop_slack_mpc:(x[157],p[80],k[13],taut[3],target[15],omega)->(xdot[157],tension[3],guard[3],min_mu) */
+/* closed_loop_slack_mpc:(x[157],p[80],k[14],taut[3],target[15],omega)->(xdot[157],tension[3],guard[3],min_mu) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+4, *rr, w07, w08, *w09=w+3775, *w10=w+3787, *w11=w+3862, *w12=w+3865, *w13=w+3947, *w14=w+3950, w15, w16;
@@ -102068,13 +102068,13 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* rotor_lag:(command[12],thrust[12],p[80])->(applied[12],u_applied[12],rate[12]) */
+/* rotor_lag:(command[12],thrust[12],p[80],k[14])->(applied[12],u_applied[12],rate[12]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
-  casadi_real a48, a49, a50, a51, a52, a53, a54;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55;
   a00=0.;
   a01=arg[2]? arg[2][69] : 0;
   a02=(a00<a01);
@@ -102131,96 +102131,96 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a29=(a29+a31);
   if (res[0]!=0) res[0][7]=a29;
   a31=arg[2]? arg[2][79] : 0;
-  a00=(a00<a31);
-  a32=arg[1]? arg[1][8] : 0;
-  a33=(a00?a32:0);
-  a34=(!a00);
-  a35=arg[0]? arg[0][8] : 0;
-  a36=(a34?a35:0);
-  a33=(a33+a36);
-  if (res[0]!=0) res[0][8]=a33;
-  a36=arg[1]? arg[1][9] : 0;
-  a37=(a00?a36:0);
-  a38=arg[0]? arg[0][9] : 0;
-  a39=(a34?a38:0);
-  a37=(a37+a39);
-  if (res[0]!=0) res[0][9]=a37;
-  a39=arg[1]? arg[1][10] : 0;
-  a40=(a00?a39:0);
-  a41=arg[0]? arg[0][10] : 0;
-  a42=(a34?a41:0);
-  a40=(a40+a42);
-  if (res[0]!=0) res[0][10]=a40;
-  a42=arg[1]? arg[1][11] : 0;
-  a43=(a00?a42:0);
-  a44=arg[0]? arg[0][11] : 0;
-  a45=(a34?a44:0);
-  a43=(a43+a45);
-  if (res[0]!=0) res[0][11]=a43;
-  a45=(a04+a08);
-  a45=(a45+a11);
-  a45=(a45+a14);
-  if (res[1]!=0) res[1][0]=a45;
-  a45=7.0710678118654746e-01;
-  a46=arg[2]? arg[2][65] : 0;
-  a47=(a45*a46);
-  a47=(a47*a04);
-  a48=7.0710678118654757e-01;
-  a49=(a48*a46);
-  a50=(a49*a08);
-  a47=(a47+a50);
-  a50=-7.0710678118654746e-01;
-  a51=(a50*a46);
-  a52=(a51*a11);
-  a47=(a47+a52);
-  a52=-7.0710678118654768e-01;
-  a53=(a52*a46);
-  a54=(a53*a14);
-  a47=(a47+a54);
-  if (res[1]!=0) res[1][1]=a47;
-  a49=(a49*a04);
-  a51=(a51*a08);
-  a49=(a49+a51);
-  a53=(a53*a11);
-  a49=(a49+a53);
-  a53=7.0710678118654735e-01;
-  a46=(a53*a46);
-  a46=(a46*a14);
-  a49=(a49+a46);
-  a49=(-a49);
-  if (res[1]!=0) res[1][2]=a49;
-  a49=arg[2]? arg[2][68] : 0;
-  a04=(a49*a04);
-  a08=(a49*a08);
+  a32=(a00<a31);
+  a33=arg[1]? arg[1][8] : 0;
+  a34=(a32?a33:0);
+  a35=(!a32);
+  a36=arg[0]? arg[0][8] : 0;
+  a37=(a35?a36:0);
+  a34=(a34+a37);
+  if (res[0]!=0) res[0][8]=a34;
+  a37=arg[1]? arg[1][9] : 0;
+  a38=(a32?a37:0);
+  a39=arg[0]? arg[0][9] : 0;
+  a40=(a35?a39:0);
+  a38=(a38+a40);
+  if (res[0]!=0) res[0][9]=a38;
+  a40=arg[1]? arg[1][10] : 0;
+  a41=(a32?a40:0);
+  a42=arg[0]? arg[0][10] : 0;
+  a43=(a35?a42:0);
+  a41=(a41+a43);
+  if (res[0]!=0) res[0][10]=a41;
+  a43=arg[1]? arg[1][11] : 0;
+  a44=(a32?a43:0);
+  a45=arg[0]? arg[0][11] : 0;
+  a46=(a35?a45:0);
+  a44=(a44+a46);
+  if (res[0]!=0) res[0][11]=a44;
+  a46=(a04+a08);
+  a46=(a46+a11);
+  a46=(a46+a14);
+  if (res[1]!=0) res[1][0]=a46;
+  a46=7.0710678118654746e-01;
+  a47=arg[2]? arg[2][65] : 0;
+  a48=(a46*a47);
+  a48=(a48*a04);
+  a49=7.0710678118654757e-01;
+  a50=(a49*a47);
+  a51=(a50*a08);
+  a48=(a48+a51);
+  a51=-7.0710678118654746e-01;
+  a52=(a51*a47);
+  a53=(a52*a11);
+  a48=(a48+a53);
+  a53=-7.0710678118654768e-01;
+  a54=(a53*a47);
+  a55=(a54*a14);
+  a48=(a48+a55);
+  if (res[1]!=0) res[1][1]=a48;
+  a50=(a50*a04);
+  a52=(a52*a08);
+  a50=(a50+a52);
+  a54=(a54*a11);
+  a50=(a50+a54);
+  a54=7.0710678118654735e-01;
+  a47=(a54*a47);
+  a47=(a47*a14);
+  a50=(a50+a47);
+  a50=(-a50);
+  if (res[1]!=0) res[1][2]=a50;
+  a50=arg[2]? arg[2][68] : 0;
+  a04=(a50*a04);
+  a08=(a50*a08);
   a04=(a04-a08);
-  a11=(a49*a11);
+  a11=(a50*a11);
   a04=(a04+a11);
-  a49=(a49*a14);
-  a04=(a04-a49);
+  a50=(a50*a14);
+  a04=(a04-a50);
   if (res[1]!=0) res[1][3]=a04;
   a04=(a19+a23);
   a04=(a04+a26);
   a04=(a04+a29);
   if (res[1]!=0) res[1][4]=a04;
   a04=arg[2]? arg[2][70] : 0;
-  a49=(a45*a04);
-  a49=(a49*a19);
-  a14=(a48*a04);
+  a50=(a46*a04);
+  a50=(a50*a19);
+  a14=(a49*a04);
   a11=(a14*a23);
-  a49=(a49+a11);
-  a11=(a50*a04);
+  a50=(a50+a11);
+  a11=(a51*a04);
   a08=(a11*a26);
-  a49=(a49+a08);
-  a08=(a52*a04);
-  a46=(a08*a29);
-  a49=(a49+a46);
-  if (res[1]!=0) res[1][5]=a49;
+  a50=(a50+a08);
+  a08=(a53*a04);
+  a47=(a08*a29);
+  a50=(a50+a47);
+  if (res[1]!=0) res[1][5]=a50;
   a14=(a14*a19);
   a11=(a11*a23);
   a14=(a14+a11);
   a08=(a08*a26);
   a14=(a14+a08);
-  a04=(a53*a04);
+  a04=(a54*a04);
   a04=(a04*a29);
   a14=(a14+a04);
   a14=(-a14);
@@ -102234,100 +102234,351 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a14=(a14*a29);
   a19=(a19-a14);
   if (res[1]!=0) res[1][7]=a19;
-  a19=(a33+a37);
-  a19=(a19+a40);
-  a19=(a19+a43);
+  a19=(a34+a38);
+  a19=(a19+a41);
+  a19=(a19+a44);
   if (res[1]!=0) res[1][8]=a19;
   a19=arg[2]? arg[2][75] : 0;
-  a45=(a45*a19);
-  a45=(a45*a33);
-  a48=(a48*a19);
-  a14=(a48*a37);
-  a45=(a45+a14);
-  a50=(a50*a19);
-  a14=(a50*a40);
-  a45=(a45+a14);
-  a52=(a52*a19);
-  a14=(a52*a43);
-  a45=(a45+a14);
-  if (res[1]!=0) res[1][9]=a45;
-  a48=(a48*a33);
-  a50=(a50*a37);
-  a48=(a48+a50);
-  a52=(a52*a40);
-  a48=(a48+a52);
+  a46=(a46*a19);
+  a46=(a46*a34);
+  a49=(a49*a19);
+  a14=(a49*a38);
+  a46=(a46+a14);
+  a51=(a51*a19);
+  a14=(a51*a41);
+  a46=(a46+a14);
   a53=(a53*a19);
-  a53=(a53*a43);
-  a48=(a48+a53);
-  a48=(-a48);
-  if (res[1]!=0) res[1][10]=a48;
-  a48=arg[2]? arg[2][78] : 0;
-  a33=(a48*a33);
-  a37=(a48*a37);
-  a33=(a33-a37);
-  a40=(a48*a40);
-  a33=(a33+a40);
-  a48=(a48*a43);
-  a33=(a33-a48);
-  if (res[1]!=0) res[1][11]=a33;
-  a06=(a06-a03);
-  a06=(a02*a06);
+  a14=(a53*a44);
+  a46=(a46+a14);
+  if (res[1]!=0) res[1][9]=a46;
+  a49=(a49*a34);
+  a51=(a51*a38);
+  a49=(a49+a51);
+  a53=(a53*a41);
+  a49=(a49+a53);
+  a54=(a54*a19);
+  a54=(a54*a44);
+  a49=(a49+a54);
+  a49=(-a49);
+  if (res[1]!=0) res[1][10]=a49;
+  a49=arg[2]? arg[2][78] : 0;
+  a34=(a49*a34);
+  a38=(a49*a38);
+  a34=(a34-a38);
+  a41=(a49*a41);
+  a34=(a34+a41);
+  a49=(a49*a44);
+  a34=(a34-a49);
+  if (res[1]!=0) res[1][11]=a34;
+  a34=arg[3]? arg[3][13] : 0;
+  a00=(a00<a34);
+  a49=(a06-a03);
+  a49=(a34*a49);
+  a49=(a06+a49);
+  a44=arg[2]? arg[2][66] : 0;
+  a41=(a49+a44);
+  a49=(a49-a44);
+  a49=casadi_sq(a49);
+  a38=1.0000000000000000e-08;
+  a49=(a49+a38);
+  a49=sqrt(a49);
+  a41=(a41+a49);
+  a49=2.;
+  a41=(a41/a49);
+  a54=arg[2]? arg[2][67] : 0;
+  a19=(a41+a54);
+  a41=(a41-a54);
+  a41=casadi_sq(a41);
+  a41=(a41+a38);
+  a41=sqrt(a41);
+  a19=(a19-a41);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a41=(!a00);
+  a06=(a41?a06:0);
+  a19=(a19+a06);
+  a19=(a19-a03);
+  a19=(a02*a19);
   a01=(a02?a01:0);
   a03=1.;
   a05=(a05?a03:0);
   a01=(a01+a05);
-  a06=(a06/a01);
-  if (res[2]!=0) res[2][0]=a06;
-  a09=(a09-a07);
-  a09=(a02*a09);
-  a09=(a09/a01);
-  if (res[2]!=0) res[2][1]=a09;
-  a12=(a12-a10);
-  a12=(a02*a12);
-  a12=(a12/a01);
-  if (res[2]!=0) res[2][2]=a12;
-  a15=(a15-a13);
-  a02=(a02*a15);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][0]=a19;
+  a19=(a09-a07);
+  a19=(a34*a19);
+  a19=(a09+a19);
+  a05=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a05=(a05+a19);
+  a05=(a05/a49);
+  a19=(a05+a54);
+  a05=(a05-a54);
+  a05=casadi_sq(a05);
+  a05=(a05+a38);
+  a05=sqrt(a05);
+  a19=(a19-a05);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a09=(a41?a09:0);
+  a19=(a19+a09);
+  a19=(a19-a07);
+  a19=(a02*a19);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][1]=a19;
+  a19=(a12-a10);
+  a19=(a34*a19);
+  a19=(a12+a19);
+  a07=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a07=(a07+a19);
+  a07=(a07/a49);
+  a19=(a07+a54);
+  a07=(a07-a54);
+  a07=casadi_sq(a07);
+  a07=(a07+a38);
+  a07=sqrt(a07);
+  a19=(a19-a07);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a12=(a41?a12:0);
+  a19=(a19+a12);
+  a19=(a19-a10);
+  a19=(a02*a19);
+  a19=(a19/a01);
+  if (res[2]!=0) res[2][2]=a19;
+  a19=(a15-a13);
+  a19=(a34*a19);
+  a19=(a15+a19);
+  a10=(a19+a44);
+  a19=(a19-a44);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a10=(a10+a19);
+  a10=(a10/a49);
+  a19=(a10+a54);
+  a10=(a10-a54);
+  a10=casadi_sq(a10);
+  a10=(a10+a38);
+  a10=sqrt(a10);
+  a19=(a19-a10);
+  a19=(a19/a49);
+  a19=(a00?a19:0);
+  a15=(a41?a15:0);
+  a19=(a19+a15);
+  a19=(a19-a13);
+  a02=(a02*a19);
   a02=(a02/a01);
   if (res[2]!=0) res[2][3]=a02;
-  a21=(a21-a18);
-  a21=(a17*a21);
+  a02=(a21-a18);
+  a02=(a34*a02);
+  a02=(a21+a02);
+  a01=arg[2]? arg[2][71] : 0;
+  a19=(a02+a01);
+  a02=(a02-a01);
+  a02=casadi_sq(a02);
+  a02=(a02+a38);
+  a02=sqrt(a02);
+  a19=(a19+a02);
+  a19=(a19/a49);
+  a02=arg[2]? arg[2][72] : 0;
+  a13=(a19+a02);
+  a19=(a19-a02);
+  a19=casadi_sq(a19);
+  a19=(a19+a38);
+  a19=sqrt(a19);
+  a13=(a13-a19);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a21=(a41?a21:0);
+  a13=(a13+a21);
+  a13=(a13-a18);
+  a13=(a17*a13);
   a16=(a17?a16:0);
   a20=(a20?a03:0);
   a16=(a16+a20);
-  a21=(a21/a16);
-  if (res[2]!=0) res[2][4]=a21;
-  a24=(a24-a22);
-  a24=(a17*a24);
-  a24=(a24/a16);
-  if (res[2]!=0) res[2][5]=a24;
-  a27=(a27-a25);
-  a27=(a17*a27);
-  a27=(a27/a16);
-  if (res[2]!=0) res[2][6]=a27;
-  a30=(a30-a28);
-  a17=(a17*a30);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][4]=a13;
+  a13=(a24-a22);
+  a13=(a34*a13);
+  a13=(a24+a13);
+  a20=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a20=(a20+a13);
+  a20=(a20/a49);
+  a13=(a20+a02);
+  a20=(a20-a02);
+  a20=casadi_sq(a20);
+  a20=(a20+a38);
+  a20=sqrt(a20);
+  a13=(a13-a20);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a24=(a41?a24:0);
+  a13=(a13+a24);
+  a13=(a13-a22);
+  a13=(a17*a13);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][5]=a13;
+  a13=(a27-a25);
+  a13=(a34*a13);
+  a13=(a27+a13);
+  a22=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a22=(a22+a13);
+  a22=(a22/a49);
+  a13=(a22+a02);
+  a22=(a22-a02);
+  a22=casadi_sq(a22);
+  a22=(a22+a38);
+  a22=sqrt(a22);
+  a13=(a13-a22);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a27=(a41?a27:0);
+  a13=(a13+a27);
+  a13=(a13-a25);
+  a13=(a17*a13);
+  a13=(a13/a16);
+  if (res[2]!=0) res[2][6]=a13;
+  a13=(a30-a28);
+  a13=(a34*a13);
+  a13=(a30+a13);
+  a25=(a13+a01);
+  a13=(a13-a01);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a25=(a25+a13);
+  a25=(a25/a49);
+  a13=(a25+a02);
+  a25=(a25-a02);
+  a25=casadi_sq(a25);
+  a25=(a25+a38);
+  a25=sqrt(a25);
+  a13=(a13-a25);
+  a13=(a13/a49);
+  a13=(a00?a13:0);
+  a30=(a41?a30:0);
+  a13=(a13+a30);
+  a13=(a13-a28);
+  a17=(a17*a13);
   a17=(a17/a16);
   if (res[2]!=0) res[2][7]=a17;
-  a35=(a35-a32);
-  a35=(a00*a35);
-  a31=(a00?a31:0);
-  a34=(a34?a03:0);
-  a31=(a31+a34);
-  a35=(a35/a31);
-  if (res[2]!=0) res[2][8]=a35;
-  a38=(a38-a36);
-  a38=(a00*a38);
-  a38=(a38/a31);
-  if (res[2]!=0) res[2][9]=a38;
-  a41=(a41-a39);
-  a41=(a00*a41);
-  a41=(a41/a31);
-  if (res[2]!=0) res[2][10]=a41;
-  a44=(a44-a42);
-  a00=(a00*a44);
-  a00=(a00/a31);
-  if (res[2]!=0) res[2][11]=a00;
+  a17=(a36-a33);
+  a17=(a34*a17);
+  a17=(a36+a17);
+  a16=arg[2]? arg[2][76] : 0;
+  a13=(a17+a16);
+  a17=(a17-a16);
+  a17=casadi_sq(a17);
+  a17=(a17+a38);
+  a17=sqrt(a17);
+  a13=(a13+a17);
+  a13=(a13/a49);
+  a17=arg[2]? arg[2][77] : 0;
+  a28=(a13+a17);
+  a13=(a13-a17);
+  a13=casadi_sq(a13);
+  a13=(a13+a38);
+  a13=sqrt(a13);
+  a28=(a28-a13);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a36=(a41?a36:0);
+  a28=(a28+a36);
+  a28=(a28-a33);
+  a28=(a32*a28);
+  a31=(a32?a31:0);
+  a35=(a35?a03:0);
+  a31=(a31+a35);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][8]=a28;
+  a28=(a39-a37);
+  a28=(a34*a28);
+  a28=(a39+a28);
+  a35=(a28+a16);
+  a28=(a28-a16);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a35=(a35+a28);
+  a35=(a35/a49);
+  a28=(a35+a17);
+  a35=(a35-a17);
+  a35=casadi_sq(a35);
+  a35=(a35+a38);
+  a35=sqrt(a35);
+  a28=(a28-a35);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a39=(a41?a39:0);
+  a28=(a28+a39);
+  a28=(a28-a37);
+  a28=(a32*a28);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][9]=a28;
+  a28=(a42-a40);
+  a28=(a34*a28);
+  a28=(a42+a28);
+  a37=(a28+a16);
+  a28=(a28-a16);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a37=(a37+a28);
+  a37=(a37/a49);
+  a28=(a37+a17);
+  a37=(a37-a17);
+  a37=casadi_sq(a37);
+  a37=(a37+a38);
+  a37=sqrt(a37);
+  a28=(a28-a37);
+  a28=(a28/a49);
+  a28=(a00?a28:0);
+  a42=(a41?a42:0);
+  a28=(a28+a42);
+  a28=(a28-a40);
+  a28=(a32*a28);
+  a28=(a28/a31);
+  if (res[2]!=0) res[2][10]=a28;
+  a28=(a45-a43);
+  a34=(a34*a28);
+  a34=(a45+a34);
+  a28=(a34+a16);
+  a34=(a34-a16);
+  a34=casadi_sq(a34);
+  a34=(a34+a38);
+  a34=sqrt(a34);
+  a28=(a28+a34);
+  a28=(a28/a49);
+  a34=(a28+a17);
+  a28=(a28-a17);
+  a28=casadi_sq(a28);
+  a28=(a28+a38);
+  a28=sqrt(a28);
+  a34=(a34-a28);
+  a34=(a34/a49);
+  a00=(a00?a34:0);
+  a41=(a41?a45:0);
+  a00=(a00+a41);
+  a00=(a00-a43);
+  a32=(a32*a00);
+  a32=(a32/a31);
+  if (res[2]!=0) res[2][11]=a32;
   return 0;
 }
 
@@ -109264,7 +109515,7 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* closed_loop_mpc_rotors_signals:(x[88],p[80],k[13],c[75],target[15],omega)->(xdot[88],min_mu,u[12],rotor_command[12],rotor_thrust[12],u_applied[12],shortfall[3],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9],c_rate[75]) */
+/* closed_loop_mpc_rotors_signals:(x[88],p[80],k[14],c[75],target[15],omega)->(xdot[88],min_mu,u[12],rotor_command[12],rotor_thrust[12],u_applied[12],shortfall[3],thrust[9],tension[9],mu_norm[3],cable_tension[3],min_tension,cond_AAt,e_R[9],e_W[9],c_rate[75]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+16, *w02=w+3775, w07, w08, *w09=w+3851, *w10=w+3863, *w11=w+3872, *w12=w+3881, w13, *w14=w+3884, *w15=w+3893, *w16=w+3902;
   casadi_real *w17=w+3977, *w18=w+3989, *w20=w+3992, *w21=w+4004, *w22=w+4016;
@@ -109314,10 +109565,11 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f11(arg1, res1, iw, w, 0)) return 1;
   /* #10: @19 = @0[76:88] */
   wr19 = wr00+76;
-  /* #11: {@20, @21, @22} = rotor_lag(@17, @19, @3) */
+  /* #11: {@20, @21, @22} = rotor_lag(@17, @19, @3, @4) */
   arg1[0]=w17;
   arg1[1]=wr19;
   arg1[2]=wr03;
+  arg1[3]=wr04;
   res1[0]=w20;
   res1[1]=w21;
   res1[2]=w22;
@@ -109486,7 +109738,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_mpc_rotors_signals_work_bytes(casadi_int *s
   return 0;
 }
 
-/* closed_loop_mpc_rotors:(x[163],p[80],k[13],target[15],omega)->(xdot[163],min_mu) */
+/* closed_loop_mpc_rotors:(x[163],p[80],k[14],target[15],omega)->(xdot[163],min_mu) */
 static int casadi_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *w02=w+3775, w07, w08, *w09=w+3851, *w10=w+3863, *w11=w+3938, *w12=w+3950, *w13=w+3962;
   const casadi_real **arg1=arg+5, *wr00, *wr01, *wr02, *wr03, *wr04, *wr05, *wr06, *wr09;
@@ -109535,10 +109787,11 @@ static int casadi_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f11(arg1, res1, iw, w, 0)) return 1;
   /* #10: @9 = @0[76:88] */
   wr09 = wr00+76;
-  /* #11: {NULL, @12, @13} = rotor_lag(@11, @9, @3) */
+  /* #11: {NULL, @12, @13} = rotor_lag(@11, @9, @3, @4) */
   arg1[0]=w11;
   arg1[1]=wr09;
   arg1[2]=wr03;
+  arg1[3]=wr04;
   res1[0]=0;
   res1[1]=w12;
   res1[2]=w13;
@@ -109641,7 +109894,7 @@ CASADI_SYMBOL_EXPORT int closed_loop_mpc_rotors_work_bytes(casadi_int *sz_arg, c
   return 0;
 }
 
-/* closed_loop_slack_mpc_rotors:(x[169],p[80],k[13],taut[3],target[15],omega)->(xdot[169],tension[3],guard[3],min_mu) */
+/* closed_loop_slack_mpc_rotors:(x[169],p[80],k[14],taut[3],target[15],omega)->(xdot[169],tension[3],guard[3],min_mu) */
 static int casadi_f16(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+4, *rr, w07, w08, *w09=w+3775, *w10=w+3787, *w11=w+3862, *w12=w+3874, *w13=w+3886, *w14=w+3898, *w15=w+3901, *w16=w+3983;
@@ -109692,10 +109945,11 @@ static int casadi_f16(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f11(arg1, res1, iw, w, 0)) return 1;
   /* #10: @9 = @0[82:94] */
   wr09 = wr00+82;
-  /* #11: {NULL, @12, @13} = rotor_lag(@11, @9, @3) */
+  /* #11: {NULL, @12, @13} = rotor_lag(@11, @9, @3, @4) */
   arg1[0]=w11;
   arg1[1]=wr09;
   arg1[2]=wr03;
+  arg1[3]=wr04;
   res1[0]=0;
   res1[1]=w12;
   res1[2]=w13;

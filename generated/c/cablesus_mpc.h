@@ -6,11 +6,11 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_mpc_signals(x[76], p[80], k[13], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *   closed_loop_mpc_signals(x[76], p[80], k[14], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
  *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 73777 instructions
- *   closed_loop_mpc(x[151], p[80], k[13], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
+ *   closed_loop_mpc(x[151], p[80], k[14], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
  *     closed_loop_mpc_signals on the commanded state [x; c], with target and omega: xdot = [xdot; c_rate], min |mu_i|; 11 instructions
- *   closed_loop_slack_mpc(x[157], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_mpc(x[157], p[80], k[14], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack under the command of closed_loop_mpc_signals, on the commanded state [x_slack; c] with target and omega: xdot = [xdot of x_slack; c_rate]; 28 instructions
  *   mpc_prediction_step(x_bp[22], U[6], p[80], dt[1]) -> x_next[22x1]
  *     the predictive controller's model: one RK4 step dt of the ideal-PFL ball-plate system with U held (docs/transport.md); 604 instructions
@@ -22,11 +22,11 @@
  *     per cable |mu_i| (smoothed), mu_i . e3 - cos_cone |mu_i|; per pair the (smoothed) distance of the quadrotors placed at R_p x_i + l_i mu_i / |mu_i| (relative to o_p); 1111 instructions
  *   mpc_path_constraints_jac(x_bp[22], U[6], lam_null[9], p[80], cos_cone[1]) -> H_x[9x22], H_U[9x6], H_lam[9x9]
  *     H_x, H_U, H_lam: the Jacobians of mpc_path_constraints; 13095 instructions
- *   closed_loop_mpc_rotors_signals(x[88], p[80], k[13], c[75], target[15], omega[1]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
+ *   closed_loop_mpc_rotors_signals(x[88], p[80], k[14], c[75], target[15], omega[1]) -> xdot[88x1], min_mu[1x1], u[12x1], rotor_command[12x1], rotor_thrust[12x1], u_applied[12x1], shortfall[3x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
  *     closed_loop_mpc_signals with the rotors, on [x; rotor_thrust] (c, target, omega as in closed_loop_mpc_signals): the outputs of closed_loop_rotors_signals and c_rate; 33 instructions
- *   closed_loop_mpc_rotors(x[163], p[80], k[13], target[15], omega[1]) -> xdot[163x1], min_mu[1x1]
+ *   closed_loop_mpc_rotors(x[163], p[80], k[14], target[15], omega[1]) -> xdot[163x1], min_mu[1x1]
  *     closed_loop_mpc with the rotors, on [x; rotor_thrust; c]: xdot = [xdot; thrusts' rate; c_rate], min |mu_i|; 17 instructions
- *   closed_loop_slack_mpc_rotors(x[169], p[80], k[13], taut[3], target[15], omega[1]) -> xdot[169x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_mpc_rotors(x[169], p[80], k[14], taut[3], target[15], omega[1]) -> xdot[169x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack_mpc with the rotors, on [x_slack; rotor_thrust; c]: xdot, tensions, guards, min |mu_i|; 32 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices

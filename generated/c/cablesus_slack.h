@@ -6,7 +6,7 @@
  * CasADi 3.8.2, SymPy 1.14.0.
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
- *   closed_loop_slack(x[82], p[80], k[13], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack(x[82], p[80], k[14], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|; 23 instructions
  *   slack_dynamics(x[82], u[12], p[80], taut[3]) -> xdot[82x1], tension[3x1]
  *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 196 instructions
@@ -14,7 +14,7 @@
  *     inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses; 51 instructions
  *   slack_energy(x[82], p[80]) -> T[1x1], U[1x1]
  *     kinetic and potential energy of the slack-cable model; 532 instructions
- *   closed_loop_slack_rotors(x[94], p[80], k[13], taut[3]) -> xdot[94x1], tension[3x1], guard[3x1], min_mu[1x1]
+ *   closed_loop_slack_rotors(x[94], p[80], k[14], taut[3]) -> xdot[94x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     closed_loop_slack with the rotors, on [x_slack; rotor_thrust]: xdot, tensions, guards, min |mu_i|; 28 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
  * Matrices are column-major in CasADi's buffers; rotation matrices
