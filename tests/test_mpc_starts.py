@@ -128,3 +128,15 @@ def test_the_filter_target_is_held_or_ramped_over_each_sample(steps):
         scale = np.repeat((f.order / f.delay) ** np.arange(f.order), f.nv)
         predicted = f.ahead(log.filter[at], log.command[j], log.command[j - 1] if steps > 1 else None)
         assert np.abs((predicted - log.filter[nxt]) / scale).max() <= 1e-6 * (1 + np.abs(log.filter[nxt] / scale).max())
+
+
+def test_the_mpc_keys_reach_the_plan():
+    """Each [mpc] key for real vehicles lands on its OCP setting, and none on another's (distinct values)."""
+    sc = config.from_document({"controller": {"kind": "mpc"},
+                               "mpc": {"accel_rate": 3.5, "angular_accel_rate": 7.25, "tension_rate": 11.5,
+                                       "spin_weight": 0.85, "cable_rate": 0.65, "first_move": 0.0125,
+                                       "target_steps": 3}})
+    s = planner.solver_settings(sc)
+    assert (s.U1_rate_max, s.U2_rate_max, s.z_rate_max, s.w_W, s.cable_rate) == (3.5, 7.25, 11.5, 0.85, 0.65)
+    f = planner.CommandFilter(sc)
+    assert (f.first_move, f.steps) == (0.0125, 3)

@@ -256,3 +256,8 @@ def test_the_realistic_examples_fly_the_realistic_vehicle(name):
     assert {g: ks[g][0] for g in ("kR", "kW", "eps", "k7", "k8")} == {"kR": 1.0, "kW": 0.2, "eps": 1.0, "k7": 64.0,
                                                                      "k8": 16.0}
     assert sc.control.kind == ("pfl" if name == "realistic_paper" else "mpc")
+    if sc.control.kind == "mpc":  # the lead and the smooth command (docs/vehicles.md, the realistic gains)
+        m = sc.control.mpc
+        assert ks["k_lead"][0] == 2.0
+        assert (m.command_bandwidth, m.accel_rate, m.angular_accel_rate, m.tension_rate, m.first_move,
+                m.spin_weight) == (20.0, 5.0, 5.0, 10.0, 0.02, 1.0)
