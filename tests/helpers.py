@@ -103,3 +103,13 @@ def supplied_power(x, u, p) -> float:
         vi = st.v_p + st.R_p @ np.cross(st.W_p, pr.xa[i]) + pr.l[i] * np.cross(qs.w, qs.q)
         P += uvec[i] @ vi + Mq[i] @ qs.W
     return P
+
+
+def yaw_all_or_nothing(orig):
+    """A broken variant of tests/reference.py's ``fit_yaw`` (for the mutation checks): yaw kept whole or not
+    at all, instead of as far as the room allows."""
+    def fit_yaw(r, d_y, rot, c, e):
+        _, y, kept = orig(r, d_y, rot, c, e)
+        keep = y if kept >= y else 0.0
+        return np.asarray(r) + np.sign(d_y) * keep, y, keep
+    return fit_yaw

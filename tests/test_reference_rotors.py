@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 import reference as ref
 import samples
-from helpers import gains
+from helpers import gains, yaw_all_or_nothing
 
 from cablesus.layout import command_size, layouts, rotor_state, slack_state
 from cablesus.model import artifacts, loader
@@ -730,14 +730,6 @@ def test_slack_mpc_rotor_loop_is_the_reference_slack_plant(n, seed):
     assert rel(got[0][ns + 4 * n:], sig[-1]) <= 1e-12
 
 
-def _yaw_all_or_nothing(orig):
-    def fit_yaw(r, d_y, rot, c, e):
-        _, y, kept = orig(r, d_y, rot, c, e)
-        keep = y if kept >= y else 0.0
-        return np.asarray(r) + np.sign(d_y) * keep, y, keep
-    return fit_yaw
-
-
 def _yaw_room_from_the_whole_spread(orig):
     return lambda r, d_y, rot, c, e: min((rot.thrust_max - rot.thrust_min - float(np.max(r) - np.min(r))) / 2,
                                          *ref.yaw_terms(r, d_y, rot, c, e)[1:])
@@ -749,7 +741,7 @@ def _v2_yaw_room(orig):
 
 
 @pytest.mark.parametrize("attr,broken", [("ROTOR_SPIN", lambda orig: -orig),
-                                         ("fit_yaw", _yaw_all_or_nothing),
+                                         ("fit_yaw", yaw_all_or_nothing),
                                          ("yaw_room", _yaw_room_from_the_whole_spread),
                                          ("yaw_room", _v2_yaw_room)],
                          ids=["spin signs flipped", "yaw all or nothing", "yaw room from the whole spread",

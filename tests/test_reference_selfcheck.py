@@ -30,6 +30,7 @@ from helpers import (
     random_unit,
     scale_of,
     supplied_power,
+    yaw_all_or_nothing,
 )
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -871,14 +872,6 @@ def _v1(f, M, rot):
     return _alloc(f, M, rot, k_rp, k_y, k_rp * d_rp + k_y * d_y, m)
 
 
-def _yaw_all_or_nothing(orig):
-    def fit_yaw(r, d_y, rot, c, e):
-        v, y, kept = orig(r, d_y, rot, c, e)
-        keep = y if kept >= y else 0.0
-        return np.asarray(r) + np.sign(d_y) * keep, y, keep
-    return fit_yaw
-
-
 def _yaw_window_scaled(scale: float):
     """The yaw fitted with a collective window of scale * e about f/4 instead of e (0: none, 2: twice)."""
     def broken(orig):
@@ -936,7 +929,7 @@ ROTOR_MUTANTS = {
                                                lambda: _violations("collective least") > 10),
     "collective clamped to [lo, hi] only": ("fit_collective", lambda orig: lambda f, v, rot: float(
         ref.clamp(f / 4, rot.thrust_min, rot.thrust_max)), lambda: _violations("wrench") > 10),
-    "yaw all or nothing": ("fit_yaw", _yaw_all_or_nothing, lambda: continuity_ratio(10)[0] > 10),
+    "yaw all or nothing": ("fit_yaw", yaw_all_or_nothing, lambda: continuity_ratio(10)[0] > 10),
     "lag toward the wrong side": ("motor_lag_rate", lambda orig: lambda c, f, tau: -orig(c, f, tau),
                                   lambda: check_motor_lag() > 1e-3),
 }

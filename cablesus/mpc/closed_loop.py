@@ -69,7 +69,7 @@ class _Samples:
         self.log = MPCRun(np.zeros(samples), np.zeros(samples), np.zeros(samples, int), np.zeros(samples, int),
                           np.zeros((samples, 6 + 3 * sc.n)))
         self.done = 0
-        self.steps = sc.control.mpc.target_steps  # the sampler's calls per sample: the target's ramp
+        self.steps = self.planner.filter.steps  # the sampler's calls per sample: the target's ramp
         self.targets: list[np.ndarray] = []  # the target held over each of the sampler's steps
 
     def __call__(self, j: int, t: float, x: np.ndarray) -> segments.Hold:
@@ -77,7 +77,7 @@ class _Samples:
         and the first target of its ramp, at the others the ramp's next target; the state x is the plant's
         (and, after the first sample, the filter's)."""
         if j % self.steps:
-            target = self.planner.steps[j % self.steps]
+            target = self.planner.step_targets[j % self.steps]
             self.targets.append(target)
             return segments.Hold(x, (target, self.omega), [])
         return self._sample(j // self.steps, t, x)
@@ -92,11 +92,11 @@ class _Samples:
             x_now = np.concatenate([x_rigid, x_now[lay.x.size:]])
             c_now = np.concatenate([v0, np.zeros((self.order - 1) * nv)])
             if self.rotor_thrust is not None:  # every rotor at its command for the inner loops' first u
-                x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, self.planner.steps[0])
+                x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, self.planner.step_targets[0])
         log = self.log
         log.t[j], log.solve_time[j], log.iterations[j], log.status[j], log.command[j] = t, took, iters, code, target
         self.done = j + 1
-        first = self.planner.steps[0]
+        first = self.planner.step_targets[0]
         self.targets.append(first)
         return segments.Hold(np.concatenate([x_now, c_now]), (first, self.omega),
                              [fallback_event(t, code)] if code else [])

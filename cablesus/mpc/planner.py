@@ -187,7 +187,7 @@ class Planner:
         self.plan_t = self.t_plan = math.nan  # when the last good plan starts, when this sample's does
         self.filter = CommandFilter(sc)
         self.c = self.held = None  # the filter's state at this sample as predicted, and the target it holds
-        self.steps = None  # this sample's targets, one per step (CommandFilter.ramp)
+        self.step_targets = None  # this sample's targets, one per step (CommandFilter.ramp)
         # the target leads the plan by the filter's delay, less half a step (a target is held over one); a
         # ramp's last step ends the sample, so its target is the plan's there
         self.lead = max(0.0, self.filter.delay - self.ts / (2 * self.filter.steps))
@@ -330,7 +330,7 @@ class Planner:
             target = self.filter.reach(self.c, target)
             start = self.held
             self.c = self.filter.ahead(self.c, target, start)
-        self.held, self.steps = target, self.filter.ramp(start, target)
+        self.held, self.step_targets = target, self.filter.ramp(start, target)
         return target
 
 
