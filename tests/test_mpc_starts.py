@@ -140,3 +140,44 @@ def test_the_mpc_keys_reach_the_plan():
     assert (s.U1_rate_max, s.U2_rate_max, s.z_rate_max, s.w_W, s.cable_rate) == (3.5, 7.25, 11.5, 0.85, 0.65)
     f = planner.CommandFilter(sc)
     assert (f.first_move, f.steps) == (0.0125, 3)
+
+
+def _starts_tool():
+    """tools/mpc_starts.py, loaded by path (tools/ is not a package)."""
+    import importlib.util
+
+    from helpers import ROOT
+
+    spec = importlib.util.spec_from_file_location("mpc_starts", ROOT / "tools" / "mpc_starts.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_starts_hover_level_unless_told_to_start_along_the_commands():
+    """tools/mpc_starts.py's team hovers: each quadrotor level and at rest by default, "commanded" only when
+    asked; an unknown choice is refused."""
+    tool = _starts_tool()
+    level, _ = tool.random_start("practical", 3, 3)
+    commanded, _ = tool.random_start("practical", 3, 3, quads="commanded")
+    for i in range(3):
+        assert level[f"R_{i}"] == np.eye(3).tolist() and level[f"W_{i}"] == [0.0, 0.0, 0.0]
+        assert f"R_{i}" not in commanded and f"W_{i}" not in commanded
+        assert level[f"q_{i}"] == commanded[f"q_{i}"] == [0.0, 0.0, 1.0]
+    assert level["R_p"] == commanded["R_p"] and level["W_p"] == commanded["W_p"]
+    with pytest.raises(ValueError, match="quads"):
+        tool.random_start("practical", 3, 3, quads="tilted")
+
+
+def test_a_level_hovering_team_under_a_tilted_plate_runs():
+    """The practical start with the team level and at rest (R_i = I, W_i = 0): the quadrotors are not along
+    their commands at t = 0 (the plate's spin turns the desired tensions), and every sample still solves."""
+    initial = {**PRACTICAL, **{f"R_{i}": np.eye(3).tolist() for i in range(3)},
+               **{f"W_{i}": [0.0, 0.0, 0.0] for i in range(3)}}
+    sc, traj = _run(initial, "slack", 0.5)
+    assert traj.complete, traj.stop_reason
+    vals = sc.layouts.x.unpack(sc.x0)
+    assert all(np.array_equal(vals[f"R_{i}"], np.eye(3)) for i in range(3))
+    assert (traj.mpc.status == 0).all() and np.isfinite(traj.x).all()
+    e_R = simulate.signals(traj, sc)["e_R"][0]
+    assert np.abs(e_R).max() > 1e-3  # the start is not the controller's own: its quadrotors are off their commands

@@ -3,7 +3,8 @@ anywhere").
 
 Kinds of start (``kind``), each with its own seeds (the plate's tilt about a random horizontal axis, a random
 yaw, a random spin, the ball at a random bearing; the team hovering with every cable vertical and still, each
-quadrotor along its command):
+quadrotor level and at rest, or with ``--quads commanded`` along its command, the attitude the controller would
+ask of it):
 
 * ``practical``: tilt 10-60 deg, spin up to 1.5 rad/s, the ball within 0.12 m;
 * ``violent``:   tilt 45-100 deg, spin 1-2.5 rad/s, the ball 0.2-1.2 m out;
@@ -13,8 +14,8 @@ quadrotor along its command):
 A hold (issue 24): at t_final |r_b| <= 0.01 m, the plate's attitude <= 1 deg (its whole rotation, yaw
 included), |o_p - o_d| <= 0.05 m, |v_p| <= 0.02 m/s, and the run complete.
 
-Usage: ``.venv/bin/python tools/mpc_starts.py practical [--cable slack|rigid] [--t-final 12] [--seeds 0-11]
-[--scenario base.toml]`` (``--scenario``: a scenario whose tables the starts override, e.g. a realistic team's).
+Usage: ``.venv/bin/python tools/mpc_starts.py practical [--cable slack|rigid] [--quads level|commanded]
+[--t-final 12] [--seeds 0-11] [--scenario base.toml]`` (``--scenario``: a scenario whose tables the starts override, e.g. a realistic team's).
 Prints one line per run and the count, with the solve times (wall, ms) of every sample but the first.
 """
 
@@ -46,8 +47,16 @@ def rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def random_start(kind: str, seed: int, n: int) -> tuple[dict, str]:
-    """The [initial] table of one start, and a line describing it."""
+QUADS = ("level", "commanded")
+"""How the hovering team's quadrotors start: level and at rest (R_i = I, W_i = 0: a team that hovers), or
+each along its command (R_i "commanded", e_R = 0: a state the controller prepared)."""
+
+
+def random_start(kind: str, seed: int, n: int, quads: str = "level") -> tuple[dict, str]:
+    """The [initial] table of one start (its quadrotors as ``quads`` says, one of ``QUADS``), and a line
+    describing it."""
+    if quads not in QUADS:
+        raise ValueError(f"quads must be one of {QUADS}, not {quads!r}")
     rng = np.random.default_rng(SEED_BASE[kind] + seed)
     (t0, t1), (w0, w1), (b0, b1) = RANGES[kind]
     tilt, azimuth, yaw = np.radians(rng.uniform(t0, t1)), rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
@@ -59,11 +68,13 @@ def random_start(kind: str, seed: int, n: int) -> tuple[dict, str]:
     initial = {"R_p": R.tolist(), "W_p": spin.tolist(), "r_b": ball.tolist(), "v_b": [0.0, 0.0]}
     for i in range(n):
         initial[f"q_{i}"], initial[f"w_{i}"] = [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]
+        if quads == "level":
+            initial[f"R_{i}"], initial[f"W_{i}"] = np.eye(3).tolist(), [0.0, 0.0, 0.0]
     return initial, (f"tilt {np.degrees(tilt):5.1f} deg, spin {np.linalg.norm(spin):4.2f} rad/s, "
                      f"ball {np.linalg.norm(ball):4.2f} m")
 
 
-def starts(kind: str, seeds: range, n: int) -> list[tuple[dict, str]]:
+def starts(kind: str, seeds: range, n: int, quads: str = "level") -> list[tuple[dict, str]]:
     if kind == "paper":
         return [({}, "the paper's printed start")]
     if kind == "grid":
@@ -71,7 +82,7 @@ def starts(kind: str, seeds: range, n: int) -> list[tuple[dict, str]]:
         grid = [({**{f"q_{i}": "commanded" for i in range(n)}, "r_b": [float(a), float(b)]},
                  f"r_b(0) = ({a:+.1f}, {b:+.1f}) m") for a in g for b in g]
         return [grid[j] for j in seeds if j < len(grid)]
-    return [random_start(kind, j, n) for j in seeds]
+    return [random_start(kind, j, n, quads) for j in seeds]
 
 
 def document(base: dict, initial: dict, cable: str, t_final: float) -> dict:
@@ -107,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("kind", choices=["practical", "violent", "paper", "grid"])
     ap.add_argument("--cable", default="slack", choices=["slack", "rigid"])
+    ap.add_argument("--quads", default="level", choices=QUADS,
+                    help="the hovering team's quadrotors: level and at rest (default), or along their commands")
     ap.add_argument("--t-final", type=float, default=None, help="default: 12 s (20 s for the paper's, 8 for the grid)")
     ap.add_argument("--seeds", default=None, help="a-b (default: 0-11; the grid 0-24)")
     ap.add_argument("--scenario", default=None, help="a base scenario (its tables, the start's [initial] on top)")
@@ -115,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     n = len(base.get("quadrotor", [])) or 3
     lo, hi = (int(s) for s in (args.seeds or ("0-24" if args.kind == "grid" else "0-11")).split("-"))
     t_final = args.t_final or {"paper": 20.0, "grid": 8.0}.get(args.kind, 12.0)
-    count, solves, runs = 0, [], starts(args.kind, range(lo, hi + 1), n)
+    count, solves, runs = 0, [], starts(args.kind, range(lo, hi + 1), n, args.quads)
     for j, (initial, what) in enumerate(runs):
         sc = from_document(document(base, initial, args.cable, t_final))
         t0 = time.perf_counter()
