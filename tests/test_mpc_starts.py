@@ -38,6 +38,14 @@ def _run(initial: dict, model: str, t_final: float = 0.3):
     return sc, simulate.run(sc)
 
 
+def _first_move(traj, sc) -> float:
+    """How far the second sample's target (the plan's first move) lies from the filter's output then (the
+    driver's, at that sample's record)."""
+    nv = command_size(sc.n)
+    j = int(np.flatnonzero(np.isclose(traj.t, traj.mpc.t[1], rtol=0, atol=1e-12))[-1])
+    return float(np.linalg.norm(traj.mpc.command[1] - traj.mpc.filter[j, :nv]))
+
+
 @pytest.mark.parametrize("model", ["rigid", "slack"])
 def test_vertical_still_cables_start_along_the_actual_cables(model):
     sc, traj = _run(PRACTICAL, model)
@@ -50,15 +58,16 @@ def test_vertical_still_cables_start_along_the_actual_cables(model):
     _, v0 = planner.initial_command(sc, sc.x0, log.command[0])
     assert np.abs(log.command[0] - v0).max() <= 1e-8 * (1 + np.abs(v0).max())
     assert np.abs(log.filter[0, :nv] - v0).max() <= 1e-12 * (1 + np.abs(v0).max())
-    assert not log.filter[0, nv:].any()
+    C = log.filter[0].reshape(-1, nv)
+    assert not C[1].any() and not C[4:].any()  # only the second and third derivatives move (bumpless_start)
     from cablesus.model import loader
 
     signals = loader.load("closed_loop_mpc_signals", family=sc.family)
     mu = np.asarray(signals.call({"x": sc.x0, "p": sc.p, "k": sc.k, "c": log.filter[0], "target": log.command[0],
                                   "omega": log.omega})["tension"]).reshape(sc.n, 3)
     assert np.abs(mu[:, :2]).max() <= 1e-9 * np.abs(mu).max() and (mu[:, 2] >= sc.control.mpc.tension_min - 1e-9).all()
-    # the first sample holds it; the next leaves rest by at most [mpc] first_move
-    assert np.linalg.norm(log.command[1] - log.command[0]) <= sc.control.mpc.first_move + 1e-9
+    # the first sample holds it; the next leads the filter's output by at most [mpc] first_move
+    assert _first_move(traj, sc) <= sc.control.mpc.first_move + 1e-6
     # every planned command inside the plan's bounds
     o = planner.solver(sc)[0].ocp
     U = log.command[:, :6]
@@ -72,7 +81,7 @@ def test_the_papers_printed_start_runs(model):
     sc, traj = _run({}, model)
     assert traj.complete, traj.stop_reason
     assert (traj.mpc.status == 0).all() and np.isfinite(traj.mpc.command).all()
-    assert np.linalg.norm(traj.mpc.command[1] - traj.mpc.command[0]) <= sc.control.mpc.first_move + 1e-9
+    assert _first_move(traj, sc) <= sc.control.mpc.first_move + 1e-6
 
 
 def test_the_filter_model_is_the_generated_filter():
@@ -169,15 +178,38 @@ def test_the_starts_hover_level_unless_told_to_start_along_the_commands():
         tool.random_start("practical", 3, 3, quads="tilted")
 
 
-def test_a_level_hovering_team_under_a_tilted_plate_runs():
-    """The practical start with the team level and at rest (R_i = I, W_i = 0): the quadrotors are not along
-    their commands at t = 0 (the plate's spin turns the desired tensions), and every sample still solves."""
+def test_a_level_hovering_team_starts_bumpless():
+    """The practical start with the team level and at rest (R_i = I, W_i = 0), not along its commands: a filter at
+    rest would ask every quadrotor to tilt and turn at once; ``bumpless_start``'s derivatives put each thrust
+    command along its quadrotor's axis (e_R = 0) and cut the attitude-rate error, within the size its weight
+    allows; the run takes every sample."""
+    from cablesus.model import loader
+
     initial = {**PRACTICAL, **{f"R_{i}": np.eye(3).tolist() for i in range(3)},
                **{f"W_{i}": [0.0, 0.0, 0.0] for i in range(3)}}
     sc, traj = _run(initial, "slack", 0.5)
     assert traj.complete, traj.stop_reason
-    vals = sc.layouts.x.unpack(sc.x0)
-    assert all(np.array_equal(vals[f"R_{i}"], np.eye(3)) for i in range(3))
     assert (traj.mpc.status == 0).all() and np.isfinite(traj.x).all()
-    e_R = simulate.signals(traj, sc)["e_R"][0]
-    assert np.abs(e_R).max() > 1e-3  # the start is not the controller's own: its quadrotors are off their commands
+    x0 = sc.x0
+    assert all(np.array_equal(sc.layouts.x.unpack(x0)[f"R_{i}"], np.eye(3)) for i in range(3))
+    nv, omega = command_size(sc.n), traj.mpc.omega
+    C = traj.mpc.filter[0].reshape(-1, nv)
+    v0 = C[0]
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+
+    def at(c):
+        out = signals.call({"x": x0, "p": sc.p, "k": sc.k, "c": c.ravel(), "target": v0, "omega": omega})
+        return (np.asarray(out["thrust"]).reshape(sc.n, 3), np.abs(np.asarray(out["e_R"])).max(),
+                np.abs(np.asarray(out["e_W"])).max())
+
+    rest = np.zeros_like(C)
+    rest[0] = v0
+    _, e_R_rest, e_W_rest = at(rest)
+    u, e_R, e_W = at(C)
+    assert e_R_rest > 0.05 and e_W_rest > 1.0  # at rest the filter asks a jump of these vehicles
+    assert np.abs(u[:, :2]).max() <= 1e-9 * np.abs(u).max() and e_R <= 1e-9  # thrust along each (level) axis
+    assert e_W < 0.5 * e_W_rest
+    assert np.abs(C[3]).max() / omega ** 3 <= np.sqrt(C[3].size) * e_W_rest / planner.BUMPLESS_WEIGHT
+    assert not C[1].any() and not C[4:].any()
+    # the driver starts from exactly that state, and the planner predicted the next sample from it
+    assert np.array_equal(planner.bumpless_start(sc, x0, v0, C.shape[0]), C.ravel())

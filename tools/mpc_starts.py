@@ -15,7 +15,8 @@ A hold (issue 24): at t_final |r_b| <= 0.01 m, the plate's attitude <= 1 deg (it
 included), |o_p - o_d| <= 0.05 m, |v_p| <= 0.02 m/s, and the run complete.
 
 Usage: ``.venv/bin/python tools/mpc_starts.py practical [--cable slack|rigid] [--quads level|commanded]
-[--t-final 12] [--seeds 0-11] [--scenario base.toml]`` (``--scenario``: a scenario whose tables the starts override, e.g. a realistic team's).
+[--t-final 12] [--seeds 0-11] [--scenario base.toml]`` (``--scenario``: a scenario whose tables the starts
+override, e.g. a realistic team's).
 Prints one line per run and the count, with the solve times (wall, ms) of every sample but the first.
 """
 
@@ -143,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
               f"attitude {f['attitude_deg']:.2g} deg, |o_p - o_d| {f['position']:.2g} m, |v_p| {f['speed']:.2g} m/s; "
               f"{time.perf_counter() - t0:.1f} s wall, solve median {median}{sat}", flush=True)
     ms = np.concatenate(solves)
+    if not ms.size:  # every run stopped before its second sample
+        print(f"{args.kind}, {args.cable} cables, {t_final:g} s: held {count}/{len(runs)}; no solves after a first")
+        return 0
     print(f"{args.kind}, {args.cable} cables, {t_final:g} s: held {count}/{len(runs)}; solves (all samples but "
           f"each run's first) median {np.median(ms):.2f} ms, 99th percentile {np.percentile(ms, 99):.2f} ms, "
           f"max {ms.max():.1f} ms")

@@ -87,10 +87,10 @@ class _Samples:
         lay, nv = self.sc.layouts, self.nv
         x_now, c_now = x[:self.base_size], (x[self.base_size:] if j else None)
         target, took, iters, code = self.planner.sample(t, x_now[:lay.x_bp.size], None if c_now is None else c_now[:nv])
-        if c_now is None:  # the filter starts at rest, on the command the actual cables carry
+        if c_now is None:  # the filter starts on the command the actual cables carry, bumpless
             x_rigid, v0 = initial_command(self.sc, x_now[:lay.x.size], target)
             x_now = np.concatenate([x_rigid, x_now[lay.x.size:]])
-            c_now = np.concatenate([v0, np.zeros((self.order - 1) * nv)])
+            c_now = self.planner.begin(x_rigid, v0)
             if self.rotor_thrust is not None:  # every rotor at its command for the inner loops' first u
                 x_now[self.rotor_thrust] = self._rotor_start(x_rigid, c_now, self.planner.step_targets[0])
         log = self.log

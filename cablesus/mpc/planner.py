@@ -4,7 +4,8 @@ The plan's state is the ball-plate state followed by the command the inner loops
 (cablesus/mpc/ocp.py), so every plan starts from the command in force: at the first sample the one whose
 desired tensions lie along the *actual* cables (``cable_command``), later the command filter's own value
 one sample ahead, which the planner predicts exactly (``CommandFilter``).  The filter's target is the
-plan's command one filter delay ahead, so the filter's output follows the plan.
+plan's command one filter delay ahead, so the filter's output follows the plan.  The filter starts bumpless
+(``bumpless_start``): its derivatives ask the vehicles, as they are at t = 0, for no tilt and no turn.
 
 A failed sample never stops the run silently.  Its status is recorded
 (``STATUS``) and the command falls back: to the same step without the
@@ -148,15 +149,17 @@ class CommandFilter:
         frac = np.arange(1, self.steps) / self.steps
         return np.vstack([start[None, :] + frac[:, None] * (end - start)[None, :], end[None, :]])
 
-    def reach(self, c: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """``target``, but within ``[mpc] first_move`` of the filter's output when the filter is at rest (every
-        derivative 0: its start).  From rest, a jump of the target is a jump of the command's fifth derivative alone,
-        omega^5 (target - v), on states that are all 0: the driver's first step, judged on that derivative
-        against the absolute tolerance, collapses below 1e-9 s for a jump of about 3 (measured).  Once the
-        filter moves, its derivatives set that step's scale, and the target is the plan's."""
+    def reach(self, c: np.ndarray, target: np.ndarray, first: bool = False) -> np.ndarray:
+        """``target``, but within ``[mpc] first_move`` of the filter's output at the plan's ``first`` move or when
+        the filter is at rest (every derivative 0).  From rest, a jump of the target is a jump of the command's
+        fifth derivative alone, omega^5 (target - v), on states that are all 0: the driver's first step, judged on
+        that derivative against the absolute tolerance, collapses below 1e-9 s for a jump of about 3 (measured).
+        The first move is bounded too when the filter starts in motion (``bumpless_start``): it is a jump from
+        the command the vehicles were started on.  Later, once the filter moves, its derivatives set that
+        step's scale, and the target is the plan's."""
         C = c.reshape(self.order, self.nv)
         scale = (self.order / self.delay) ** np.arange(self.order)  # omega^j: each derivative in the command's units
-        if np.abs(C[1:] / scale[1:, None]).max() > REST:
+        if not first and np.abs(C[1:] / scale[1:, None]).max() > REST:
             return target
         e = target - C[0]
         size = np.linalg.norm(e)
@@ -185,6 +188,7 @@ class Planner:
         self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
         self.X = self.W = None
         self.plan_t = self.t_plan = math.nan  # when the last good plan starts, when this sample's does
+        self.held_plans = 0  # targets held from a plan so far (``_hold``)
         self.filter = CommandFilter(sc)
         self.c = self.held = None  # the filter's state at this sample as predicted, and the target it holds
         self.step_targets = None  # this sample's targets, one per step (CommandFilter.ramp)
@@ -311,7 +315,8 @@ class Planner:
         finite = np.isfinite(w0).all() and np.isfinite(Xn).all() and np.isfinite(Wn).all()
         if ok and finite:
             self.X, self.W, self.plan_t = Xn, Wn, t
-            if first:  # the filter starts at rest on the plan's first command, and holds it over the first sample
+            if first:  # the filter starts on the plan's first command and holds it over the first sample (the
+                # driver's start adds the bumpless derivatives: Planner.begin)
                 target = self.target(Xn[o.command, 0])
                 self.c = np.concatenate([target, np.zeros((self.filter.order - 1) * target.size)])
             else:
@@ -322,16 +327,80 @@ class Planner:
             return self._hold(self.target(self.planned(self.X, t - self.plan_t + self.lead))), elapsed, iters, status
         return self._hold(self.c[:self.filter.nv].copy()), elapsed, iters, 3
 
+    def begin(self, x: np.ndarray, v0: np.ndarray) -> np.ndarray:
+        """The command filter's state at the first sample: v0 with the second and third derivatives that make
+        the inner loops' start bumpless for the vehicles as they are (``bumpless_start``), the first and fourth
+        0; and the planner's prediction of the filter one sample ahead from it."""
+        c0 = bumpless_start(self.sc, x, v0, self.filter.order)
+        self.c = self.filter.ahead(c0, self.held)
+        return c0
+
     def _hold(self, target: np.ndarray) -> np.ndarray:
         """``target`` held over the next sample, within the filter's reach (``CommandFilter.reach``): the
         filter's state there as the planner predicts it."""
         start = target
         if self.X is not None and self.held is not None and self.c is not None:
-            target = self.filter.reach(self.c, target)
+            self.held_plans += 1  # the first sample's plan holds its command; the next one is the first move
+            target = self.filter.reach(self.c, target, first=self.held_plans <= 2)
             start = self.held
             self.c = self.filter.ahead(self.c, target, start)
         self.held, self.step_targets = target, self.filter.ramp(start, target)
         return target
+
+
+BUMPLESS_WEIGHT = 30.0
+"""rad/s: what the third derivative's match of the quadrotors' rates trades against its size.  Each unit of
+the filter's third derivative over omega^3 costs as much as this much attitude-rate error left at t = 0
+(measured on issue 24's starts: at 100 one violent start stalls at 0.38 s, with no weight the grid's vertical
+plate asks up to 0.9 omega^3 and the driver's step collapses at t = 0 on five of its starts; 30 keeps both)."""
+
+
+def bumpless_start(sc: Loaded, x: np.ndarray, v0: np.ndarray, order: int) -> np.ndarray:
+    """The command filter's state [v0; 0; v0''; v0'''; 0] at the rigid state x: the derivatives chosen so that
+    the inner loops ask the quadrotors, as they are at t = 0, for no jump.
+
+    The inner loops' thrust command u_i depends on the command's second derivative (through the cable loop's
+    feedforward of q_id'') and the desired attitude rate on its third, each affinely given the lower ones.
+    A filter at rest asks a hovering (level) quadrotor under a tilted, spinning plate to tilt and turn at once,
+    up to 90 degrees and 2e3 rad/s away (issue 24's violent starts: every one fell within 0.1 s).  So:
+
+    * v0'' is the least-norm second derivative with every u_i along its quadrotor's actual thrust axis R_i e3
+      (no tilt asked; 0 when the quadrotors start along their commands);
+    * v0''' the third derivative that brings the attitude-rate error e_W toward 0, weighted against its size
+      (``BUMPLESS_WEIGHT``): the rates that need derivatives larger than the filter carries smoothly are left.
+
+    The first derivative stays 0 (the desired tensions held on the cables as they turn took the paper's start
+    into chattering cables within 5 ms, measured) and the fourth too (M = 0 made the driver's step collapse on
+    the grid's vertical plate).  Each level is evaluated on the generated ``closed_loop_mpc_signals``: unit
+    columns of an affine map are exact."""
+    from cablesus.model import loader
+
+    lay, n, nv = sc.layouts, sc.n, v0.size
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+    omega = sc.control.mpc.command_bandwidth
+    vals = lay.x.unpack(x)
+    across = [np.linalg.svd(vals[f"R_{i}"][:, 2].reshape(1, 3))[2][1:] for i in range(n)]  # 2 x 3 each
+    C = np.zeros((order, nv))
+    C[0] = v0
+
+    def residual(level: int) -> np.ndarray:
+        out = signals.call({"x": x, "p": sc.p, "k": sc.k, "c": C.ravel(), "target": v0, "omega": omega})
+        if level == 2:
+            u = np.asarray(out["thrust"]).reshape(n, 3)
+            return np.concatenate([across[i] @ u[i] for i in range(n)])
+        return np.asarray(out["e_W"]).ravel()
+
+    for level, weight in ((2, 0.0), (3, BUMPLESS_WEIGHT)):
+        r0 = residual(level)
+        J = np.empty((r0.size, nv))
+        for j in range(nv):
+            C[level, j] = 1.0
+            J[:, j] = residual(level) - r0
+            C[level, j] = 0.0
+        A = J * omega ** level  # in units of omega^level: the filter's own scale for this derivative
+        y = np.linalg.lstsq(np.vstack([A, weight * np.eye(nv)]), np.concatenate([-r0, np.zeros(nv)]), rcond=None)[0]
+        C[level] = y * omega ** level
+    return C.ravel()
 
 
 def cable_command(sc: Loaded, x: np.ndarray, mu: np.ndarray) -> np.ndarray:
@@ -360,8 +429,8 @@ def cable_command(sc: Loaded, x: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 
 def initial_command(sc: Loaded, x: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x0, v0): where the command filter starts (at rest), and the initial state with every "commanded" cable and
-    quadrotor attitude set from the predictive controller's own commands.
+    """(x0, v0): the initial state with every "commanded" cable and quadrotor attitude set from the predictive
+    controller's own commands, and the command the filter starts on (``bumpless_start`` adds its derivatives).
 
     Cables set "commanded" start along the first target's tensions.  Then v0 is the command whose desired
     tensions lie along the *actual* cables (``cable_command``), with the target's tension along each: the
