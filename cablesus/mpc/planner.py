@@ -390,7 +390,7 @@ def bumpless_start(sc: Loaded, x: np.ndarray, v0: np.ndarray, order: int) -> np.
             return np.concatenate([across[i] @ u[i] for i in range(n)])
         return np.asarray(out["e_W"]).ravel()
 
-    for level, weight in ((2, 0.0), (3, BUMPLESS_WEIGHT)):
+    for level, weight in ((2, 0.0), (3, BUMPLESS_WEIGHT))[:max(0, order - 2)]:  # a filter of order 5 has both
         r0 = residual(level)
         J = np.empty((r0.size, nv))
         for j in range(nv):
