@@ -3,8 +3,9 @@
 Kinds of check: *regression* (starts whose step size collapsed below 1e-9 s at t = 0: the team hovering with its
 cables vertical and still under a tilted, spinning plate, rigid and slack cables; the paper's printed start,
 its cables 80 degrees off their commands) and *property* (the first command is the one along the actual
-cables, the command filter leaves rest by at most [mpc] first_move, the planned commands are finite and inside their
-bounds).  Short runs: a few seconds each.
+cables, the plan's first move leads the command filter by at most [mpc] first_move, the filter starts bumpless
+and as the planner predicts it, the planned commands are finite and inside their bounds).  Short runs: a few
+seconds each.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def test_vertical_still_cables_start_along_the_actual_cables(model):
     assert np.abs(log.filter[0, :nv] - v0).max() <= 1e-12 * (1 + np.abs(v0).max())
     C = log.filter[0].reshape(-1, nv)
     assert not C[1].any() and not C[4:].any()  # only the second and third derivatives move (bumpless_start)
+    # the quadrotors start along their commands: no tilt to take back, so no second derivative
+    assert np.abs(C[2]).max() <= 1e-9 * log.omega ** 2 * (1 + np.abs(v0).max())
     from cablesus.model import loader
 
     signals = loader.load("closed_loop_mpc_signals", family=sc.family)
@@ -209,7 +212,49 @@ def test_a_level_hovering_team_starts_bumpless():
     assert e_R_rest > 0.05 and e_W_rest > 1.0  # at rest the filter asks a jump of these vehicles
     assert np.abs(u[:, :2]).max() <= 1e-9 * np.abs(u).max() and e_R <= 1e-9  # thrust along each (level) axis
     assert e_W < 0.5 * e_W_rest
-    assert np.abs(C[3]).max() / omega ** 3 <= np.sqrt(C[3].size) * e_W_rest / planner.BUMPLESS_WEIGHT
     assert not C[1].any() and not C[4:].any()
-    # the driver starts from exactly that state, and the planner predicted the next sample from it
+    # the third derivative minimizes |e_W|^2 + (weight |v'''| / omega^3)^2 given the second: no step along any
+    # direction lowers that cost (with no weight, or another, the minimizer moves and some step does)
+
+    def cost(third):
+        D = C.copy()
+        D[3] = third
+        out = signals.call({"x": x0, "p": sc.p, "k": sc.k, "c": D.ravel(), "target": v0, "omega": omega})
+        return float(np.sum(np.asarray(out["e_W"]) ** 2) + np.sum((planner.BUMPLESS_WEIGHT * third / omega ** 3) ** 2))
+
+    def gradient(third):  # the cost is quadratic in the third derivative: central differences are exact
+        h = 1e-3 * omega ** 3
+        return np.array([(cost(third + h * e) - cost(third - h * e)) / (2 * h) for e in np.eye(nv)])
+
+    assert cost(C[3]) < cost(np.zeros(nv))
+    assert np.abs(gradient(C[3])).max() <= 1e-6 * np.abs(gradient(np.zeros(nv))).max()
+    # the driver starts from exactly that state, and the planner predicts the next sample from it
     assert np.array_equal(planner.bumpless_start(sc, x0, v0, C.shape[0]), C.ravel())
+    _assert_predicted_first_sample(sc, traj)
+
+
+def _assert_predicted_first_sample(sc, traj) -> None:
+    """The planner's prediction of the filter one sample after the bumpless start (``Planner.begin``: its
+    target held, or ramped over ``target_steps``) against the driver's filter at the second sample."""
+    nv = command_size(sc.n)
+    f = planner.CommandFilter(sc)
+    j = int(np.flatnonzero(np.isclose(traj.t, traj.mpc.t[1], rtol=0, atol=1e-12))[-1])
+    predicted = f.ahead(traj.mpc.filter[0], traj.mpc.command[0]).reshape(-1, nv)
+    driven = traj.mpc.filter[j].reshape(-1, nv)
+    scale = traj.mpc.omega ** np.arange(predicted.shape[0])[:, None] * (1 + np.abs(predicted[0]).max())
+    assert np.abs((predicted - driven) / scale).max() <= 1e-7
+
+
+def test_a_free_start_with_a_ramped_target_is_predicted():
+    """Every cable "commanded" (the plan chooses the first command, as on the ball grid) with the filter's target
+    ramped in four steps a sample: the first sample holds the command in force, so the driver's filter one sample
+    on is the planner's prediction from the bumpless start."""
+    initial = {**{f"q_{i}": "commanded" for i in range(3)}, "R_p": np.eye(3).tolist(), "W_p": [0.3, -0.2, 0.4],
+               "r_b": [0.2, -0.1], "v_b": [0.0, 0.0]}
+    doc = {"controller": {"kind": "mpc"}, "reference": {"position": [0.0, 0.0, 0.0]}, "initial": initial,
+           "mpc": {"target_steps": 4}, "simulation": {"t_final": 0.1, "cable_model": "rigid"}}
+    sc = config.from_document(doc)
+    traj = simulate.run(sc)
+    assert traj.complete, traj.stop_reason
+    assert (traj.mpc.status == 0).all()
+    _assert_predicted_first_sample(sc, traj)

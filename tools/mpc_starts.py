@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("kind", choices=["practical", "violent", "paper", "grid"])
     ap.add_argument("--cable", default="slack", choices=["slack", "rigid"])
     ap.add_argument("--quads", default="level", choices=QUADS,
-                    help="the hovering team's quadrotors: level and at rest (default), or along their commands")
+                    help="the hovering team's quadrotors: level and at rest (default), or along their commands; "
+                         "practical and violent only (the paper's start and the grid keep their own)")
     ap.add_argument("--t-final", type=float, default=None, help="default: 12 s (20 s for the paper's, 8 for the grid)")
     ap.add_argument("--seeds", default=None, help="a-b (default: 0-11; the grid 0-24)")
     ap.add_argument("--scenario", default=None, help="a base scenario (its tables, the start's [initial] on top)")
@@ -143,8 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{j:2d} {what}: {'held' if ok else 'not held'}; {traj.stop_reason}; |r_b| {f['r_b']:.2g} m, "
               f"attitude {f['attitude_deg']:.2g} deg, |o_p - o_d| {f['position']:.2g} m, |v_p| {f['speed']:.2g} m/s; "
               f"{time.perf_counter() - t0:.1f} s wall, solve median {median}{sat}", flush=True)
-    ms = np.concatenate(solves)
-    if not ms.size:  # every run stopped before its second sample
+    ms = np.concatenate(solves) if solves else np.zeros(0)
+    if not ms.size:  # no run, or every run stopped before its second sample
         print(f"{args.kind}, {args.cable} cables, {t_final:g} s: held {count}/{len(runs)}; no solves after a first")
         return 0
     print(f"{args.kind}, {args.cable} cables, {t_final:g} s: held {count}/{len(runs)}; solves (all samples but "

@@ -188,7 +188,7 @@ class Planner:
         self.ts, self.dt_node, self.K = 1.0 / sc.control.mpc.rate, s.dt_node, s.nodes
         self.X = self.W = None
         self.plan_t = self.t_plan = math.nan  # when the last good plan starts, when this sample's does
-        self.held_plans = 0  # targets held from a plan so far (``_hold``)
+        self.moved = False  # whether a plan's first move has been held (``_hold``)
         self.filter = CommandFilter(sc)
         self.c = self.held = None  # the filter's state at this sample as predicted, and the target it holds
         self.step_targets = None  # this sample's targets, one per step (CommandFilter.ramp)
@@ -319,9 +319,10 @@ class Planner:
                 # driver's start adds the bumpless derivatives: Planner.begin)
                 target = self.target(Xn[o.command, 0])
                 self.c = np.concatenate([target, np.zeros((self.filter.order - 1) * target.size)])
+                self.held = target  # the command in force from the start: no ramp from a guess never applied
             else:
                 target = self.target(self.planned(Xn, self.lead))
-            return self._hold(target), elapsed, iters, status
+            return self._hold(target, opening=first), elapsed, iters, status
         status = 1 if finite else 2
         if self.X is not None and t - self.plan_t < self.K * self.dt_node:  # the last good plan, now
             return self._hold(self.target(self.planned(self.X, t - self.plan_t + self.lead))), elapsed, iters, status
@@ -335,13 +336,14 @@ class Planner:
         self.c = self.filter.ahead(c0, self.held)
         return c0
 
-    def _hold(self, target: np.ndarray) -> np.ndarray:
+    def _hold(self, target: np.ndarray, opening: bool = False) -> np.ndarray:
         """``target`` held over the next sample, within the filter's reach (``CommandFilter.reach``): the
-        filter's state there as the planner predicts it."""
+        filter's state there as the planner predicts it.  ``opening``: the first sample's own plan, which holds
+        the command in force (the move after it is the first move)."""
         start = target
         if self.X is not None and self.held is not None and self.c is not None:
-            self.held_plans += 1  # the first sample's plan holds its command; the next one is the first move
-            target = self.filter.reach(self.c, target, first=self.held_plans <= 2)
+            target = self.filter.reach(self.c, target, first=not self.moved)
+            self.moved = self.moved or not opening
             start = self.held
             self.c = self.filter.ahead(self.c, target, start)
         self.held, self.step_targets = target, self.filter.ramp(start, target)
