@@ -42,8 +42,8 @@ class MPCOptions:
                                                                        "angular acceleration command U2 (each entry)")
     tension_rate: float = setting(500.0, "positive", "N/s", "how fast the plan may change its internal "
                                                             "tensions (each coordinate)")
-    first_move: float = setting(0.5, "positive", "", "how far (in the command's units, 2-norm) the first "
-                                                     "target may lead the command filter at rest")
+    first_move: float = setting(0.5, "positive", "", "how far (in the command's units, 2-norm) the plan's "
+                                                     "first target may lead the command filter")
     spin_weight: float = setting(0.3, "positive", "s^2/rad^2", "the plan's weight on the plate's angular "
                                                                "velocity W_p (per node)")
     target_steps: int = setting(1, "steps", "", "steps of the filter's target within a sample: 1 holds each "
