@@ -170,7 +170,7 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
         lib.lrk_advance.restype = ctypes.c_int
         lib.lrk_advance.argtypes = [_P, ctypes.c_double, ctypes.c_long, DOUBLE_P, ctypes.c_long,
                                     ctypes.POINTER(ctypes.c_long), DOUBLE_P, DOUBLE_P]
-        for name in ("lrk_t_now", "lrk_stop_t", "lrk_stop_value"):
+        for name in ("lrk_t_now", "lrk_stop_t", "lrk_stop_value", "lrk_h_next"):
             getattr(lib, name).restype = ctypes.c_double
             getattr(lib, name).argtypes = [_P]
         for name in ("lrk_x_now", "lrk_x_stop"):

@@ -295,3 +295,73 @@ def test_the_stall_window_spans_the_predictive_controllers_samples(monkeypatch):
     assert res.status == "stalled" and len(log.t) < 20, (res.status, len(log.t))
     assert len(attempts) == len(log.t) >= 2 and max(attempts) < WINDOW, attempts  # no sample alone fills one
     assert res.stop_t == res.t[-1] < 0.4 and np.isfinite(res.x).all()
+
+
+@pytest.mark.timeout(180)
+def test_a_sampled_run_continues_its_step_size_across_samples(monkeypatch):
+    """Each sample's segment starts with the step the last one would have taken next (``Result.h_next``:
+    the proposal after the last step its end did not cut), not with Hairer's fresh choice: the same run to the
+    tolerance, with fewer evaluations (measured here: about 10 % fewer over 0.4 s).  After an event the next
+    segment starts afresh."""
+    from cablesus.mpc import closed_loop
+
+    calls = []
+    real = integrate.integrate
+
+    def recorded(*args, **kw):
+        res = real(*args, **kw)
+        calls.append((kw.get("h_init"), res))
+        return res
+
+    def fresh(*args, **kw):
+        return real(*args, **{**kw, "h_init": None})
+
+    sc = _mpc_scenario(0.4)
+    monkeypatch.setattr(integrate, "integrate", recorded)
+    cont, _ = closed_loop.run(sc)
+    monkeypatch.setattr(integrate, "integrate", fresh)
+    afresh, _ = closed_loop.run(sc)
+    assert cont.status == afresh.status == "done" and len(calls) == 20
+    assert calls[0][0] is None  # the first sample: nothing to continue
+    for (_, before), (h_init, _) in zip(calls, calls[1:]):
+        assert before.status == "done" and h_init == before.h_next and 0 < h_init <= sc.settings.dt_max
+    assert cont.n_eval < 0.95 * afresh.n_eval, (cont.n_eval, afresh.n_eval)
+    # the same trajectory to the tolerance (rtol 1e-8 per step; the records are on the same grid)
+    assert np.array_equal(cont.t, afresh.t)
+    assert np.abs(cont.x - afresh.x).max() <= 1e-6 * (1 + np.abs(afresh.x).max())
+
+
+def test_a_segment_after_an_event_starts_afresh(monkeypatch):
+    """The step size carries from a sample's end to the next sample, never across an event: the slack-cable
+    model's releases and impacts, sampled at 50 Hz (a sampler that holds nothing), restart with the driver's
+    own first step while each sample that follows a completed one continues that one's."""
+    from cablesus.run import hybrid, segments
+    from cablesus.run.segments import Hold
+    from cablesus.layout import slack_state
+
+    calls = []
+    real = integrate.integrate
+
+    def recorded(*args, **kw):
+        res = real(*args, **kw)
+        calls.append((kw.get("h_init"), kw["t0"], res))
+        return res
+
+    monkeypatch.setattr(integrate, "integrate", recorded)
+    sc = config.from_document({"simulation": {"cable_model": "slack", "t_final": 0.1}})
+    x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(sc.n)])
+    loop = segments.Loop("closed_loop_slack", (sc.p, sc.k), slack_state(sc.n),
+                         hybrid.SlackCables(sc.p, sc.k, sc.layouts, sc.family, "closed_loop_slack"))
+    res = segments.run(loop, x0, sc.settings.driver(), method="lie-dop853",
+                       sampler=segments.Sampler(50.0, lambda j, t, x: Hold(x, (), [])))
+    assert res.status == "done" and any(e.kind == "release" for e in res.events)
+    samples = {round(j / 50.0, 12) for j in range(5)}
+    events = continued = 0
+    for (_, _, before), (h_init, t0, _) in zip(calls, calls[1:]):
+        if before.status == "event":
+            events += 1
+            assert h_init is None
+        elif round(t0, 12) in samples:
+            continued += 1
+            assert h_init == before.h_next > 0
+    assert events and continued == 4, (events, continued)

@@ -149,6 +149,7 @@ class Result:
     mode: np.ndarray | None = None    # (n, N) per record: which cables are taut (1.0) in the slack model; None: rigid
     sample: np.ndarray | None = None  # per record: the index of the controller's sample in force; None: not sampled
     events: list[Event] = field(default_factory=list)  # what the run met (releases, impacts, fallbacks), in order
+    h_next: float = math.nan  # the step the driver would take next (lrk_h_next): where a continuation starts
 
 
 def _driver() -> ctypes.CDLL:
@@ -227,8 +228,8 @@ def _function_spec(spec: Spec, function: str, info: dict, args: Sequence[np.ndar
 
 
 def _method_spec(spec: Spec, m: Method, *, rtol: float, atol: float, dt: float, dt_max: float, t_final: float,
-                 pin: _Pinned) -> None:
-    """The tableau and the step-size control."""
+                 pin: _Pinned, h_init: float | None = None) -> None:
+    """The tableau and the step-size control; ``h_init``: an adaptive method's first step (None: Hairer's)."""
     s = m.A.shape[0]
     nk = s + 1 + (0 if m.A_extra is None else m.A_extra.shape[0])
     spec.stages = s
@@ -240,7 +241,7 @@ def _method_spec(spec: Spec, m: Method, *, rtol: float, atol: float, dt: float, 
         spec.A_extra = pin.ptr(m.A_extra[:, :nk])
         spec.D, spec.n_dense = pin.ptr(m.D[:, :nk]), m.D.shape[0]
         spec.err_exponent = 1.0 / (m.error_order + 1)
-        spec.h_init = 0.0
+        spec.h_init = 0.0 if h_init is None else min(h_init, dt_max)
     else:
         spec.h_init = dt  # the fixed step is dt itself: dt_max does not apply
     spec.rtol, spec.atol, spec.h_min, spec.t_final = rtol, atol, DT_MIN, t_final
@@ -262,7 +263,8 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
               method_name: str, t_final: float, record_dt: float, rtol: float, atol: float, dt: float,
               dt_max: float, min_tension_command: float, max_speed: float, max_rate: float,
               max_steps_per_second: float, progress: Callable[[float], None] | None = None,
-              family=None, t0: float = 0.0, stall_window: StallWindow | None = None) -> Result:
+              family=None, t0: float = 0.0, stall_window: StallWindow | None = None,
+              h_init: float | None = None) -> Result:
     """Integrate ``function``'s ``xdot`` from x0 at t0 to t_final (see the module doc): one driver call.
 
     ``args`` are the generated function's inputs in order, with ``None`` in the
@@ -271,7 +273,9 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     ends with status "event" where a guard turns negative: ``stop_t``, ``stop_x`` and ``stop_index`` (the
     guard) give the event, located to EVENT_TOL on the dense output, and the records run up to it.
     ``stall_window`` (a previous call's ``Result.stall_window``) continues that call's stall window; None opens
-    a fresh one at t0.  A run of several calls is cablesus.run.segments'.
+    a fresh one at t0.  ``h_init`` (an adaptive method's first step; a previous call's ``Result.h_next``)
+    continues that call's step size; None: Hairer's choice from x0.  A run of several calls is
+    cablesus.run.segments'.
     """
     m = method(method_name)
     info = artifacts.manifest(family)["functions"][function]
@@ -279,7 +283,7 @@ def integrate(function: str, args: Sequence[np.ndarray | None], x0: np.ndarray, 
     pin = _Pinned()
     spec = Spec()
     _function_spec(spec, function, info, args, layout, family, pin)
-    _method_spec(spec, m, rtol=rtol, atol=atol, dt=dt, dt_max=dt_max, t_final=t_final, pin=pin)
+    _method_spec(spec, m, rtol=rtol, atol=atol, dt=dt, dt_max=dt_max, t_final=t_final, pin=pin, h_init=h_init)
     _stops_spec(spec, m, layout, min_tension_command=min_tension_command, max_speed=max_speed, max_rate=max_rate,
                 max_steps_per_second=max_steps_per_second, window=stall_window or StallWindow(0, t0), pin=pin)
     # adaptive: the grid times themselves (dense output); fixed: the first step end at or after each
@@ -325,6 +329,6 @@ def _drive(spec: Spec, t0: float, x0: np.ndarray, rec_t: np.ndarray, t_final: fl
         return Result(t_rec[keepers], x_rec[keepers], status,
                       math.nan if status is Status.DONE else lib.lrk_stop_t(S), stop_x,
                       lib.lrk_stop_index(S), lib.lrk_stop_value(S), counts[0], counts[1], counts[2], wall,
-                      _stall_window(lib, S))
+                      _stall_window(lib, S), h_next=lib.lrk_h_next(S))
     finally:
         lib.lrk_free(S)

@@ -105,6 +105,7 @@ class _Records:
     wall: float = 0.0
     window: integrate.StallWindow | None = None
     last: tuple[np.ndarray, np.ndarray | None] | None = None  # the last record's state and mode
+    h_next: float | None = None  # the step a sample's segment continues with (None: the driver chooses afresh)
 
     def add(self, t: np.ndarray, x: np.ndarray, mode: np.ndarray | None, sample: int) -> None:
         self.t.append(t)
@@ -118,6 +119,9 @@ class _Records:
     def segment(self, res: integrate.Result, mode: np.ndarray | None, sample: int) -> None:
         """A driver call's records after its first (the state it started from, recorded already)."""
         self.window = res.stall_window
+        # a segment that reached its end hands its step size on to the next sample's; after an event or a stop
+        # the next segment starts afresh (an impact changes the state, the step that suited it says nothing)
+        self.h_next = res.h_next if res.status is Status.DONE and res.h_next > 0 else None
         self.counts += (res.n_eval, res.n_accept, res.n_reject)
         self.wall += res.wall_s
         self.add(res.t[1:], res.x[1:], mode, sample)
@@ -158,10 +162,12 @@ def run(loop: Loop, x0: np.ndarray, settings: dict, *, method: str, family=None,
 def _span(loop: Loop, rec: _Records, x: np.ndarray, mode: np.ndarray | None, held: tuple, t: float, settings: dict,
           method: str, family, sample: int, progress) -> tuple | None:
     """From (t, x) to settings["t_final"], event by event; None when it got there, else the stop's fields."""
+    h_init = rec.h_next  # the last sample's step (a sample changes the held inputs, not the state it goes on from)
     while True:
         args = [None, *loop.inputs, *(() if mode is None else (mode,)), *held]
         res = integrate.integrate(loop.function, args, x, loop.layout, method_name=method, family=family, t0=t,
-                                  progress=progress, stall_window=rec.window, **settings)
+                                  progress=progress, stall_window=rec.window, h_init=h_init, **settings)
+        h_init = None
         rec.segment(res, mode, sample)
         if res.status is not Status.EVENT:
             return None if res.status is Status.DONE else (res.status, res.stop_t, res.stop_x, res.stop_index,

@@ -49,6 +49,7 @@ typedef struct {
   double *w;
   double *x, *xn, *y, *xdot, *th, *fv, *K, *F, *scale, *g_eval, *g_new;
   double t, h, err_old, stop_value, stop_t;
+  double h_free; /* the step proposed after the last accepted step that t_end did not cut (0: none yet) */
   int rejected_last, last_nonfinite, status, stop_index;
   long n_eval, n_accept, n_reject, window_attempts;
   double window_t;
@@ -553,6 +554,7 @@ int lrk_advance(lrk_t *S, double t_end, long max_attempts, const double *rec_t, 
     if (check_new_state(S, t_new, mm_new)) return S->status;
     S->n_accept++;
     if (record_step(S, &R, h, t_new, NULL)) return stop(S, LRK_FAILED, S->t);
+    if (!last) S->h_free = S->h;
     step_to(S, t_new);
   }
   if (S->t >= t_end && t_end >= sp->t_final) S->status = LRK_DONE;
@@ -567,6 +569,9 @@ double lrk_stop_t(const lrk_t *S) { return S->stop_t; }
 double lrk_stop_value(const lrk_t *S) { return S->stop_value; }
 int lrk_stop_index(const lrk_t *S) { return S->stop_index; }
 int lrk_status(const lrk_t *S) { return S->status; }
+/* The step a continuation should start with: the controller's proposal after the last step that the segment's
+   end did not cut (a cut step's proposal only reflects the cut), else the current one. */
+double lrk_h_next(const lrk_t *S) { return S->h_free > 0 ? S->h_free : S->h; }
 void lrk_counts(const lrk_t *S, long *out) {
   out[0] = S->n_eval;
   out[1] = S->n_accept;
