@@ -335,9 +335,9 @@ def test_a_segment_after_an_event_starts_afresh(monkeypatch):
     """The step size carries from a sample's end to the next sample, never across an event: the slack-cable
     model's releases and impacts, sampled at 50 Hz (a sampler that holds nothing), restart with the driver's
     own first step while each sample that follows a completed one continues that one's."""
+    from cablesus.layout import slack_state
     from cablesus.run import hybrid, segments
     from cablesus.run.segments import Hold
-    from cablesus.layout import slack_state
 
     calls = []
     real = integrate.integrate
