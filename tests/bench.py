@@ -1,6 +1,6 @@
 """make bench: start-up, compiled vs serialized vs NumPy reference, measured in one run.
 
-    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|sweep|mpc]
+    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|rotors|sweep|mpc]
 
 Batched evaluations go through ``Function.map`` with CasADi DM inputs
 converted once, so the figure is the function's own cost, not Python's.
@@ -271,6 +271,76 @@ def bench_simulation(t_sim: float = 10.0) -> None:
           f"end states agree to {agree:.1e}")
 
 
+def realistic_pfl(t_sim: float):
+    """examples/scenarios/realistic_hold.toml's team and start (rotors 0-5 N, 30 ms motor lag) under the
+    paper's controller with the gains that keep its rotors inside their range (docs/vehicles.md, "Where it
+    stands": kR 3.2, kW 0.25, k7 9, k8 6), rigid cables, for ``t_sim`` seconds."""
+    from cablesus.scenario import config
+    from cablesus.scenario.values import read_toml
+
+    doc = read_toml(Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "realistic_hold.toml")
+    for table in ("mpc", "reference"):
+        doc.pop(table, None)
+    doc["controller"] = {"kind": "pfl"}
+    doc["gains"] = {**doc["gains"], "kR": 3.2, "kW": 0.25, "k7": 9.0, "k8": 6.0}
+    doc["simulation"] = {**doc["simulation"], "cable_model": "rigid", "t_final": t_sim}
+    return config.from_document(doc)
+
+
+def bench_rotors(t_sim: float = 5.0) -> None:
+    """The realistic vehicle with its motor lag (``realistic_pfl``): our driver against SciPy's DOP853 and
+    CasADi's CVODES on the same compiled ``closed_loop_rotors``, at the same tolerance, each final state judged
+    against SciPy's DOP853 at 1e-12 (the issue's "keep the ratio" with the stiffer loop)."""
+    from scipy.integrate import solve_ivp
+
+    from cablesus.run import simulate
+
+    sc = realistic_pfl(t_sim)
+    tol = sc.settings.rtol
+    x0 = np.concatenate([sc.x0, simulate.rotor_start(sc, sc.x0)])
+    nx = sc.layouts.x.size
+    f = loader.load("closed_loop_rotors")
+    print(f"\nthe realistic vehicle (rotors 0-5 N, 30 ms motor lag; examples/scenarios/realistic_hold.toml's "
+          f"team and start) under the paper's controller, rigid cables, {t_sim:g} s, rtol = atol = {tol:g}; "
+          f"error = final rigid state vs SciPy DOP853 at 1e-12, relative to max(1, |x|):")
+
+    def scipy_run(rtol):
+        n = [0]
+
+        def rhs(t, x):
+            n[0] += 1
+            return np.asarray(f(x, sc.p, sc.k)[0]).ravel()
+
+        t0 = time.perf_counter()
+        sol = solve_ivp(rhs, (0, t_sim), x0, method="DOP853", rtol=rtol, atol=rtol)
+        return time.perf_counter() - t0, n[0], sol.y[:nx, -1]
+
+    _, ref_n, ref_x = scipy_run(1e-12)
+    simulate.run(sc)  # warm
+    trajs = [simulate.run(sc) for _ in range(3)]
+    traj = min(trajs, key=lambda r: r.wall_s)
+    sat = 100.0 * simulate.signals(traj, sc)["saturated"].any(axis=1).mean()
+    wall, err = traj.wall_s, _final_error(traj.x[-1, :nx], ref_x)
+    sp_wall, sp_n, sp_x = min((scipy_run(tol) for _ in range(2)), key=lambda r: r[0])
+    xs, ps, ks = (ca.MX.sym(name, size) for name, size in (("x", x0.size), ("p", sc.p.size), ("k", sc.k.size)))
+    dae = {"x": xs, "p": ca.vertcat(ps, ks), "ode": loader.load("closed_loop_rotors", "casadi")(xs, ps, ks)[0]}
+    opts = {"abstol": tol, "reltol": tol, "linear_multistep_method": "adams",
+            "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 7}
+    integ = ca.integrator("cv", "cvodes", dae, 0.0, t_sim, opts)
+    t0 = time.perf_counter()
+    out = integ(x0=x0, p=np.concatenate([sc.p, sc.k]))
+    cv_wall, cv_n = time.perf_counter() - t0, integ.stats().get("nfevals", -1)
+    cv_err = _final_error(np.asarray(out["xf"]).ravel()[:nx], ref_x)
+    rival = min(sp_wall, cv_wall)
+    print(f"  {traj.stop_reason}; rotors saturated {sat:.1f} % of the records; reference {ref_n} evaluations")
+    print(f"  {'integrator':52s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
+    print(f"  {'cablesus lie-dop853 (compiled driver)':52s} {wall:8.3f} {traj.n_eval:8d} {err:12.2e} "
+          f"{rival / wall:8.1f}x")
+    print(f"  {'SciPy solve_ivp DOP853, compiled closed_loop_rotors':52s} {sp_wall:8.3f} {sp_n:8d} "
+          f"{_final_error(sp_x, ref_x):12.2e}")
+    print(f"  {'CasADi cvodes (Adams, functional), closed_loop_rotors':52s} {cv_wall:8.3f} {cv_n:8d} {cv_err:12.2e}")
+
+
 def bench_sweep(n_runs: int, t_sim: float) -> None:
     """A sweep of the paper's scenario at its full horizon: per-run cost on 1 and 2 threads, and Dask."""
     from scipy.integrate import solve_ivp
@@ -401,7 +471,7 @@ def bench_mpc(ipopt_samples: int = 25, runs: int = 3) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "sweep", "mpc"],
+    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "rotors", "sweep", "mpc"],
                     help="run one part")
     ap.add_argument("--startup-runs", type=int, default=5, help="processes per command in the start-up benchmark")
     ap.add_argument("--sweep-runs", type=int, default=16, help="runs in the sweep benchmark")
@@ -415,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_levels()
     if args.only in (None, "simulation"):
         bench_simulation()
+    if args.only in (None, "rotors"):
+        bench_rotors()
     if args.only in (None, "sweep"):
         bench_sweep(args.sweep_runs, args.sweep_t)
     if args.only in (None, "mpc"):
