@@ -301,7 +301,7 @@ def test_the_stall_window_spans_the_predictive_controllers_samples(monkeypatch):
 def test_a_sampled_run_continues_its_step_size_across_samples(monkeypatch):
     """Each sample's segment starts with the step the last one would have taken next (``Result.h_next``:
     the proposal after the last step its end did not cut), not with Hairer's fresh choice: the same run to the
-    tolerance, with fewer evaluations (measured here: about 10 % fewer over 0.4 s).  After an event the next
+    tolerance, with fewer evaluations (measured here: 2 109 against 2 440 over 0.4 s).  After an event the next
     segment starts afresh."""
     from cablesus.mpc import closed_loop
 
