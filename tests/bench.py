@@ -288,9 +288,10 @@ def realistic_pfl(t_sim: float):
 
 
 def bench_rotors(t_sim: float = 5.0) -> None:
-    """The realistic vehicle with its motor lag (``realistic_pfl``): our driver against SciPy's DOP853 and
-    CasADi's CVODES on the same compiled ``closed_loop_rotors``, at the same tolerance, each final state judged
-    against SciPy's DOP853 at 1e-12 (the issue's "keep the ratio" with the stiffer loop)."""
+    """The realistic vehicle with its motor lag (``realistic_pfl``): our driver and SciPy's DOP853 on the same
+    compiled ``closed_loop_rotors``, CasADi's CVODES on its serialized ``closed_loop_rotors.casadi`` (CVODES
+    needs the Jacobian of a CasADi function), at the same tolerance, each final state judged against SciPy's
+    DOP853 at 1e-12: issue 26's ratio with the motor lag's stiffer loop."""
     from scipy.integrate import solve_ivp
 
     from cablesus.run import simulate
@@ -338,7 +339,8 @@ def bench_rotors(t_sim: float = 5.0) -> None:
           f"{rival / wall:8.1f}x")
     print(f"  {'SciPy solve_ivp DOP853, compiled closed_loop_rotors':52s} {sp_wall:8.3f} {sp_n:8d} "
           f"{_final_error(sp_x, ref_x):12.2e}")
-    print(f"  {'CasADi cvodes (Adams, functional), closed_loop_rotors':52s} {cv_wall:8.3f} {cv_n:8d} {cv_err:12.2e}")
+    print(f"  {'CasADi cvodes (Adams, functional), closed_loop_rotors.casadi':52s} {cv_wall:8.3f} {cv_n:8d} "
+          f"{cv_err:12.2e}")
 
 
 def bench_sweep(n_runs: int, t_sim: float) -> None:

@@ -328,7 +328,7 @@ def test_a_sampled_run_continues_its_step_size_across_samples(monkeypatch):
     assert cont.n_eval < 0.95 * afresh.n_eval, (cont.n_eval, afresh.n_eval)
     # the same trajectory to the tolerance (rtol 1e-8 per step; the records are on the same grid)
     assert np.array_equal(cont.t, afresh.t)
-    assert np.abs(cont.x - afresh.x).max() <= 1e-6 * (1 + np.abs(afresh.x).max())
+    assert np.abs(cont.x - afresh.x).max() <= 1e-6  # measured: 1.2e-7
 
 
 def test_a_segment_after_an_event_starts_afresh(monkeypatch):
@@ -355,6 +355,7 @@ def test_a_segment_after_an_event_starts_afresh(monkeypatch):
     res = segments.run(loop, x0, sc.settings.driver(), method="lie-dop853",
                        sampler=segments.Sampler(50.0, lambda j, t, x: Hold(x, (), [])))
     assert res.status == "done" and any(e.kind == "release" for e in res.events)
+    assert calls[0][0] is None  # the run's first segment: nothing to continue
     samples = {round(j / 50.0, 12) for j in range(5)}
     events = continued = 0
     for (_, _, before), (h_init, t0, _) in zip(calls, calls[1:]):

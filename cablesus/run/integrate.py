@@ -241,7 +241,7 @@ def _method_spec(spec: Spec, m: Method, *, rtol: float, atol: float, dt: float, 
         spec.A_extra = pin.ptr(m.A_extra[:, :nk])
         spec.D, spec.n_dense = pin.ptr(m.D[:, :nk]), m.D.shape[0]
         spec.err_exponent = 1.0 / (m.error_order + 1)
-        spec.h_init = 0.0 if h_init is None else min(h_init, dt_max)
+        spec.h_init = 0.0 if h_init is None else h_init  # the driver caps it at h_max
     else:
         spec.h_init = dt  # the fixed step is dt itself: dt_max does not apply
     spec.rtol, spec.atol, spec.h_min, spec.t_final = rtol, atol, DT_MIN, t_final

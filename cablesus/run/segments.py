@@ -121,7 +121,7 @@ class _Records:
         self.window = res.stall_window
         # a segment that reached its end hands its step size on to the next sample's; after an event or a stop
         # the next segment starts afresh (an impact changes the state, the step that suited it says nothing)
-        self.h_next = res.h_next if res.status is Status.DONE and res.h_next > 0 else None
+        self.h_next = res.h_next if res.status is Status.DONE else None
         self.counts += (res.n_eval, res.n_accept, res.n_reject)
         self.wall += res.wall_s
         self.add(res.t[1:], res.x[1:], mode, sample)
@@ -162,7 +162,8 @@ def run(loop: Loop, x0: np.ndarray, settings: dict, *, method: str, family=None,
 def _span(loop: Loop, rec: _Records, x: np.ndarray, mode: np.ndarray | None, held: tuple, t: float, settings: dict,
           method: str, family, sample: int, progress) -> tuple | None:
     """From (t, x) to settings["t_final"], event by event; None when it got there, else the stop's fields."""
-    h_init = rec.h_next  # the last sample's step (a sample changes the held inputs, not the state it goes on from)
+    h_init = rec.h_next  # the last sample's step: a sample changes the held inputs (the controller's own entries
+    # of x at most), not the plant's state, so the step that suited the plant goes on suiting it
     while True:
         args = [None, *loop.inputs, *(() if mode is None else (mode,)), *held]
         res = integrate.integrate(loop.function, args, x, loop.layout, method_name=method, family=family, t0=t,

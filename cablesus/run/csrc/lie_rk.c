@@ -49,7 +49,7 @@ typedef struct {
   double *w;
   double *x, *xn, *y, *xdot, *th, *fv, *K, *F, *scale, *g_eval, *g_new;
   double t, h, err_old, stop_value, stop_t;
-  double h_free; /* the step proposed after the last accepted step that t_end did not cut (0: none yet) */
+  double h_free; /* the step proposed after the last accepted step that t_end did not cut (at first: h) */
   int rejected_last, last_nonfinite, status, stop_index;
   long n_eval, n_accept, n_reject, window_attempts;
   double window_t;
@@ -278,6 +278,7 @@ lrk_t *lrk_new(const lrk_spec *sp, double t0, const double *x0) {
     }
   }
   if (S->h > sp->h_max) S->h = sp->h_max;
+  S->h_free = S->h; /* a run whose every step the segment's end cuts hands on the step it started with */
   if (!(S->h > 0) || !isfinite(S->h)) { /* a NaN step would only be rejected until the stall window ends */
     S->status = LRK_NONFINITE;
     S->stop_t = t0;
@@ -570,8 +571,8 @@ double lrk_stop_value(const lrk_t *S) { return S->stop_value; }
 int lrk_stop_index(const lrk_t *S) { return S->stop_index; }
 int lrk_status(const lrk_t *S) { return S->status; }
 /* The step a continuation should start with: the controller's proposal after the last step that the segment's
-   end did not cut (a cut step's proposal only reflects the cut), else the current one. */
-double lrk_h_next(const lrk_t *S) { return S->h_free > 0 ? S->h_free : S->h; }
+   end did not cut (a cut step's proposal only reflects the cut), else the step the session started with. */
+double lrk_h_next(const lrk_t *S) { return S->h_free; }
 void lrk_counts(const lrk_t *S, long *out) {
   out[0] = S->n_eval;
   out[1] = S->n_accept;
