@@ -334,12 +334,12 @@ def bench_rotors(t_sim: float = 5.0) -> None:
     cv_err = _final_error(np.asarray(out["xf"]).ravel()[:nx], ref_x)
     rival = min(sp_wall, cv_wall)
     print(f"  {traj.stop_reason}; rotors saturated {sat:.1f} % of the records; reference {ref_n} evaluations")
-    print(f"  {'integrator':52s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
-    print(f"  {'cablesus lie-dop853 (compiled driver)':52s} {wall:8.3f} {traj.n_eval:8d} {err:12.2e} "
+    print(f"  {'integrator':62s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
+    print(f"  {'cablesus lie-dop853 (compiled driver)':62s} {wall:8.3f} {traj.n_eval:8d} {err:12.2e} "
           f"{rival / wall:8.1f}x")
-    print(f"  {'SciPy solve_ivp DOP853, compiled closed_loop_rotors':52s} {sp_wall:8.3f} {sp_n:8d} "
+    print(f"  {'SciPy solve_ivp DOP853, compiled closed_loop_rotors':62s} {sp_wall:8.3f} {sp_n:8d} "
           f"{_final_error(sp_x, ref_x):12.2e}")
-    print(f"  {'CasADi cvodes (Adams, functional), closed_loop_rotors.casadi':52s} {cv_wall:8.3f} {cv_n:8d} "
+    print(f"  {'CasADi cvodes (Adams, functional), closed_loop_rotors.casadi':62s} {cv_wall:8.3f} {cv_n:8d} "
           f"{cv_err:12.2e}")
 
 
