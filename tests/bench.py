@@ -143,15 +143,45 @@ def _final_error(x: np.ndarray, ref_x: np.ndarray) -> float:
     return float(np.max(np.abs(x - ref_x) / np.maximum(1.0, np.abs(ref_x))))
 
 
+def scipy_dop853(f: ca.Function, x0: np.ndarray, args: tuple, t_sim: float, rtol: float
+                 ) -> tuple[float, int, np.ndarray]:
+    """The peer a user would pick first: SciPy's ``solve_ivp(DOP853)`` at rtol = atol on the compiled ``f``'s
+    xdot (its first output), from x0 over t_sim: (wall s, evaluations, final state)."""
+    from scipy.integrate import solve_ivp
+
+    n = [0]
+
+    def rhs(t, x):
+        n[0] += 1
+        return np.asarray(f.call([x, *args])[0]).ravel()
+
+    t0 = time.perf_counter()
+    sol = solve_ivp(rhs, (0, t_sim), x0, method="DOP853", rtol=rtol, atol=rtol)
+    return time.perf_counter() - t0, n[0], sol.y[:, -1]
+
+
+def cvodes(f: ca.Function, x0: np.ndarray, args: tuple, t_sim: float, rtol: float) -> tuple[float, int, np.ndarray]:
+    """CasADi's CVODES (Adams, functional iteration) at rtol = atol on the serialized ``f(x, p, k)``'s xdot (its
+    first output; CVODES needs a CasADi function's Jacobian), from x0 over t_sim: (wall s, evaluations, final
+    state)."""
+    xs = ca.MX.sym("x", x0.size)
+    par = [ca.MX.sym(f.name_in(j), f.size1_in(j)) for j in range(1, f.n_in())]
+    dae = {"x": xs, "p": ca.vertcat(*par), "ode": f.call([xs, *par])[0]}
+    opts = {"abstol": rtol, "reltol": rtol, "linear_multistep_method": "adams",
+            "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 7}
+    integ = ca.integrator("cv", "cvodes", dae, 0.0, t_sim, opts)
+    t0 = time.perf_counter()
+    out = integ(x0=x0, p=np.concatenate([np.asarray(a, float).ravel() for a in args]))
+    return time.perf_counter() - t0, integ.stats().get("nfevals", -1), np.asarray(out["xf"]).ravel()
+
+
 def bench_simulation(t_sim: float = 10.0) -> None:
     """The paper's scenario: our driver vs SciPy DOP853 and CasADi CVODES on the same closed loop."""
     import resource
     import sys
 
-    import casadi as ca
     from scipy.integrate import solve_ivp
 
-    from cablesus.layout import K, P, X
     from cablesus.output import readouts
     from cablesus.run import simulate
     from cablesus.scenario import config
@@ -163,15 +193,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
           "(one process, one core); error = final state vs SciPy DOP853 at 1e-12, relative to max(1, |x|):")
 
     def scipy_run(rtol):
-        n = [0]
-
-        def rhs(t, x):
-            n[0] += 1
-            return np.asarray(f(x, sc.p, sc.k)).ravel()
-
-        t0 = time.perf_counter()
-        sol = solve_ivp(rhs, (0, t_sim), sc.x0, method="DOP853", rtol=rtol, atol=rtol)
-        return time.perf_counter() - t0, n[0], sol.y[:, -1]
+        return scipy_dop853(f, sc.x0, (sc.p, sc.k), t_sim, rtol)
 
     t0 = time.perf_counter()
     _, ref_n, ref_x = scipy_run(1e-12)
@@ -189,19 +211,7 @@ def bench_simulation(t_sim: float = 10.0) -> None:
     sp_wall, sp_n, sp_x = min((scipy_run(tol) for _ in range(2)), key=lambda r: r[0])
     sp_err = _final_error(sp_x, ref_x)
 
-    xs, ps, ks = ca.MX.sym("x", X.size), ca.MX.sym("p", P.size), ca.MX.sym("k", K.size)
-    cl = loader.load("closed_loop", "casadi")
-    dae = {"x": xs, "p": ca.vertcat(ps, ks), "ode": cl(xs, ps, ks)}
-
-    def cvodes_run(rtol):
-        opts = {"abstol": rtol, "reltol": rtol, "linear_multistep_method": "adams",
-                "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 7}
-        integ = ca.integrator("cv", "cvodes", dae, 0.0, t_sim, opts)
-        t0 = time.perf_counter()
-        out = integ(x0=sc.x0, p=np.concatenate([sc.p, sc.k]))
-        return time.perf_counter() - t0, integ.stats().get("nfevals", -1), np.asarray(out["xf"]).ravel()
-
-    cv_wall, cv_n, cv_x = cvodes_run(tol)
+    cv_wall, cv_n, cv_x = cvodes(loader.load("closed_loop", "casadi"), sc.x0, (sc.p, sc.k), t_sim, tol)
     cv_err = _final_error(cv_x, ref_x)
     rival = min(sp_wall, cv_wall)
     print(f"  {'integrator':52s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
@@ -292,7 +302,6 @@ def bench_rotors(t_sim: float = 5.0) -> None:
     compiled ``closed_loop_rotors``, CasADi's CVODES on its serialized ``closed_loop_rotors.casadi`` (CVODES
     needs the Jacobian of a CasADi function), at the same tolerance, each final state judged against SciPy's
     DOP853 at 1e-12: issue 26's ratio with the motor lag's stiffer loop."""
-    from scipy.integrate import solve_ivp
 
     from cablesus.run import simulate
 
@@ -306,15 +315,8 @@ def bench_rotors(t_sim: float = 5.0) -> None:
           f"error = final rigid state vs SciPy DOP853 at 1e-12, relative to max(1, |x|):")
 
     def scipy_run(rtol):
-        n = [0]
-
-        def rhs(t, x):
-            n[0] += 1
-            return np.asarray(f(x, sc.p, sc.k)[0]).ravel()
-
-        t0 = time.perf_counter()
-        sol = solve_ivp(rhs, (0, t_sim), x0, method="DOP853", rtol=rtol, atol=rtol)
-        return time.perf_counter() - t0, n[0], sol.y[:nx, -1]
+        wall, n, x = scipy_dop853(f, x0, (sc.p, sc.k), t_sim, rtol)
+        return wall, n, x[:nx]
 
     _, ref_n, ref_x = scipy_run(1e-12)
     simulate.run(sc)  # warm
@@ -323,15 +325,8 @@ def bench_rotors(t_sim: float = 5.0) -> None:
     sat = 100.0 * simulate.signals(traj, sc)["saturated"].any(axis=1).mean()
     wall, err = traj.wall_s, _final_error(traj.x[-1, :nx], ref_x)
     sp_wall, sp_n, sp_x = min((scipy_run(tol) for _ in range(2)), key=lambda r: r[0])
-    xs, ps, ks = (ca.MX.sym(name, size) for name, size in (("x", x0.size), ("p", sc.p.size), ("k", sc.k.size)))
-    dae = {"x": xs, "p": ca.vertcat(ps, ks), "ode": loader.load("closed_loop_rotors", "casadi")(xs, ps, ks)[0]}
-    opts = {"abstol": tol, "reltol": tol, "linear_multistep_method": "adams",
-            "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 7}
-    integ = ca.integrator("cv", "cvodes", dae, 0.0, t_sim, opts)
-    t0 = time.perf_counter()
-    out = integ(x0=x0, p=np.concatenate([sc.p, sc.k]))
-    cv_wall, cv_n = time.perf_counter() - t0, integ.stats().get("nfevals", -1)
-    cv_err = _final_error(np.asarray(out["xf"]).ravel()[:nx], ref_x)
+    cv_wall, cv_n, cv_x = cvodes(loader.load("closed_loop_rotors", "casadi"), x0, (sc.p, sc.k), t_sim, tol)
+    cv_err = _final_error(cv_x[:nx], ref_x)
     rival = min(sp_wall, cv_wall)
     print(f"  {traj.stop_reason}; rotors saturated {sat:.1f} % of the records; reference {ref_n} evaluations")
     print(f"  {'integrator':62s} {'wall s':>8s} {'evals':>8s} {'final error':>12s} {'speed-up':>9s}")
