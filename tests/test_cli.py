@@ -94,6 +94,7 @@ BAD = {
     "mpc target steps 0": (MPC + "[mpc]\ntarget_steps = 0\n", "mpc.target_steps", "integer >= 1"),
     "mpc angular accel rate": (MPC + "[mpc]\nangular_accel_rate = -5.0\n", "mpc.angular_accel_rate", "> 0"),
     "mpc first move": (MPC + "[mpc]\nfirst_move = 0.0\n", "mpc.first_move", "> 0"),
+    "mpc first accel": (MPC + "[mpc]\nfirst_accel = -1.0\n", "mpc.first_accel", "> 0"),
     "negative lead": ("[gains]\nk_lead = -1.0\n", "gains.k_lead", ">= 0"),
     "mpc with SciPy's integrator": (MPC + "[simulation]\nintegrator = \"dop853\"\n", "simulation.integrator",
                                     "compiled driver"),

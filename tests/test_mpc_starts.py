@@ -87,6 +87,32 @@ def test_the_papers_printed_start_runs(model):
     assert _first_move(traj, sc) <= sc.control.mpc.first_move + 1e-6
 
 
+def test_a_free_first_command_starts_within_first_accel_of_rest():
+    """With every cable "commanded" the plan chooses its first command; [mpc] first_accel bounds that command's
+    plate accelerations about rest (the paper's vertical, spinning plate: unbounded, the plan starts at several
+    m/s^2 and rad/s^2), and the cables start along its tensions."""
+    doc = {"controller": {"kind": "mpc"}, "reference": {"position": [0.0, 0.0, 0.0]},
+           "initial": {f"q_{i}": "commanded" for i in range(3)}, "simulation": {"t_final": 0.1}}
+    free = simulate.run(config.from_document(doc))
+    bound = 0.25
+    sc = config.from_document({**doc, "mpc": {"first_accel": bound}})
+    traj = simulate.run(sc)
+    assert free.complete and traj.complete, (free.stop_reason, traj.stop_reason)
+    assert np.abs(free.mpc.command[0, :6]).max() > 4 * bound  # the bound binds here
+    U0 = traj.mpc.command[0, :6]
+    # inside the bound (HPIPM's interior point stops within 1e-5 of it), and on it: the bound is what binds
+    assert bound * (1 - 1e-4) <= np.abs(U0).max() <= bound + 1e-9
+    from cablesus.model import loader
+
+    signals = loader.load("closed_loop_mpc_signals", family=sc.family)
+    x0 = traj.x[0, :sc.layouts.x.size]  # the start as run: its cables set along the first command
+    mu = np.asarray(signals.call({"x": x0, "p": sc.p, "k": sc.k, "c": traj.mpc.filter[0],
+                                  "target": traj.mpc.command[0], "omega": traj.mpc.omega})["tension"]).reshape(3, 3)
+    q = sc.layouts.x.unpack(x0)
+    for i in range(3):  # each cable along its desired tension: no cable error at t = 0
+        assert np.linalg.norm(np.cross(q[f"q_{i}"], mu[i] / np.linalg.norm(mu[i]))) <= 1e-9
+
+
 def test_the_filter_model_is_the_generated_filter():
     """The planner's one-sample transition of the command filter (CommandFilter) against the generated closed
     loop's filter integrated by the compiled driver, from a state in motion."""
@@ -147,9 +173,11 @@ def test_the_mpc_keys_reach_the_plan():
     sc = config.from_document({"controller": {"kind": "mpc"},
                                "mpc": {"accel_rate": 3.5, "angular_accel_rate": 7.25, "tension_rate": 11.5,
                                        "spin_weight": 0.85, "cable_rate": 0.65, "first_move": 0.0125,
-                                       "target_steps": 3}})
+                                       "target_steps": 3, "first_accel": 0.375}})
     s = planner.solver_settings(sc)
-    assert (s.U1_rate_max, s.U2_rate_max, s.z_rate_max, s.w_W, s.cable_rate) == (3.5, 7.25, 11.5, 0.85, 0.65)
+    assert (s.U1_rate_max, s.U2_rate_max, s.z_rate_max, s.w_W, s.cable_rate, s.first_accel) == \
+        (3.5, 7.25, 11.5, 0.85, 0.65, 0.375)
+    assert planner.solver_settings(config.from_document({"controller": {"kind": "mpc"}})).first_accel == np.inf
     f = planner.CommandFilter(sc)
     assert (f.first_move, f.steps) == (0.0125, 3)
 

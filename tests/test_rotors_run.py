@@ -261,3 +261,25 @@ def test_the_realistic_examples_fly_the_realistic_vehicle(name):
         assert ks["k_lead"][0] == 2.0
         assert (m.command_bandwidth, m.accel_rate, m.angular_accel_rate, m.tension_rate, m.first_move,
                 m.spin_weight) == (20.0, 5.0, 5.0, 10.0, 0.02, 1.0)
+
+
+def test_the_realistic_team_holds_in_the_crosswind():
+    """examples/scenarios/realistic_crosswind.toml, 10 s: the realistic team in a 5 m/s crosswind with drag holds
+    the plate (issue 24's hold: |r_b| <= 0.01 m, attitude <= 1 degree, |o_p - o_d| <= 0.05 m, |v_p| <= 0.02 m/s)
+    with every cable taut and no rotor saturated after the first second.  Its plan chooses the first command
+    (the cables "commanded"), within [mpc] first_accel of rest; unbounded, the team fell at 2.9 s (measured)."""
+    from helpers import EXAMPLES
+
+    from cablesus.layout import rotation_angle_deg
+
+    sc = config.load(EXAMPLES / "realistic_crosswind.toml")
+    assert sc.control.mpc.first_accel == 0.1
+    traj = simulate.run(sc)
+    assert traj.complete, traj.stop_reason
+    end = sc.layouts.x.unpack(traj.x[-1, :sc.layouts.x.size])
+    assert np.linalg.norm(end["r_b"]) <= 0.01 and rotation_angle_deg(end["R_p"]) <= 1.0
+    assert np.linalg.norm(end["o_p"]) <= 0.05 and np.linalg.norm(end["v_p"]) <= 0.02
+    sig = simulate.signals(traj, sc)
+    late = traj.t >= 1.0
+    assert not sig["saturated"][late].any()
+    assert sig["cable_tension"][late].min() >= 1.0

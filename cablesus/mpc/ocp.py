@@ -80,6 +80,7 @@ generation accept; the QP solver is a separate CasADi conic.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -125,6 +126,10 @@ class MPCSettings:
     """|U2_j| bound (rad/s^2): the plate's inertia is small, this keeps the attitude plan smooth."""
     z_max: float = 20.0
     """|z_j| bound (N) on the internal-tension coordinates."""
+    first_accel: float = math.inf
+    """|U_j| bound (m/s^2, rad/s^2) on a free first command (``free_command``: the plan chooses it, every cable
+    "commanded"): the team starts hovering at rest, so a first plate acceleration far from rest is one the plan
+    reverses within the command filter's delay, and the filter's target steps by as much (docs/vehicles.md)."""
     U1_rate_max: float = 100.0
     """|dU1_j/dt| bound (m/s^3): the command's rates are bounded so the QP stays bounded; the cable rate
     is the bound that binds."""

@@ -59,7 +59,7 @@ def solver_settings(sc: Loaded):
                        tension_max=m.tension_max, cone_deg=m.cone, cable_rate=m.cable_rate,
                        clearance=sc.settings.clearance + CLEARANCE_MARGIN, thrust=sc.rotors,
                        U1_rate_max=m.accel_rate, U2_rate_max=m.angular_accel_rate, z_rate_max=m.tension_rate,
-                       w_W=m.spin_weight)
+                       w_W=m.spin_weight, first_accel=m.first_accel)
 
 
 _BUILT: dict[tuple, tuple] = {}

@@ -276,11 +276,14 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
     Aqp = ca.vertcat(*rows)
     d0 = minus(x_hat, Xg[:, 0])
 
-    def state_box(k):  # the command's bounds on node k's step; the ball-plate state is free
-        return (ca.vertcat(-BIG * ca.DM.ones(nb), ca.DM(o.cmin) - Xg[cs, k]),
-                ca.vertcat(BIG * ca.DM.ones(nb), ca.DM(o.cmax) - Xg[cs, k]))
+    def state_box(k, cmin=o.cmin, cmax=o.cmax):  # the command's bounds on node k's step; the ball-plate state free
+        return (ca.vertcat(-BIG * ca.DM.ones(nb), ca.DM(cmin) - Xg[cs, k]),
+                ca.vertcat(BIG * ca.DM.ones(nb), ca.DM(cmax) - Xg[cs, k]))
 
-    lo0, hi0 = state_box(0)  # node 0: x_hat, but where ``free`` the plan chooses (within the bounds)
+    # node 0: x_hat, but where ``free`` the plan chooses (within the bounds, its plate accelerations within
+    # first_accel of rest)
+    first = np.r_[np.full(6, s.first_accel), np.full(nc - 6, np.inf)]
+    lo0, hi0 = state_box(0, np.maximum(o.cmin, -first), np.minimum(o.cmax, first))
     lbx, ubx = [d0 + free * (lo0 - d0)], [d0 + free * (hi0 - d0)]
     for k in range(K):
         lo, hi = state_box(k + 1)

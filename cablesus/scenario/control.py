@@ -7,6 +7,7 @@ predictive controller's settings.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -44,6 +45,10 @@ class MPCOptions:
                                                             "tensions (each coordinate)")
     first_move: float = setting(0.5, "positive", "", "how far (in the command's units, 2-norm) the plan's "
                                                      "first target may lead the command filter")
+    first_accel: float = setting(math.inf, "positive_or_inf", "m/s^2, rad/s^2",
+                                 "with every cable \"commanded\" (the plan chooses the first command and the "
+                                 "cables are set along it): how far each plate acceleration of that first "
+                                 "command may be from rest (inf: unbounded)")
     spin_weight: float = setting(0.3, "positive", "s^2/rad^2", "the plan's weight on the plate's angular "
                                                                "velocity W_p (per node)")
     target_steps: int = setting(1, "steps", "", "steps of the filter's target within a sample: 1 holds each "
