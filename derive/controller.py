@@ -122,9 +122,12 @@ class ControllerBuilder:
 
     def _along(self, expr: ca.SX, state: ca.SX, rate: ca.SX) -> ca.SX:
         """d expr/dt along ``rate`` of ``state``, plus, for a commanded builder, along the command filter's
-        own rate."""
-        out = ca.jtimes(expr, state, rate)
-        return out if self.c is None else out + ca.jtimes(expr, self.c, self.c_rate)
+        own rate: one forward sweep along [rate; c_rate] of [state; c].  (Two sweeps, one per part, summed,
+        cost 73,777 instructions in ``closed_loop_mpc_signals`` against 38,963, because the second sweep
+        repeats the first's chain through every intermediate; the values agree to rounding, tested.)"""
+        if self.c is None:
+            return ca.jtimes(expr, state, rate)
+        return ca.jtimes(expr, ca.vertcat(state, self.c), ca.vertcat(rate, self.c_rate))
 
     def spread_direction(self) -> ca.SX:
         """d: for each cable, the unit in-plane vector from the attachments' centroid to x_i (plate frame)."""

@@ -113,6 +113,59 @@ def symbolic():
     return {name: ca.Function(name, [x, p, k], [expr]) for name, expr in out.items()}
 
 
+@cache
+def commanded_sweeps():
+    """The predictive controller's command derivatives two ways, as SX functions of (x, p, k, c, target, omega):
+    the builder's (one forward sweep along [x; c], ``ControllerBuilder._along``) and, written out here, one
+    sweep along the plant (or the nominal ball-plate flow) plus one along the command filter, summed: the way
+    they were generated before (73,777 instructions against 38,963)."""
+    from derive.controller import ControllerBuilder
+
+    plant = {n: loader.load(n, "casadi") for n in ("ball_plate_blocks", "full_dynamics", "cable_tension")}
+    b = ControllerBuilder(plant, feedforward=True, commanded=True)
+    g = b.build()
+    x, c, cr = b.x, b.c, b.c_rate
+    x_bp = x[:X_BP.size]
+
+    def apart(expr, state, rate):
+        return ca.jtimes(expr, state, rate) + ca.jtimes(expr, c, cr)
+
+    nominal = b.nominal_field(x_bp, b.pfl(x_bp))
+    q_d = ca.vertcat(*g["info"]["q_d"])
+    dq = apart(q_d, x_bp, nominal)
+    ddq = apart(dq, x_bp, nominal)
+    inputs = ca.vertcat(*[ca.vertcat(ca.norm_2(g["thrust"][3 * i:3 * i + 3]), ca.SX.zeros(3)) for i in range(N_QUAD)])
+    field = plant["full_dynamics"](x, inputs, b.p)
+    du = apart(g["thrust"], x, field)
+    ddu = apart(du, x, field)
+    w_d, dw_d = ([ca.cross(q_d[3 * i:3 * i + 3], v[3 * i:3 * i + 3]) for i in range(N_QUAD)] for v in (dq, ddq))
+    joint = [ca.vertcat(*g["info"]["w_d"]), ca.vertcat(*g["info"]["dw_d"]), g["du"], g["ddu"]]
+    ins = [x, b.p, b.k, c, b.target, b.omega]
+    return ca.Function("joint", ins, joint), ca.Function("apart", ins, [ca.vertcat(*w_d), ca.vertcat(*dw_d), du, ddu])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_commanded_derivatives_are_the_sum_of_the_separate_sweeps(seed):
+    """The predictive controller's w_d, dw_d, du and ddu, taken in one forward sweep along [x; c], equal the sum of
+    a sweep along the state and one along the command filter (issue 26: the same values to 1e-12), at a random
+    state, command filter in motion and target."""
+    from cablesus.layout import command_size
+    from derive.controller import FILTER_ORDER
+
+    x, p, k = problem(seed)
+    rng = np.random.default_rng(seed)
+    omega = rng.uniform(10.0, 60.0)
+    nv = command_size(N_QUAD)
+    c = (rng.normal(size=(FILTER_ORDER, nv)) * (0.2 * omega ** np.arange(FILTER_ORDER))[:, None]).ravel()
+    target = rng.normal(size=nv)
+    joint, apart = commanded_sweeps()
+    for name, got, want in zip(("w_d", "dw_d", "du", "ddu"), joint(x, p, k, c, target, omega),
+                               apart(x, p, k, c, target, omega)):
+        got, want = np.asarray(got).ravel(), np.asarray(want).ravel()
+        assert np.isfinite(want).all() and np.abs(want).max() > 0, name
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max(), name
+
+
 def ev(name, x, p, k) -> np.ndarray:
     return np.asarray(symbolic()[name](x, p, k)).ravel()
 
