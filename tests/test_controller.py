@@ -1,7 +1,8 @@
 """Independent reference and property: the closed loop of Section III.
 
 Independent: the plant, mu_i, the no-feedforward loop and the feedforward rates against tests/reference.py.
-Property: the PFL identity, the error dynamics (36)-(37) and the attitude-command derivatives.
+Property: the PFL identity, the error dynamics (36)-(37), the attitude-command derivatives, and the predictive
+controller's command derivatives in one forward sweep against two summed.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ the lag's rate, the rotors' range); the inputs they refuse.
 
 Kinds of check: *contract* (the keys, their sizes, the one-line refusals) and *independent reference* (the
 demand B^-1 [f; M] and the shortfall recomputed from the file's u and p with the geometry written out here, the
-time constant estimated from the recorded thrusts and commands).
+time constant estimated from the recorded thrusts and commands) and *regression* (the realistic team holds in
+the crosswind, examples/scenarios/realistic_crosswind.toml).
 """
 
 from __future__ import annotations
