@@ -28,7 +28,8 @@ def pfl_terms(blocks, U) -> tuple:
     """(wrench, rddot) of the ideal PFL for the plate accelerations U = [U1; U2]: wrench = c + S U
     = N2 - M12^T M11^{-1} N1 + (M22 - M12^T M11^{-1} M12) U on the plate (its force, inertial, then its
     torque), rddot = -M11^{-1} (N1 + M12 U) the ball's acceleration; ``blocks`` are the values
-    (M11, M12, M22, N1, N2) of the derived ``ball_plate_blocks``."""
+    (M11, M12, M22, N1, N2) of the derived ``ball_plate_blocks`` (U1 and F inertial) or of
+    ``plate_frame_blocks`` (U1 and F in the plate's frame)."""
     M11, M12, M22, N1, N2 = blocks
     M11_inv_N1 = ldl_solve(M11, N1)
     M11_inv_M12 = ldl_solve(M11, M12)
@@ -62,7 +63,12 @@ class Allocation:
     def minimum_norm(self, R, wrench) -> ca.SX:
         """lam = A^T (A A^T)^{-1} [R^T F; tau] (plate frame, 3N): the paper's minimum-norm tensions of the
         wrench [F (inertial); tau]."""
-        return ca.mtimes(self.A.T, ldl_solve(self.AAt, ca.vertcat(ca.mtimes(R.T, wrench[:3]), wrench[3:])))
+        return self.of_plate_wrench(ca.vertcat(ca.mtimes(R.T, wrench[:3]), wrench[3:]))
+
+    def of_plate_wrench(self, wrench) -> ca.SX:
+        """lam = A^T (A A^T)^{-1} [F_plate; tau]: the minimum-norm tensions of a wrench whose force is in the
+        plate's frame (the ``plate_frame_blocks``' wrench)."""
+        return ca.mtimes(self.A.T, ldl_solve(self.AAt, wrench))
 
     def range_part(self, v) -> ca.SX:
         """A^T (A A^T)^{-1} A v: the part of v (plate frame, 3N) that changes the wrench; v minus it is v

@@ -9,6 +9,7 @@ Layers (docs/controller.md):
 
 1. PFL: U2 = -k2 eta - k1 W_p, U1 as in (21) with the height error
    o_p - z_d e3; [F; tau] from the linearizing feedback.
+   Written in the plate's frame (R_p^T U1, R_p^T F) on the derived ``plate_frame_blocks``.
 2. Allocation: mu = diag(R_p) lam, lam = A^T (A A^T)^{-1} [R_p^T F; tau] + k_int N_A d:
    the paper's minimum-norm tensions, plus (k_int > 0) a pull along d, the
    attachments' outward in-plane directions from their centroid, projected
@@ -95,30 +96,34 @@ class ControllerBuilder:
 
     # -- layers 1-2: a function of the ball-plate state only -------------------------
     def pfl(self, x_bp: ca.SX) -> PFL:
+        """Layers 1-2 in the plate's frame: its acceleration and force as R_p^T U1 and R_p^T F, on the derived
+        ``plate_frame_blocks`` (functions of body-frame quantities only), so that the four derivative levels
+        the loops take never differentiate the R_p^T R_p = I products the inertial blocks carry
+        (``closed_loop_signals`` 30,484 instructions against 40,065 for the same values, docs/controller.md)."""
         s, ps, ks = fields(self.lay.x_bp, x_bp), self.ps, self.ks
         R, W = mat(s["R_p"]), s["W_p"]
-        blocks = self.plant["ball_plate_blocks"](x_bp, self.p)
+        blocks = self.plant["plate_frame_blocks"](x_bp, self.p)
         M11, N1 = blocks[0], blocks[3]
         eta = vee(R - R.T) / 2
         if self.v is None:
             U2 = -ks["k2"] * eta - ks["k1"] * W
             height = s["o_p"] - ks["z_d"] * E3
-            U1 = (ca.mtimes(R, E3) * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
-                  + ca.mtimes(R, ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"]
-                                                                  + ks["k3"] * s["v_b"]))) / ps["m_b"])
+            U1_plate = (E3 * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
+                        + ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"] + ks["k3"] * s["v_b"]))
+                        / ps["m_b"])
+            U1 = ca.mtimes(R, U1_plate)
         else:
             U1, U2 = self.v[0:3], self.v[3:6]
-        U = ca.vertcat(U1, U2)
-        wrench, rddot = pfl_terms(blocks, U)
-        F, tau = wrench[:3], wrench[3:]
+            U1_plate = ca.mtimes(R.T, U1)
+        wrench, rddot = pfl_terms(blocks, ca.vertcat(U1_plate, U2))
         alloc = Allocation(self.lay.n, self.p)
-        lam = alloc.minimum_norm(R, wrench)
+        lam = alloc.of_plate_wrench(wrench)
         d = self.spread_direction()
         lam = lam + ks["k_int"] * (d - alloc.range_part(d))
         if self.v is not None:
             extra = self.v[6:]
             lam = lam + extra - alloc.range_part(extra)
-        return PFL(U1, U2, F, tau, alloc.inertial(R, lam), rddot)
+        return PFL(U1, U2, ca.mtimes(R, wrench[:3]), wrench[3:], alloc.inertial(R, lam), rddot)
 
     def _along(self, expr: ca.SX, state: ca.SX, rate: ca.SX) -> ca.SX:
         """d expr/dt along ``rate`` of ``state``, plus, for a commanded builder, along the command filter's

@@ -38,7 +38,8 @@ C_NAME = "cablesus_generated"
 # in the unit of the heavy body it calls (a unit of their own would copy the bodies:
 # 3.3 MB more C, measured, against 0.4 MB here).
 C_UNITS = {
-    "plant": ["full_dynamics", "ball_plate_blocks", "energy", "cable_tension", "rotor_allocation"],
+    "plant": ["full_dynamics", "ball_plate_blocks", "plate_frame_blocks", "energy", "cable_tension",
+              "rotor_allocation"],
     "closed_loop": ["closed_loop_signals", "controller", "closed_loop", "closed_loop_no_feedforward",
                     "controller_health", "attitude_errors", "closed_loop_rotors_signals", "closed_loop_rotors"],
     "mismatch": ["closed_loop_mismatch_signals", "closed_loop_mismatch"],
@@ -52,6 +53,10 @@ DOCS = {
                      "(aerodynamic drag in the wind, derive/loads.py)",
     "ball_plate_blocks": "M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); "
                          "accelerations ordered [ddot o_p; dot W_p]",
+    "plate_frame_blocks": "M11, M12, M22, N1, N2 of (19)-(20) with the plate's acceleration and force in its "
+                          "own frame, [R_p^T ddot o_p; dot W_p] and [R_p^T F; tau]: ball_plate_blocks' M11, "
+                          "M12 T, T^T M22 T, N1, T^T N2 with T = diag(R_p, I), derived at R_p = I on the rotated "
+                          "velocity, gravity and wind (what the controller builds on)",
     "energy": "kinetic energy T and potential energy U",
     "cable_tension": "actual scalar tension of each cable from the plant (Newton's law on quadrotor i with its "
                      "declared loads), positive when taut",

@@ -14,7 +14,7 @@ the virtual work by ``derive.mechanics``; nothing here is an equation of motion.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 
 import sympy as sp
@@ -37,6 +37,7 @@ class Kinematics:
     x: Symbols
     p: Symbols
     qdot: list[sp.Matrix]  # derivation-only stand-ins for dq_i/dt
+    up: sp.Matrix = field(default_factory=lambda: E3)  # against gravity, inertial (UP: as symbols)
 
     def ball_position(self) -> sp.Matrix:
         x = self.x
@@ -86,14 +87,14 @@ class Kinematics:
         x, p = self.x, self.p
         g, m = p.scalar("g"), p.scalar("m_p")
         T = m * x["v_p"].dot(x["v_p"]) / 2 + (x["W_p"].T * _sym(p["J_p"]) * x["W_p"])[0] / 2
-        return T, m * g * E3.dot(x["o_p"])
+        return T, m * g * self.up.dot(x["o_p"])
 
     def ball_energy(self) -> tuple[sp.Expr, sp.Expr]:
         p = self.p
         g, m = p.scalar("g"), p.scalar("m_b")
         x = self.x
         body = hat(x["W_p"]) * E_PLANE * x["r_b"] + E_PLANE * x["v_b"]
-        return self._point_energy(m, x["v_p"], body), m * g * E3.dot(self.ball_position())
+        return self._point_energy(m, x["v_p"], body), m * g * self.up.dot(self.ball_position())
 
     def quad_energy(self, i: int) -> tuple[sp.Expr, sp.Expr]:
         x, p = self.x, self.p
@@ -102,7 +103,7 @@ class Kinematics:
         inertial = x["v_p"] + p.scalar(f"l_{i}") * self.qdot[i]
         T = (self._point_energy(m, inertial, hat(x["W_p"]) * p[f"x_{i}"])
              + (Wi.T * _sym(p[f"J_{i}"]) * Wi)[0] / 2)
-        return T, m * g * E3.dot(self.quad_position(i))
+        return T, m * g * self.up.dot(self.quad_position(i))
 
 
 @dataclass
@@ -229,13 +230,19 @@ def load_work(kin: Kinematics, system: MechanicalSystem, n: int, bodies=loads.BO
     return dW
 
 
+UP = vector_symbols("up", 3)
+"""The direction against gravity as symbols (inertial; E3 on the plant): ``ball_plate_system(n, True)`` derives
+with it, so that a rotation of the world can carry gravity with it (``derive.structure.plate_frame_blocks``)."""
+
+
 @cache
-def ball_plate_system(n: int = N_QUAD) -> DerivedSystem:
-    """Plate and ball driven by the n cable forces mu_i: equations (16)-(18)."""
+def ball_plate_system(n: int = N_QUAD, symbolic_up: bool = False) -> DerivedSystem:
+    """Plate and ball driven by the n cable forces mu_i: equations (16)-(18); gravity along -UP where
+    ``symbolic_up``."""
     lay = layouts(n)
     x, p = Symbols(lay.x_bp), Symbols(lay.p)
     acc = Accelerations.make(n)
-    kin = Kinematics(x, p, [])
+    kin = Kinematics(x, p, [], UP if symbolic_up else E3)
     coords = coordinates(x, [])
     system = MechanicalSystem(coords, state_rates(x, acc.by_velocity()))
     parts = [kin.plate_energy(), kin.ball_energy()]

@@ -15,13 +15,16 @@ checked, never with one big symbolic inverse:
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 import sympy as sp
+from scipy.spatial.transform import Rotation
 
 from cablesus.layout import N_QUAD, layouts
-from cablesus.layout.so3 import state_rates
+from cablesus.layout.so3 import fields, mat, state_rates
 from derive import loads
+from derive.model import UP
+from derive.structure import StructureError, full_structure, plate_frame_blocks
 from derive.structure import ball_plate_blocks as bp_blocks
-from derive.structure import full_structure
 from derive.to_casadi import SympyToSX, ldl_solve
 
 
@@ -130,6 +133,48 @@ def ball_plate_blocks(n: int = N_QUAD) -> ca.Function:
     return ca.Function("ball_plate_blocks", ins, ca.cse(outs), ["x_bp", "p"], ["M11", "M12", "M22", "N1", "N2"])
 
 
+def plate_frame_function(n: int = N_QUAD) -> ca.Function:
+    """``plate_frame_blocks(x_bp, p) -> (M11, M12, M22, N1, N2)``: the blocks of (19)-(20) with the plate's
+    acceleration and force in its own frame (``derive.structure.plate_frame_blocks``): the derived blocks at
+    R_p = I, on R_p^T v_p, R_p^T e3 and R_p^T wind.  Checked against ``ball_plate_blocks`` at random states
+    (M12 T, T^T M22 T, T^T N2 with T = diag(R_p, I)) before it is returned: a model whose blocks are not
+    invariant under a rotation of the world (a load fixed in the inertial frame) fails the derivation."""
+    b = plate_frame_blocks(n)
+    lay = layouts(n)
+    x_bp, p = _inputs(lay.x_bp, lay.p)
+    xs, ps = fields(lay.x_bp, x_bp), fields(lay.p, p)
+    R = mat(xs["R_p"])
+    body = {"o_p": ca.mtimes(R.T, xs["o_p"]), "v_p": ca.mtimes(R.T, xs["v_p"])}
+    conv = SympyToSX({})
+    for f in lay.x_bp:
+        if f.name != "R_p":  # R_p = I in these blocks: an R_p symbol left would fail to convert
+            _bind(conv, b.system.x[f.name].reshape(f.size, 1), body.get(f.name, xs[f.name]))
+    _bind(conv, b.system.p.flat, p)
+    _bind(conv, b.system.p["wind"], ca.mtimes(R.T, ps["wind"]))
+    _bind(conv, UP, R[2, :].T)  # R_p^T e3
+    outs = [conv.matrix(m.applyfunc(sp.expand)) for m in (b.M11, b.M12, b.M22, b.N1, b.N2)]
+    fn = ca.Function("plate_frame_blocks", [x_bp, p], ca.cse(outs), ["x_bp", "p"], ["M11", "M12", "M22", "N1", "N2"])
+    check_plate_frame(fn, ball_plate_blocks(n), lay)
+    return fn
+
+
+def check_plate_frame(fn: ca.Function, inertial: ca.Function, lay) -> None:
+    """Raises StructureError unless ``fn`` gives, at three random states on SO(3), the blocks of ``inertial``
+    (``ball_plate_blocks``) turned into the plate's frame, to 1e-12."""
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        x_bp, p = rng.normal(size=lay.x_bp.size), rng.uniform(0.1, 1.0, lay.p.size)
+        R = Rotation.random(random_state=rng).as_matrix()
+        x_bp[lay.x_bp.slice("R_p")] = R.reshape(-1)
+        T = np.block([[R, np.zeros((3, 3))], [np.zeros((3, 3)), np.eye(3)]])
+        M11, M12, M22, N1, N2 = (np.array(v) for v in inertial(x_bp, p))
+        want = [M11, M12 @ T, T.T @ M22 @ T, N1, T.T @ N2]
+        for name, got, ref in zip(fn.name_out(), fn(x_bp, p), want):
+            err = np.max(np.abs(np.array(got) - ref)) / max(1.0, np.max(np.abs(ref)))
+            if not err < 1e-12:
+                raise StructureError(f"{fn.name()}: {name} is not the rotated {name} (relative error {err:.1e})")
+
+
 def plant_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
     """Every plant function of the interface for n quadrotors, as SX functions after CSE."""
     pl = Plant(n)
@@ -143,4 +188,5 @@ def plant_functions(n: int = N_QUAD) -> dict[str, ca.Function]:
         "energy": ca.Function("energy", [x, p], ca.cse([T, V]), ["x", "p"], ["T", "U"]),
     }
     fns["ball_plate_blocks"] = ball_plate_blocks(n)
+    fns["plate_frame_blocks"] = plate_frame_function(n)
     return fns

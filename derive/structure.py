@@ -108,8 +108,9 @@ class BallPlateBlocks:
 
 
 @cache
-def ball_plate_blocks(n: int = N_QUAD) -> BallPlateBlocks:
-    s = ball_plate_system(n)
+def ball_plate_blocks(n: int = N_QUAD, symbolic_up: bool = False) -> BallPlateBlocks:
+    """The blocks of (19)-(20); ``symbolic_up``: derived with gravity along -UP (derive.model)."""
+    s = ball_plate_system(n, symbolic_up)
     eq, acc = s.equations, s.acc
     a = sp.Matrix.vstack(acc.a_p, acc.dW_p)
     unknowns = acc.ball_plate
@@ -125,3 +126,34 @@ def ball_plate_blocks(n: int = N_QUAD) -> BallPlateBlocks:
     if not _is_zero(cable["r_b"]):
         raise StructureError("cable forces do work on the ball")
     return BallPlateBlocks(s, M11, M12, M21, M22, N1, N2, wrench)
+
+
+@dataclass
+class PlateFrameBlocks:
+    """The blocks of (19)-(20) in the plate's frame at R_p = I (``plate_frame_blocks``): the plate's
+    acceleration and force in its own frame, a = [R_p^T ddot o_p; dot W_p] and [R_p^T F; tau]."""
+
+    system: DerivedSystem  # derived with the gravity direction UP as symbols
+    M11: sp.Matrix
+    M12: sp.Matrix
+    M22: sp.Matrix
+    N1: sp.Matrix
+    N2: sp.Matrix
+
+
+@cache
+def plate_frame_blocks(n: int = N_QUAD) -> PlateFrameBlocks:
+    """(19)-(20) with the plate's translation in its own frame: M12 T, T^T M22 T and T^T N2, T = diag(R_p, I).
+
+    T, V and the virtual work do not change when the whole world turns (the plate, gravity's direction and
+    the wind together), so these blocks at (R_p, v_p; e3, wind) are the blocks at (I, R_p^T v_p;
+    R_p^T e3, R_p^T wind): they are the blocks derived with a symbolic gravity direction, at R_p = I.  No
+    orthogonality has to be simplified away, and what the controller differentiates four times is a
+    function of body-frame quantities only (docs/controller.md).  ``derive.plant.plate_frame_function``
+    binds the rotated vectors and checks the identity numerically against ``ball_plate_blocks``.
+    """
+    b = ball_plate_blocks(n, symbolic_up=True)
+    R = b.system.x["R_p"]
+    at_identity = {R[i, j]: int(i == j) for i in range(3) for j in range(3)}
+    M11, M12, M22, N1, N2 = (m.xreplace(at_identity) for m in (b.M11, b.M12, b.M22, b.N1, b.N2))
+    return PlateFrameBlocks(b.system, M11, M12, M22, N1, N2)

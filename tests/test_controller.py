@@ -84,7 +84,7 @@ def symbolic():
     """The controller's intermediate signals as SX functions of (x, p, k)."""
     from derive.controller import ControllerBuilder
 
-    plant = {n: loader.load(n, "casadi") for n in ("ball_plate_blocks", "full_dynamics", "cable_tension")}
+    plant = {n: loader.load(n, "casadi") for n in ("plate_frame_blocks", "full_dynamics", "cable_tension")}
     b = ControllerBuilder(plant, feedforward=True)
     g = b.build()
     x, p, k = b.x, b.p, b.k
@@ -122,7 +122,7 @@ def commanded_sweeps():
     they were generated before (73,777 instructions against 38,963)."""
     from derive.controller import ControllerBuilder
 
-    plant = {n: loader.load(n, "casadi") for n in ("ball_plate_blocks", "full_dynamics", "cable_tension")}
+    plant = {n: loader.load(n, "casadi") for n in ("plate_frame_blocks", "full_dynamics", "cable_tension")}
     b = ControllerBuilder(plant, feedforward=True, commanded=True)
     g = b.build()
     x, c, cr = b.x, b.c, b.c_rate
@@ -162,6 +162,59 @@ def test_the_commanded_derivatives_are_the_sum_of_the_separate_sweeps(seed):
     joint, apart = commanded_sweeps()
     for name, got, want in zip(("w_d", "dw_d", "du", "ddu"), joint(x, p, k, c, target, omega),
                                apart(x, p, k, c, target, omega)):
+        got, want = np.asarray(got).ravel(), np.asarray(want).ravel()
+        assert np.isfinite(want).all() and np.abs(want).max() > 0, name
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max(), name
+
+
+@cache
+def inertial_law():
+    """The controller's u, du and ddu built two ways, as SX functions of (x, p, k): the builder's (layers 1-2 in
+    the plate's frame, on ``plate_frame_blocks``) and, written out here, the way they were generated before:
+    the paper's U1 and F in the inertial frame on ``ball_plate_blocks``, the allocation of [R_p^T F; tau]
+    (40,065 instructions in ``closed_loop_signals`` against 30,484)."""
+    from cablesus.layout.so3 import fields, mat, vee
+    from derive.allocation import Allocation, pfl_terms
+    from derive.controller import E3, E_PLANE, PFL, ControllerBuilder
+
+    names = ("plate_frame_blocks", "ball_plate_blocks", "full_dynamics", "cable_tension")
+    plant = {n: loader.load(n, "casadi") for n in names}
+
+    def pfl(self, x_bp):
+        s, ps, ks = fields(self.lay.x_bp, x_bp), self.ps, self.ks
+        R, W = mat(s["R_p"]), s["W_p"]
+        blocks = plant["ball_plate_blocks"](x_bp, self.p)
+        M11, N1 = blocks[0], blocks[3]
+        U2 = -ks["k2"] * vee(R - R.T) / 2 - ks["k1"] * W
+        height = s["o_p"] - ks["z_d"] * E3
+        U1 = (ca.mtimes(R, E3) * ca.dot(E3, -ks["k5"] * s["v_p"] - ks["k6"] * height)
+              + ca.mtimes(R, ca.mtimes(E_PLANE, -N1 + ca.mtimes(M11, ks["k4"] * s["r_b"] + ks["k3"] * s["v_b"])))
+              / ps["m_b"])
+        wrench, rddot = pfl_terms(blocks, ca.vertcat(U1, U2))
+        alloc = Allocation(self.lay.n, self.p)
+        d = self.spread_direction()
+        lam = alloc.minimum_norm(R, wrench) + ks["k_int"] * (d - alloc.range_part(d))
+        return PFL(U1, U2, wrench[:3], wrench[3:], alloc.inertial(R, lam), rddot)
+
+    out = []
+    for law in (None, pfl):
+        b = ControllerBuilder(plant, feedforward=True)
+        if law is not None:
+            b.pfl = law.__get__(b)
+        g = b.build()
+        out.append(ca.Function("u", [b.x, b.p, b.k], [g["thrust"], g["du"], g["ddu"], g["u"]]))
+    return out
+
+
+@pytest.mark.parametrize("aero", [False, True], ids=["still air", "wind and drag"])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_plate_frame_law_is_the_inertial_law(seed, aero):
+    """u, du, ddu and (f_i, M_i) of the controller on ``plate_frame_blocks`` equal those of the paper's law
+    written in the inertial frame on ``ball_plate_blocks`` (issue 26: the same values to 1e-12 per block), at a
+    random state, in still air and in a wind with drag (the wind turns into the plate's frame with it)."""
+    x, p, k = problem(seed, aero)
+    built, inertial = inertial_law()
+    for name, got, want in zip(("u", "du", "ddu", "f, M"), built(x, p, k), inertial(x, p, k)):
         got, want = np.asarray(got).ravel(), np.asarray(want).ravel()
         assert np.isfinite(want).all() and np.abs(want).max() > 0, name
         assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max(), name

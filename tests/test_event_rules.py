@@ -21,8 +21,9 @@ from cablesus.scenario import config, values
 
 
 def test_the_located_event_is_a_root_of_its_guard():
-    """The paper's scenario with real cables: the first event's guard is 0 at the located state, to what
-    EVENT_TOL = 1e-10 s allows (a bisection stopped at 1e-6 s leaves |guard| near 1e-4)."""
+    """The paper's scenario with real cables: the first event is located within EVENT_TOL = 1e-10 s of its
+    guard's root, i.e. |guard| <= |d guard/dt| EVENT_TOL at the located state (about 6e-7 N here, the tension
+    falling at 6e3 N/s; a bisection stopped at 1e-6 s would leave up to 6e-3 N)."""
     sc = config.from_document({"simulation": {"cable_model": "slack", "t_final": 0.2}})
     n, xl = sc.n, slack_state(sc.n)
     x0 = np.concatenate([sc.x0, sc.distance0, np.zeros(n)])
@@ -32,10 +33,15 @@ def test_the_located_event_is_a_root_of_its_guard():
                               family=sc.family, **sc.settings.driver())
     assert res.status == "event"
     cl = hybrid._fns(sc.family)[0]  # noqa: SLF001 (the run's own closed loop)
-    guard = np.asarray(cl(res.stop_x, sc.p, sc.k, taut)[2]).ravel()
-    rate = np.asarray(cl(res.stop_x, sc.p, sc.k, taut)[0]).ravel()
-    assert abs(guard[res.stop_index]) <= 1e-7, guard[res.stop_index]
+    x = res.stop_x
+    guard = np.asarray(cl(x, sc.p, sc.k, taut)[2]).ravel()
+    rate = np.asarray(cl(x, sc.p, sc.k, taut)[0]).ravel()
     assert np.isfinite(rate).all()
+    h = 1e-6  # s: the guard's rate along the flow, by central differences
+    ahead, behind = (np.asarray(cl(x + s * h * rate, sc.p, sc.k, taut)[2]).ravel() for s in (1, -1))
+    guard_rate = (ahead - behind)[res.stop_index] / (2 * h)
+    assert abs(guard_rate) > 0
+    assert abs(guard[res.stop_index]) <= abs(guard_rate) * integrate.EVENT_TOL, (guard[res.stop_index], guard_rate)
 
 
 class _FakeLoop:

@@ -24,6 +24,8 @@ CONTRACT = {  # docs/interface.md, the functions table
     "full_dynamics": (["x", "u", "p"], [76, 12, 80], ["xdot"], [(76, 1)]),
     "ball_plate_blocks": (["x_bp", "p"], [22, 80], ["M11", "M12", "M22", "N1", "N2"],
                           [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
+    "plate_frame_blocks": (["x_bp", "p"], [22, 80], ["M11", "M12", "M22", "N1", "N2"],
+                           [(2, 2), (2, 6), (6, 6), (2, 1), (6, 1)]),
     "energy": (["x", "p"], [76, 80], ["T", "U"], [(1, 1), (1, 1)]),
     "cable_tension": (["x", "u", "p"], [76, 12, 80], ["tension"], [(3, 1)]),
     # the rotors (docs/derivation.md, the rotor stage): x = [x (76) or x_slack (82); rotor_thrust (12); c (75)]

@@ -56,6 +56,49 @@ def test_ball_plate_blocks_match_reference(fns):
     assert worst <= 1e-10, worst
 
 
+def test_plate_frame_blocks_are_the_reference_blocks_turned_into_the_plate_frame(fns):
+    """``plate_frame_blocks`` (derived at R_p = I on the rotated velocity, gravity and wind) against the reference's
+    inertial blocks turned by T = diag(R_p, I): M11, M12 T, T^T M22 T, N1, T^T N2, in a wind with drag (the
+    reference's blocks are the paper's, without it: its plate drag D_p joins N2 as -[D_p; 0])."""
+    worst = 0.0
+    rng = np.random.default_rng(11)
+    for x, _, p in _problems():
+        vals = P.unpack(p)
+        vals["wind"] = rng.normal(scale=3.0, size=3)
+        vals["drag_p"] = rng.uniform(0.0, 0.5, size=2)
+        p = P.pack(vals)
+        R = X.unpack(x)["R_p"]
+        T = np.block([[R, np.zeros((3, 3))], [np.zeros((3, 3)), np.eye(3)]])
+        M11, M12, M22, N1, N2 = (np.asarray(m, float) for m in ref.ball_plate_blocks(x[:22], p))
+        N2 = N2 - np.concatenate([ref.plate_drag(X.unpack(x)["v_p"], ref.unpack_p(p)), np.zeros(3)])
+        want = [M11, M12.reshape(2, 6) @ T, T.T @ M22.reshape(6, 6) @ T, N1, T.T @ N2]
+        for g, r in zip(fns["plate_frame_blocks"](x[:22], p), want):
+            worst = max(worst, rel_err(g, np.reshape(r, g.shape)))
+    assert worst <= 1e-10, worst
+
+
+def test_the_plate_frame_check_refuses_blocks_not_in_the_plate_frame():
+    """The derivation's own check (``derive.plant.check_plate_frame``) fails on blocks that were not turned: the
+    inertial blocks themselves, and plate-frame blocks whose wind stayed inertial."""
+    from cablesus.layout import layouts
+    from derive.plant import ball_plate_blocks, check_plate_frame, plate_frame_function
+    from derive.structure import StructureError
+
+    lay = layouts(N_QUAD)
+    inertial = ball_plate_blocks(N_QUAD)
+    with pytest.raises(StructureError, match="is not the rotated"):
+        check_plate_frame(inertial, inertial, lay)
+    good = plate_frame_function(N_QUAD)
+    x_bp, pp = ca.SX.sym("x_bp", lay.x_bp.size), ca.SX.sym("p", lay.p.size)
+    R = ca.reshape(x_bp[lay.x_bp.slice("R_p")], 3, 3).T
+    wind = pp[lay.p.slice("wind")]
+    unturned = ca.vertcat(pp[:lay.p.slice("wind").start], ca.mtimes(R, wind), pp[lay.p.slice("wind").stop:])
+    wrong = ca.Function("wrong", [x_bp, pp], good(x_bp, unturned), ["x_bp", "p"], good.name_out())  # wind unturned
+    with pytest.raises(StructureError, match="N2 is not the rotated N2"):
+        check_plate_frame(wrong, inertial, lay)
+    check_plate_frame(good, inertial, lay)
+
+
 def test_backends_agree():
     for x, u, p in _problems()[:20]:
         a = loader.load("full_dynamics", "compiled")(x, u, p)

@@ -7,13 +7,13 @@
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   closed_loop_signals(x[76], p[80], k[14]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1]
- *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 40065 instructions
+ *     the closed loop's one heavy body: xdot, min |mu_i|, u, thrust vectors, mu_i, |mu_i|, actual tensions, their min, cond(A A^T), e_R, e_W; the functions above are views of it; 30484 instructions
  *   controller(x[76], p[80], k[14]) -> u[12x1], thrust[9x1], tension[9x1]
  *     Section III controller: u (f_i, M_i), thrust vectors u_i (inertial), desired tensions mu_i; 7 instructions
  *   closed_loop(x[76], p[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p, k).u, p); 5 instructions
  *   closed_loop_no_feedforward(x[76], p[80], k[14]) -> xdot[76x1]
- *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 5162 instructions
+ *     closed_loop with the command derivatives (w_id, dw_id, W_id, dW_id) set to 0; 4980 instructions
  *   controller_health(x[76], p[80], k[14]) -> min_mu[1x1], cond_AAt[1x1], min_tension[1x1], mu_norm[3x1], cable_tension[3x1]
  *     min |mu_i|, Frobenius condition number of A A^T, min actual cable tension, |mu_i| and actual tensions under the controller; 9 instructions
  *   attitude_errors(x[76], p[80], k[14]) -> e_R[9x1], e_W[9x1]
@@ -80,7 +80,7 @@ int controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz
 #define controller_SZ_ARG 6
 #define controller_SZ_RES 14
 #define controller_SZ_IW 0
-#define controller_SZ_W 2788
+#define controller_SZ_W 2246
 int closed_loop(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_checkout(void);
 void closed_loop_release(int mem);
@@ -98,7 +98,7 @@ int closed_loop_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *s
 #define closed_loop_SZ_ARG 6
 #define closed_loop_SZ_RES 12
 #define closed_loop_SZ_IW 0
-#define closed_loop_SZ_W 2834
+#define closed_loop_SZ_W 2292
 int closed_loop_no_feedforward(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_no_feedforward_checkout(void);
 void closed_loop_no_feedforward_release(int mem);
@@ -134,7 +134,7 @@ int controller_health_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define controller_health_SZ_ARG 6
 #define controller_health_SZ_RES 16
 #define controller_health_SZ_IW 0
-#define controller_health_SZ_W 2764
+#define controller_health_SZ_W 2222
 int attitude_errors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int attitude_errors_checkout(void);
 void attitude_errors_release(int mem);
@@ -152,7 +152,7 @@ int attitude_errors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define attitude_errors_SZ_ARG 6
 #define attitude_errors_SZ_RES 13
 #define attitude_errors_SZ_IW 0
-#define attitude_errors_SZ_W 2776
+#define attitude_errors_SZ_W 2234
 int closed_loop_rotors_signals(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_rotors_signals_checkout(void);
 void closed_loop_rotors_signals_release(int mem);
@@ -170,7 +170,7 @@ int closed_loop_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz_res
 #define closed_loop_rotors_signals_SZ_ARG 7
 #define closed_loop_rotors_signals_SZ_RES 26
 #define closed_loop_rotors_signals_SZ_IW 0
-#define closed_loop_rotors_signals_SZ_W 2936
+#define closed_loop_rotors_signals_SZ_W 2394
 int closed_loop_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_rotors_checkout(void);
 void closed_loop_rotors_release(int mem);
@@ -188,7 +188,7 @@ int closed_loop_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 #define closed_loop_rotors_SZ_ARG 7
 #define closed_loop_rotors_SZ_RES 13
 #define closed_loop_rotors_SZ_IW 0
-#define closed_loop_rotors_SZ_W 2882
+#define closed_loop_rotors_SZ_W 2340
 void cablesus_closed_loop_casadi_version(int* major, int* minor, int* patch);
 int cablesus_closed_loop_casadi_int_size(void);
 int cablesus_closed_loop_casadi_real_size(void);

@@ -7,7 +7,7 @@
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   closed_loop_mismatch_signals(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1], min_mu[1x1], cable_tension[3x1]
- *     xdot, min |mu_i| and actual tensions with the controller on p_nominal and the plant on p_plant; 42643 instructions
+ *     xdot, min |mu_i| and actual tensions with the controller on p_nominal and the plant on p_plant; 33062 instructions
  *   closed_loop_mismatch(x[76], p_plant[80], p_nominal[80], k[14]) -> xdot[76x1]
  *     full_dynamics(x, controller(x, p_nominal, k).u, p_plant): model mismatch; 6 instructions
  * Vector layouts: see generated/manifest.json and docs/interface.md.
@@ -68,7 +68,7 @@ int closed_loop_mismatch_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define closed_loop_mismatch_SZ_ARG 8
 #define closed_loop_mismatch_SZ_RES 4
 #define closed_loop_mismatch_SZ_IW 0
-#define closed_loop_mismatch_SZ_W 2899
+#define closed_loop_mismatch_SZ_W 2357
 void cablesus_mismatch_casadi_version(int* major, int* minor, int* patch);
 int cablesus_mismatch_casadi_int_size(void);
 int cablesus_mismatch_casadi_real_size(void);

@@ -7,7 +7,7 @@
  *
  * Functions (CasADi's standard C API: <name>, <name>_work, <name>_n_in, ...):
  *   closed_loop_mpc_signals(x[76], p[80], k[14], c[75], target[15], omega[1]) -> xdot[76x1], min_mu[1x1], u[12x1], thrust[9x1], tension[9x1], mu_norm[3x1], cable_tension[3x1], min_tension[1x1], cond_AAt[1x1], e_R[9x1], e_W[9x1], c_rate[75x1]
- *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 38963 instructions
+ *     closed_loop_signals with the outer law replaced by the predictive controller's command v = [U1; U2; lam_null], the first block of the command filter's state c = [v; v'; ...] (5 blocks of 6 + 3N: 75 for N = 3), a critically damped filter driven towards target with its pole at -omega; c_rate is dc/dt (docs/transport.md); 30709 instructions
  *   closed_loop_mpc(x[151], p[80], k[14], target[15], omega[1]) -> xdot[151x1], min_mu[1x1]
  *     closed_loop_mpc_signals on the commanded state [x; c], with target and omega: xdot = [xdot; c_rate], min |mu_i|; 11 instructions
  *   closed_loop_slack_mpc(x[157], p[80], k[14], taut[3], target[15], omega[1]) -> xdot[157x1], tension[3x1], guard[3x1], min_mu[1x1]
@@ -86,7 +86,7 @@ int closed_loop_mpc_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define closed_loop_mpc_SZ_ARG 11
 #define closed_loop_mpc_SZ_RES 14
 #define closed_loop_mpc_SZ_IW 0
-#define closed_loop_mpc_SZ_W 2956
+#define closed_loop_mpc_SZ_W 2440
 int closed_loop_slack_mpc(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_slack_mpc_checkout(void);
 void closed_loop_slack_mpc_release(int mem);
@@ -104,7 +104,7 @@ int closed_loop_slack_mpc_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
 #define closed_loop_slack_mpc_SZ_ARG 14
 #define closed_loop_slack_mpc_SZ_RES 16
 #define closed_loop_slack_mpc_SZ_IW 0
-#define closed_loop_slack_mpc_SZ_W 2983
+#define closed_loop_slack_mpc_SZ_W 2613
 int mpc_prediction_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int mpc_prediction_step_checkout(void);
 void mpc_prediction_step_release(int mem);
@@ -212,7 +212,7 @@ int closed_loop_mpc_rotors_signals_work_bytes(casadi_int *sz_arg, casadi_int* sz
 #define closed_loop_mpc_rotors_signals_SZ_ARG 12
 #define closed_loop_mpc_rotors_signals_SZ_RES 28
 #define closed_loop_mpc_rotors_signals_SZ_IW 0
-#define closed_loop_mpc_rotors_signals_SZ_W 3058
+#define closed_loop_mpc_rotors_signals_SZ_W 2542
 int closed_loop_mpc_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_mpc_rotors_checkout(void);
 void closed_loop_mpc_rotors_release(int mem);
@@ -230,7 +230,7 @@ int closed_loop_mpc_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define closed_loop_mpc_rotors_SZ_ARG 11
 #define closed_loop_mpc_rotors_SZ_RES 14
 #define closed_loop_mpc_rotors_SZ_IW 0
-#define closed_loop_mpc_rotors_SZ_W 3004
+#define closed_loop_mpc_rotors_SZ_W 2488
 int closed_loop_slack_mpc_rotors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int closed_loop_slack_mpc_rotors_checkout(void);
 void closed_loop_slack_mpc_rotors_release(int mem);
@@ -248,7 +248,7 @@ int closed_loop_slack_mpc_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_r
 #define closed_loop_slack_mpc_rotors_SZ_ARG 14
 #define closed_loop_slack_mpc_rotors_SZ_RES 16
 #define closed_loop_slack_mpc_rotors_SZ_IW 0
-#define closed_loop_slack_mpc_rotors_SZ_W 3019
+#define closed_loop_slack_mpc_rotors_SZ_W 2649
 void cablesus_mpc_casadi_version(int* major, int* minor, int* patch);
 int cablesus_mpc_casadi_int_size(void);
 int cablesus_mpc_casadi_real_size(void);

@@ -10,6 +10,8 @@
  *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads (aerodynamic drag in the wind, derive/loads.py); 3547 instructions
  *   ball_plate_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 530 instructions
+ *   plate_frame_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
+ *     M11, M12, M22, N1, N2 of (19)-(20) with the plate's acceleration and force in its own frame, [R_p^T ddot o_p; dot W_p] and [R_p^T F; tau]: ball_plate_blocks' M11, M12 T, T^T M22 T, N1, T^T N2 with T = diag(R_p, I), derived at R_p = I on the rotated velocity, gravity and wind (what the controller builds on); 413 instructions
  *   energy(x[76], p[80]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
  *   cable_tension(x[76], u[12], p[80]) -> tension[3x1]
@@ -56,6 +58,7 @@ extern "C" {
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
+#define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_s0 CASADI_PREFIX(s0)
@@ -4403,8 +4406,512 @@ CASADI_SYMBOL_EXPORT int ball_plate_blocks_work_bytes(casadi_int *sz_arg, casadi
   return 0;
 }
 
-/* energy:(x[76],p[80])->(T,U) */
+/* plate_frame_blocks:(x_bp[22],p[80])->(M11[2x2],M12[2x6],M22[6x6],N1[2],N2[6]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
+  a00=arg[1]? arg[1][1] : 0;
+  if (res[0]!=0) res[0][0]=a00;
+  a01=0.;
+  if (res[0]!=0) res[0][1]=a01;
+  if (res[0]!=0) res[0][2]=a01;
+  if (res[0]!=0) res[0][3]=a00;
+  if (res[1]!=0) res[1][0]=a00;
+  if (res[1]!=0) res[1][1]=a01;
+  if (res[1]!=0) res[1][2]=a01;
+  if (res[1]!=0) res[1][3]=a00;
+  if (res[1]!=0) res[1][4]=a01;
+  if (res[1]!=0) res[1][5]=a01;
+  if (res[1]!=0) res[1][6]=a01;
+  if (res[1]!=0) res[1][7]=a01;
+  if (res[1]!=0) res[1][8]=a01;
+  if (res[1]!=0) res[1][9]=a01;
+  a02=arg[0]? arg[0][19] : 0;
+  a03=(a00*a02);
+  a04=(-a03);
+  if (res[1]!=0) res[1][10]=a04;
+  a05=arg[0]? arg[0][18] : 0;
+  a06=(a00*a05);
+  if (res[1]!=0) res[1][11]=a06;
+  a07=arg[1]? arg[1][0] : 0;
+  a08=(a00+a07);
+  if (res[2]!=0) res[2][0]=a08;
+  if (res[2]!=0) res[2][1]=a01;
+  if (res[2]!=0) res[2][2]=a01;
+  if (res[2]!=0) res[2][3]=a01;
+  if (res[2]!=0) res[2][4]=a01;
+  if (res[2]!=0) res[2][5]=a04;
+  if (res[2]!=0) res[2][6]=a01;
+  if (res[2]!=0) res[2][7]=a08;
+  if (res[2]!=0) res[2][8]=a01;
+  if (res[2]!=0) res[2][9]=a01;
+  if (res[2]!=0) res[2][10]=a01;
+  if (res[2]!=0) res[2][11]=a06;
+  if (res[2]!=0) res[2][12]=a01;
+  if (res[2]!=0) res[2][13]=a01;
+  if (res[2]!=0) res[2][14]=a08;
+  if (res[2]!=0) res[2][15]=a03;
+  a08=(-a06);
+  if (res[2]!=0) res[2][16]=a08;
+  if (res[2]!=0) res[2][17]=a01;
+  if (res[2]!=0) res[2][18]=a01;
+  if (res[2]!=0) res[2][19]=a01;
+  if (res[2]!=0) res[2][20]=a03;
+  a09=arg[1]? arg[1][2] : 0;
+  a10=casadi_sq(a02);
+  a11=(a00*a10);
+  a12=(a09+a11);
+  if (res[2]!=0) res[2][21]=a12;
+  a12=5.0000000000000000e-01;
+  a13=arg[1]? arg[1][3] : 0;
+  a14=(a12*a13);
+  a15=arg[1]? arg[1][5] : 0;
+  a16=(a12*a15);
+  a14=(a14+a16);
+  a16=(a06*a02);
+  a14=(a14-a16);
+  if (res[2]!=0) res[2][22]=a14;
+  a17=arg[1]? arg[1][4] : 0;
+  a18=(a12*a17);
+  a19=arg[1]? arg[1][8] : 0;
+  a20=(a12*a19);
+  a18=(a18+a20);
+  if (res[2]!=0) res[2][23]=a18;
+  if (res[2]!=0) res[2][24]=a01;
+  if (res[2]!=0) res[2][25]=a01;
+  if (res[2]!=0) res[2][26]=a08;
+  if (res[2]!=0) res[2][27]=a14;
+  a14=arg[1]? arg[1][6] : 0;
+  a08=casadi_sq(a05);
+  a20=(a00*a08);
+  a21=(a14+a20);
+  if (res[2]!=0) res[2][28]=a21;
+  a21=arg[1]? arg[1][7] : 0;
+  a22=(a12*a21);
+  a23=arg[1]? arg[1][9] : 0;
+  a24=(a12*a23);
+  a22=(a22+a24);
+  if (res[2]!=0) res[2][29]=a22;
+  if (res[2]!=0) res[2][30]=a04;
+  if (res[2]!=0) res[2][31]=a06;
+  if (res[2]!=0) res[2][32]=a01;
+  if (res[2]!=0) res[2][33]=a18;
+  if (res[2]!=0) res[2][34]=a22;
+  a22=arg[1]? arg[1][10] : 0;
+  a20=(a22+a20);
+  a20=(a20+a11);
+  if (res[2]!=0) res[2][35]=a20;
+  a20=arg[1]? arg[1][11] : 0;
+  a11=(a20*a00);
+  a18=arg[0]? arg[0][12] : 0;
+  a01=(a11*a18);
+  a04=arg[0]? arg[0][16] : 0;
+  a24=casadi_sq(a04);
+  a25=(a06*a24);
+  a26=(a01-a25);
+  a27=arg[0]? arg[0][17] : 0;
+  a28=casadi_sq(a27);
+  a06=(a06*a28);
+  a26=(a26-a06);
+  a29=-2.;
+  a30=(a27*a00);
+  a31=arg[0]? arg[0][21] : 0;
+  a32=(a30*a31);
+  a32=(a29*a32);
+  a26=(a26+a32);
+  a33=arg[0]? arg[0][15] : 0;
+  a34=(a33*a04);
+  a34=(a34*a00);
+  a35=(a34*a02);
+  a26=(a26+a35);
+  if (res[3]!=0) res[3][0]=a26;
+  a26=arg[0]? arg[0][13] : 0;
+  a36=(a11*a26);
+  a37=casadi_sq(a33);
+  a38=(a03*a37);
+  a39=(a36-a38);
+  a03=(a03*a28);
+  a39=(a39-a03);
+  a40=arg[0]? arg[0][20] : 0;
+  a41=(a30*a40);
+  a41=(2.*a41);
+  a39=(a39+a41);
+  a42=(a34*a05);
+  a39=(a39+a42);
+  if (res[3]!=0) res[3][1]=a39;
+  a39=arg[1]? arg[1][57] : 0;
+  a43=arg[0]? arg[0][6] : 0;
+  a44=arg[0]? arg[0][3] : 0;
+  a45=(a43*a44);
+  a46=arg[0]? arg[0][9] : 0;
+  a47=arg[0]? arg[0][4] : 0;
+  a48=(a46*a47);
+  a45=(a45+a48);
+  a48=arg[0]? arg[0][5] : 0;
+  a49=(a18*a48);
+  a45=(a45+a49);
+  a49=(a39*a45);
+  a50=arg[1]? arg[1][54] : 0;
+  a43=(a43*a50);
+  a51=arg[1]? arg[1][55] : 0;
+  a46=(a46*a51);
+  a43=(a43+a46);
+  a46=arg[1]? arg[1][56] : 0;
+  a52=(a18*a46);
+  a43=(a43+a52);
+  a52=(a39*a43);
+  a49=(a49-a52);
+  a52=arg[1]? arg[1][58] : 0;
+  a53=(a52*a45);
+  a54=1.0000000000000000e-10;
+  a55=casadi_sq(a45);
+  a54=(a54+a55);
+  a55=arg[0]? arg[0][7] : 0;
+  a56=(a55*a44);
+  a57=arg[0]? arg[0][10] : 0;
+  a58=(a57*a47);
+  a56=(a56+a58);
+  a58=(a26*a48);
+  a56=(a56+a58);
+  a58=casadi_sq(a56);
+  a54=(a54+a58);
+  a58=arg[0]? arg[0][8] : 0;
+  a44=(a58*a44);
+  a59=arg[0]? arg[0][11] : 0;
+  a47=(a59*a47);
+  a44=(a44+a47);
+  a47=arg[0]? arg[0][14] : 0;
+  a48=(a47*a48);
+  a44=(a44+a48);
+  a48=casadi_sq(a44);
+  a54=(a54+a48);
+  a48=casadi_sq(a43);
+  a54=(a54+a48);
+  a55=(a55*a50);
+  a57=(a57*a51);
+  a55=(a55+a57);
+  a57=(a26*a46);
+  a55=(a55+a57);
+  a57=casadi_sq(a55);
+  a54=(a54+a57);
+  a58=(a58*a50);
+  a59=(a59*a51);
+  a58=(a58+a59);
+  a46=(a47*a46);
+  a58=(a58+a46);
+  a46=casadi_sq(a58);
+  a54=(a54+a46);
+  a45=(a45*a43);
+  a45=(a29*a45);
+  a54=(a54+a45);
+  a45=(a56*a55);
+  a45=(a29*a45);
+  a54=(a54+a45);
+  a45=(a44*a58);
+  a45=(a29*a45);
+  a54=(a54+a45);
+  a54=sqrt(a54);
+  a53=(a53*a54);
+  a49=(a49+a53);
+  a49=(a49+a01);
+  a20=(a20*a07);
+  a07=(a20*a18);
+  a49=(a49+a07);
+  a43=(a52*a43);
+  a43=(a43*a54);
+  a49=(a49-a43);
+  a49=(a49-a25);
+  a49=(a49-a06);
+  a49=(a49+a32);
+  a49=(a49+a35);
+  if (res[4]!=0) res[4][0]=a49;
+  a49=(a39*a56);
+  a35=(a39*a55);
+  a49=(a49-a35);
+  a56=(a52*a56);
+  a56=(a56*a54);
+  a49=(a49+a56);
+  a49=(a49+a36);
+  a36=(a20*a26);
+  a49=(a49+a36);
+  a55=(a52*a55);
+  a55=(a55*a54);
+  a49=(a49-a55);
+  a49=(a49-a38);
+  a49=(a49-a03);
+  a49=(a49+a41);
+  a49=(a49+a42);
+  if (res[4]!=0) res[4][1]=a49;
+  a49=(a39*a44);
+  a39=(a39*a58);
+  a49=(a49-a39);
+  a44=(a52*a44);
+  a44=(a44*a54);
+  a49=(a49+a44);
+  a44=(a11*a47);
+  a49=(a49+a44);
+  a20=(a20*a47);
+  a49=(a49+a20);
+  a52=(a52*a58);
+  a52=(a52*a54);
+  a49=(a49-a52);
+  a52=(a04*a00);
+  a54=(a52*a40);
+  a54=(a29*a54);
+  a49=(a49+a54);
+  a54=(a33*a00);
+  a58=(a54*a31);
+  a58=(2.*a58);
+  a49=(a49+a58);
+  a58=(a33*a27);
+  a58=(a58*a00);
+  a20=(a58*a05);
+  a49=(a49+a20);
+  a44=(a04*a27);
+  a44=(a44*a00);
+  a00=(a44*a02);
+  a49=(a49+a00);
+  if (res[4]!=0) res[4][2]=a49;
+  a49=(a21*a24);
+  a49=(a12*a49);
+  a00=(a23*a24);
+  a00=(a12*a00);
+  a49=(a49+a00);
+  a00=-5.0000000000000000e-01;
+  a39=(a21*a28);
+  a39=(a00*a39);
+  a49=(a49+a39);
+  a39=(a23*a28);
+  a39=(a00*a39);
+  a49=(a49+a39);
+  a39=(a22*a04);
+  a39=(a39*a27);
+  a49=(a49+a39);
+  a39=(a17*a33);
+  a39=(a39*a04);
+  a39=(a12*a39);
+  a49=(a49+a39);
+  a39=(a19*a33);
+  a39=(a39*a04);
+  a39=(a12*a39);
+  a49=(a49+a39);
+  a39=(a14*a04);
+  a39=(a39*a27);
+  a49=(a49-a39);
+  a39=(a13*a33);
+  a39=(a39*a27);
+  a39=(a00*a39);
+  a49=(a49+a39);
+  a39=(a15*a33);
+  a39=(a39*a27);
+  a39=(a00*a39);
+  a49=(a49+a39);
+  a39=(a44*a10);
+  a49=(a49+a39);
+  a39=(a11*a02);
+  a42=(a39*a47);
+  a49=(a49+a42);
+  a42=(a52*a02);
+  a42=(a42*a40);
+  a42=(a29*a42);
+  a49=(a49+a42);
+  a42=(a54*a02);
+  a42=(a42*a31);
+  a42=(2.*a42);
+  a49=(a49+a42);
+  a20=(a20*a02);
+  a49=(a49+a20);
+  if (res[4]!=0) res[4][3]=a49;
+  a49=(a17*a28);
+  a49=(a12*a49);
+  a28=(a19*a28);
+  a28=(a12*a28);
+  a49=(a49+a28);
+  a28=(a17*a37);
+  a28=(a00*a28);
+  a49=(a49+a28);
+  a28=(a19*a37);
+  a28=(a00*a28);
+  a49=(a49+a28);
+  a09=(a09*a33);
+  a28=(a09*a27);
+  a49=(a49+a28);
+  a28=(a13*a04);
+  a28=(a28*a27);
+  a28=(a12*a28);
+  a49=(a49+a28);
+  a28=(a15*a04);
+  a28=(a28*a27);
+  a28=(a12*a28);
+  a49=(a49+a28);
+  a22=(a22*a33);
+  a22=(a22*a27);
+  a49=(a49-a22);
+  a21=(a21*a33);
+  a22=(a21*a04);
+  a22=(a00*a22);
+  a49=(a49+a22);
+  a23=(a23*a33);
+  a22=(a23*a04);
+  a22=(a00*a22);
+  a49=(a49+a22);
+  a58=(a58*a08);
+  a49=(a49-a58);
+  a11=(a11*a05);
+  a47=(a11*a47);
+  a49=(a49-a47);
+  a54=(a54*a05);
+  a54=(a54*a31);
+  a29=(a29*a54);
+  a49=(a49+a29);
+  a52=(a52*a05);
+  a52=(a52*a40);
+  a52=(2.*a52);
+  a49=(a49+a52);
+  a44=(a44*a05);
+  a44=(a44*a02);
+  a49=(a49-a44);
+  if (res[4]!=0) res[4][4]=a49;
+  a49=(a13*a37);
+  a49=(a12*a49);
+  a44=(a15*a37);
+  a44=(a12*a44);
+  a49=(a49+a44);
+  a13=(a13*a24);
+  a13=(a00*a13);
+  a49=(a49+a13);
+  a15=(a15*a24);
+  a15=(a00*a15);
+  a49=(a49+a15);
+  a14=(a14*a33);
+  a14=(a14*a04);
+  a49=(a49+a14);
+  a21=(a21*a27);
+  a21=(a12*a21);
+  a49=(a49+a21);
+  a23=(a23*a27);
+  a12=(a12*a23);
+  a49=(a49+a12);
+  a09=(a09*a04);
+  a49=(a49-a09);
+  a17=(a17*a04);
+  a17=(a17*a27);
+  a17=(a00*a17);
+  a49=(a49+a17);
+  a19=(a19*a04);
+  a19=(a19*a27);
+  a00=(a00*a19);
+  a49=(a49+a00);
+  a08=(a34*a08);
+  a49=(a49+a08);
+  a11=(a11*a26);
+  a49=(a49+a11);
+  a24=(a16*a24);
+  a49=(a49+a24);
+  a34=(a34*a10);
+  a49=(a49-a34);
+  a39=(a39*a18);
+  a49=(a49-a39);
+  a16=(a16*a37);
+  a49=(a49-a16);
+  a05=(a30*a05);
+  a05=(a05*a40);
+  a05=(2.*a05);
+  a49=(a49+a05);
+  a30=(a30*a02);
+  a30=(a30*a31);
+  a30=(2.*a30);
+  a49=(a49+a30);
+  if (res[4]!=0) res[4][5]=a49;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plate_frame_blocks(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f2(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int plate_frame_blocks_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void plate_frame_blocks_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void plate_frame_blocks_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void plate_frame_blocks_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int plate_frame_blocks_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int plate_frame_blocks_n_out(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_real plate_frame_blocks_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plate_frame_blocks_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x_bp";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plate_frame_blocks_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "M11";
+    case 1: return "M12";
+    case 2: return "M22";
+    case 3: return "N1";
+    case 4: return "N2";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plate_frame_blocks_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    case 1: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plate_frame_blocks_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s4;
+    case 1: return casadi_s5;
+    case 2: return casadi_s6;
+    case 3: return casadi_s7;
+    case 4: return casadi_s8;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int plate_frame_blocks_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 5;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plate_frame_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 5*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* energy:(x[76],p[80])->(T,U) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -4924,7 +5431,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int energy(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f2(arg, res, iw, w, mem);
+  return casadi_f3(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int energy_checkout(void) {
@@ -4999,7 +5506,7 @@ CASADI_SYMBOL_EXPORT int energy_work_bytes(casadi_int *sz_arg, casadi_int* sz_re
 }
 
 /* cable_tension:(x[76],u[12],p[80])->(tension[3]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -8352,7 +8859,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cable_tension(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cable_tension_checkout(void) {
@@ -8427,7 +8934,7 @@ CASADI_SYMBOL_EXPORT int cable_tension_work_bytes(casadi_int *sz_arg, casadi_int
 }
 
 /* rotor_allocation:(u[12],p[80])->(command[12],demand[12],shortfall[3]) */
-static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -9519,7 +10026,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int rotor_allocation(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f4(arg, res, iw, w, mem);
+  return casadi_f5(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int rotor_allocation_checkout(void) {

@@ -10,6 +10,8 @@
  *     xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads (aerodynamic drag in the wind, derive/loads.py); 3547 instructions
  *   ball_plate_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
  *     M11, M12, M22, N1, N2 of the ball-plate system (19)-(20); accelerations ordered [ddot o_p; dot W_p]; 530 instructions
+ *   plate_frame_blocks(x_bp[22], p[80]) -> M11[2x2], M12[2x6], M22[6x6], N1[2x1], N2[6x1]
+ *     M11, M12, M22, N1, N2 of (19)-(20) with the plate's acceleration and force in its own frame, [R_p^T ddot o_p; dot W_p] and [R_p^T F; tau]: ball_plate_blocks' M11, M12 T, T^T M22 T, N1, T^T N2 with T = diag(R_p, I), derived at R_p = I on the rotated velocity, gravity and wind (what the controller builds on); 413 instructions
  *   energy(x[76], p[80]) -> T[1x1], U[1x1]
  *     kinetic energy T and potential energy U; 511 instructions
  *   cable_tension(x[76], u[12], p[80]) -> tension[3x1]
@@ -75,6 +77,24 @@ int ball_plate_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define ball_plate_blocks_SZ_RES 5
 #define ball_plate_blocks_SZ_IW 0
 #define ball_plate_blocks_SZ_W 0
+int plate_frame_blocks(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int plate_frame_blocks_checkout(void);
+void plate_frame_blocks_release(int mem);
+void plate_frame_blocks_incref(void);
+void plate_frame_blocks_decref(void);
+casadi_int plate_frame_blocks_n_in(void);
+casadi_int plate_frame_blocks_n_out(void);
+casadi_real plate_frame_blocks_default_in(casadi_int i);
+const char* plate_frame_blocks_name_in(casadi_int i);
+const char* plate_frame_blocks_name_out(casadi_int i);
+const casadi_int* plate_frame_blocks_sparsity_in(casadi_int i);
+const casadi_int* plate_frame_blocks_sparsity_out(casadi_int i);
+int plate_frame_blocks_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int plate_frame_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define plate_frame_blocks_SZ_ARG 2
+#define plate_frame_blocks_SZ_RES 5
+#define plate_frame_blocks_SZ_IW 0
+#define plate_frame_blocks_SZ_W 0
 int energy(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int energy_checkout(void);
 void energy_release(int mem);

@@ -56,7 +56,7 @@ int closed_loop_slack_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define closed_loop_slack_SZ_ARG 12
 #define closed_loop_slack_SZ_RES 15
 #define closed_loop_slack_SZ_IW 0
-#define closed_loop_slack_SZ_W 2861
+#define closed_loop_slack_SZ_W 2538
 int slack_dynamics(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int slack_dynamics_checkout(void);
 void slack_dynamics_release(int mem);
@@ -128,7 +128,7 @@ int closed_loop_slack_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, 
 #define closed_loop_slack_rotors_SZ_ARG 12
 #define closed_loop_slack_rotors_SZ_RES 15
 #define closed_loop_slack_rotors_SZ_IW 0
-#define closed_loop_slack_rotors_SZ_W 2897
+#define closed_loop_slack_rotors_SZ_W 2574
 void cablesus_slack_casadi_version(int* major, int* minor, int* patch);
 int cablesus_slack_casadi_int_size(void);
 int cablesus_slack_casadi_real_size(void);
