@@ -11,7 +11,7 @@ T, U and the virtual work by ``derive.mechanics``, as for the rigid model.
   accelerations and the tensions solve one linear system: the residuals, the
   tangency q_i . dw_i = 0 (w_i stays normal to q_i), and per cable either
   rho_i'' = 0 (taut) or T_i = 0 (slack).  ``mode_system`` gives its matrix and
-  right-hand side; ``mode_dynamics`` solves it (CasADi's sparse QR).
+  right-hand side; ``mode_dynamics`` solves it (a QR factorization written out in SX).
 * **Guards.**  A taut cable goes slack when its tension would turn negative;
   a slack one becomes taut when rho_i reaches l_i while growing.
 * **Impact.**  When cables snap taut the velocities jump,
@@ -157,16 +157,20 @@ def mode_system_function(s: SlackSystem) -> ca.Function:
 
 
 def mode_dynamics_function(mode_system: ca.Function, n: int) -> ca.Function:
-    """``slack_dynamics(x, u, p, taut) -> xdot, tension``: the mode's system solved (sparse QR), xdot of
-    x_slack by the layout's kinematics (``cablesus.layout.so3.state_rates``)."""
-    x, u, p, taut = (ca.MX.sym(name, mode_system.sparsity_in(j)) for j, name in enumerate(("x", "u", "p", "taut")))
+    """``slack_dynamics(x, u, p, taut) -> xdot, tension``: the mode's system solved by a QR factorization
+    written out in SX, xdot of x_slack by the layout's kinematics (``cablesus.layout.so3.state_rates``).
+
+    Written out, the 32 x 32 solve is straight-line code: 23 k instructions in all against CasADi's sparse QR
+    at run time (an MX ``LinsolQr``), which took 16.7-16.9 us per evaluation in a C loop, three times the whole
+    controller's closed loop (docs/slack.md)."""
+    x, u, p, taut = (ca.SX.sym(name, mode_system.sparsity_in(j)) for j, name in enumerate(("x", "u", "p", "taut")))
     A, b = mode_system(x, u, p, taut)
-    sol = ca.solve(A, b, "qr")
+    sol = ca.solve(A, b)
     Z = unknowns_layout(n)
     z = {f.name: sol[Z.slice(f.name)] for f in Z}
     tension = z.pop("tension")
     xdot = so3.state_rates(slack_state(n), x, z)
-    return ca.Function("slack_dynamics", [x, u, p, taut], [xdot, tension], ["x", "u", "p", "taut"],
+    return ca.Function("slack_dynamics", [x, u, p, taut], ca.cse([xdot, tension]), ["x", "u", "p", "taut"],
                        ["xdot", "tension"])
 
 

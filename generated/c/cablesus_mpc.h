@@ -101,10 +101,10 @@ const casadi_int* closed_loop_slack_mpc_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_slack_mpc_sparsity_out(casadi_int i);
 int closed_loop_slack_mpc_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_slack_mpc_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_slack_mpc_SZ_ARG 14
+#define closed_loop_slack_mpc_SZ_ARG 12
 #define closed_loop_slack_mpc_SZ_RES 16
 #define closed_loop_slack_mpc_SZ_IW 0
-#define closed_loop_slack_mpc_SZ_W 2613
+#define closed_loop_slack_mpc_SZ_W 2467
 int mpc_prediction_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int mpc_prediction_step_checkout(void);
 void mpc_prediction_step_release(int mem);
@@ -245,10 +245,10 @@ const casadi_int* closed_loop_slack_mpc_rotors_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_slack_mpc_rotors_sparsity_out(casadi_int i);
 int closed_loop_slack_mpc_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_slack_mpc_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_slack_mpc_rotors_SZ_ARG 14
+#define closed_loop_slack_mpc_rotors_SZ_ARG 12
 #define closed_loop_slack_mpc_rotors_SZ_RES 16
 #define closed_loop_slack_mpc_rotors_SZ_IW 0
-#define closed_loop_slack_mpc_rotors_SZ_W 2649
+#define closed_loop_slack_mpc_rotors_SZ_W 2503
 void cablesus_mpc_casadi_version(int* major, int* minor, int* patch);
 int cablesus_mpc_casadi_int_size(void);
 int cablesus_mpc_casadi_real_size(void);

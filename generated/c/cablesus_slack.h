@@ -9,7 +9,7 @@
  *   closed_loop_slack(x[82], p[80], k[14], taut[3]) -> xdot[82x1], tension[3x1], guard[3x1], min_mu[1x1]
  *     the paper's controller on the slack-cable plant: xdot of x_slack, tensions (0 while slack), guards (tension while taut, l_i - rho_i while slack), min |mu_i|; 23 instructions
  *   slack_dynamics(x[82], u[12], p[80], taut[3]) -> xdot[82x1], tension[3x1]
- *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 196 instructions
+ *     slack-cable plant (docs/slack.md): rates of x_slack and cable tensions for the active set taut (1 taut, 0 slack); 23338 instructions
  *   slack_impact(x[82], p[80], taut[3]) -> x_plus[82x1], impulse[3x1]
  *     inelastic impact of the cables taut afterwards: x_slack after it, and the cable impulses; 51 instructions
  *   slack_energy(x[82], p[80]) -> T[1x1], U[1x1]
@@ -53,10 +53,10 @@ const casadi_int* closed_loop_slack_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_slack_sparsity_out(casadi_int i);
 int closed_loop_slack_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_slack_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_slack_SZ_ARG 12
+#define closed_loop_slack_SZ_ARG 8
 #define closed_loop_slack_SZ_RES 15
 #define closed_loop_slack_SZ_IW 0
-#define closed_loop_slack_SZ_W 2538
+#define closed_loop_slack_SZ_W 2319
 int slack_dynamics(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int slack_dynamics_checkout(void);
 void slack_dynamics_release(int mem);
@@ -71,10 +71,10 @@ const casadi_int* slack_dynamics_sparsity_in(casadi_int i);
 const casadi_int* slack_dynamics_sparsity_out(casadi_int i);
 int slack_dynamics_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int slack_dynamics_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define slack_dynamics_SZ_ARG 8
-#define slack_dynamics_SZ_RES 4
+#define slack_dynamics_SZ_ARG 4
+#define slack_dynamics_SZ_RES 2
 #define slack_dynamics_SZ_IW 0
-#define slack_dynamics_SZ_W 2255
+#define slack_dynamics_SZ_W 0
 int slack_impact(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int slack_impact_checkout(void);
 void slack_impact_release(int mem);
@@ -125,10 +125,10 @@ const casadi_int* closed_loop_slack_rotors_sparsity_in(casadi_int i);
 const casadi_int* closed_loop_slack_rotors_sparsity_out(casadi_int i);
 int closed_loop_slack_rotors_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int closed_loop_slack_rotors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define closed_loop_slack_rotors_SZ_ARG 12
+#define closed_loop_slack_rotors_SZ_ARG 8
 #define closed_loop_slack_rotors_SZ_RES 15
 #define closed_loop_slack_rotors_SZ_IW 0
-#define closed_loop_slack_rotors_SZ_W 2574
+#define closed_loop_slack_rotors_SZ_W 2355
 void cablesus_slack_casadi_version(int* major, int* minor, int* patch);
 int cablesus_slack_casadi_int_size(void);
 int cablesus_slack_casadi_real_size(void);

@@ -20,6 +20,7 @@ static const struct entry table[] = {
     ENTRY(full_dynamics), ENTRY(cable_tension), ENTRY(energy), ENTRY(ball_plate_blocks),
     ENTRY(controller), ENTRY(closed_loop), ENTRY(closed_loop_no_feedforward),
     ENTRY(controller_health), ENTRY(attitude_errors), ENTRY(closed_loop_signals),
+    ENTRY(slack_dynamics), ENTRY(closed_loop_slack), ENTRY(closed_loop_mpc), ENTRY(closed_loop_slack_mpc),
 };
 
 static casadi_int nnz(const casadi_int *sp) {
