@@ -9,6 +9,7 @@ converted once, so the figure is the function's own cost, not Python's.
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import platform
 import shutil
@@ -62,19 +63,25 @@ def c_loop_ns(names: list[str], problems: list[tuple[np.ndarray, ...]], args_of:
     if cc is None:
         return {}
     flags = flags or build.LEVELS["optimized"]
-    srcs = [str(artifacts.generated_dir() / info["source"]) for info in artifacts.units().values()]
-    out: dict[str, float] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        exe = Path(tmp) / "bench"
+    key = (*flags, *defines)
+    if key not in _C_LOOPS:  # one compile of every unit per flag set and process
+        srcs = [str(artifacts.generated_dir() / info["source"]) for info in artifacts.units().values()]
+        exe = Path(tempfile.mkdtemp(prefix="cablesus-cbench-")) / "bench"
         subprocess.run([cc, *flags, "-std=c99", *[f"-D{d}" for d in defines],
                         f"-I{artifacts.generated_dir() / 'c'}", str(CBENCH), *srcs, "-lm", "-o", str(exe)], check=True)
-        for name in names:
-            sets = [np.concatenate([np.ravel(a) for a in args_of[name](*pr)]) for pr in problems]
-            text = f"{len(sets)}\n" + "\n".join(" ".join(repr(float(v)) for v in s) for s in sets)
-            run = subprocess.run([str(exe), name, str(n_eval)], input=text, capture_output=True, text=True,
-                                 check=True)
-            out[name] = float(run.stdout.split()[0])
+        atexit.register(shutil.rmtree, exe.parent, True)
+        _C_LOOPS[key] = exe
+    exe, out = _C_LOOPS[key], {}
+    for name in names:
+        sets = [np.concatenate([np.ravel(a) for a in args_of[name](*pr)]) for pr in problems]
+        text = f"{len(sets)}\n" + "\n".join(" ".join(repr(float(v)) for v in s) for s in sets)
+        run = subprocess.run([str(exe), name, str(n_eval)], input=text, capture_output=True, text=True, check=True)
+        out[name] = float(run.stdout.split()[0])
     return out
+
+
+_C_LOOPS: dict[tuple[str, ...], Path] = {}
+"""The compiled C-loop benchmark per flag set, kept for the process (its folder is removed at exit)."""
 
 
 def bench_levels() -> None:
@@ -137,6 +144,31 @@ def bench_plant(n: int) -> None:
         c_us = c_ns.get(name, float("nan")) / 1000
         print(f"{name:26s} {man[name]['n_instructions']:6d} {comp:12.3f} {c_us:10.3f} {vm:9.2f} {t_ref:9.1f} "
               f"{vm / comp:11.1f}x {t_ref / comp:13.0f}x")
+    bench_loops()
+
+
+def bench_loops() -> None:
+    """The closed loops the slack-cable and predictive runs integrate, in the plain C loop, at the paper's start
+    (taut cables, the command filter at rest): what a sampled or slack run pays per evaluation."""
+    from cablesus.scenario import config
+
+    sc = config.load(None)
+    n, mpc = sc.n, loader.load("closed_loop_mpc")
+    c = np.zeros(mpc.size1_in(0) - sc.x0.size)  # the command filter's state, at rest
+    xs = np.concatenate([sc.x0, sc.distance0, np.zeros(n)])
+    u0 = np.asarray(loader.load("controller")(sc.x0, sc.p, sc.k)[0]).ravel()
+    target, omega, taut = np.zeros(mpc.size1_in(mpc.index_in("target"))), [20.0], np.ones(n)
+    args_of = {
+        "closed_loop": lambda: (sc.x0, sc.p, sc.k),
+        "slack_dynamics": lambda: (xs, u0, sc.p, taut),
+        "closed_loop_slack": lambda: (xs, sc.p, sc.k, taut),
+        "closed_loop_mpc": lambda: (np.concatenate([sc.x0, c]), sc.p, sc.k, target, omega),
+        "closed_loop_slack_mpc": lambda: (np.concatenate([xs, c]), sc.p, sc.k, taut, target, omega),
+    }
+    ns = c_loop_ns(list(args_of), [()], args_of, n_eval=20000)
+    if ns:
+        print("the loops of slack and predictive runs, C loop at the paper's start: "
+              + ", ".join(f"{name} {v / 1000:.2f} µs" for name, v in ns.items()))
 
 
 def _final_error(x: np.ndarray, ref_x: np.ndarray) -> float:
