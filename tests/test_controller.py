@@ -1,8 +1,9 @@
 """Independent reference and property: the closed loop of Section III.
 
 Independent: the plant, mu_i, the no-feedforward loop and the feedforward rates against tests/reference.py.
-Property: the PFL identity, the error dynamics (36)-(37), the attitude-command derivatives, and the predictive
-controller's command derivatives in one forward sweep against two summed.
+Property: the PFL identity, the error dynamics (36)-(37), the attitude-command derivatives, the predictive
+controller's command derivatives in one forward sweep against two summed, and the controller in the plate's frame
+against the paper's law in the inertial frame.
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def commanded_sweeps():
     """The predictive controller's command derivatives two ways, as SX functions of (x, p, k, c, target, omega):
     the builder's (one forward sweep along [x; c], ``ControllerBuilder._along``) and, written out here, one
     sweep along the plant (or the nominal ball-plate flow) plus one along the command filter, summed: the way
-    they were generated before (73,777 instructions against 38,963)."""
+    they were generated before stop 32 (73,777 instructions against 38,963 then; 30,709 in the plate's frame)."""
     from derive.controller import ControllerBuilder
 
     plant = {n: loader.load(n, "casadi") for n in ("plate_frame_blocks", "full_dynamics", "cable_tension")}
