@@ -16,6 +16,11 @@
   its controller once and the plant on the applied wrench) and ``closed_loop_rotors``,
   ``closed_loop_slack_rotors``, ``closed_loop_mpc_rotors``, ``closed_loop_slack_mpc_rotors``.
 
+* the attitude loops alone tracking planned thrust vectors (``derive.controller.ThrustTracking``, the
+  predictive controller's ``[mpc] model = "thrust"``): the body ``closed_loop_thrust_signals`` and its
+  ``closed_loop_thrust``, ``closed_loop_slack_thrust`` and rotor versions, on [x; (rotor_thrust;) c], c the
+  thrust vectors and ``F_rate`` their rate over the sample.
+
 The controller's input u = [f_0; M_0; ...; f_{N-1}; M_{N-1}] reaches a plant only through ``drive``.
 """
 
@@ -24,7 +29,7 @@ from __future__ import annotations
 import casadi as ca
 
 from cablesus.layout import N_QUAD, ROTORS_PER_QUADROTOR, layouts, rotor_state, slack_state
-from derive.controller import ControllerBuilder
+from derive.controller import ControllerBuilder, ThrustTracking
 from derive.rotors import Actuation, RotorStage
 from derive.slack import guards
 from derive.to_casadi import ldl_solve
@@ -34,6 +39,9 @@ SIGNALS = ("xdot", "min_mu", "u", "thrust", "tension", "mu_norm", "cable_tension
 """Outputs of ``closed_loop_signals``, the one heavy body every closed-loop function calls."""
 MISMATCH = ("xdot", "min_mu", "cable_tension")
 """Outputs of ``closed_loop_mismatch_signals``."""
+THRUST_SIGNALS = ("xdot", "min_mu", "u", "thrust", "cable_tension", "min_tension", "e_R", "e_W", "c_rate")
+"""Outputs of ``closed_loop_thrust_signals`` (the attitude loops tracking the planned thrust vectors; min_mu is
+min |F_i|, where the attitude command b3 = F_i / |F_i| is singular)."""
 ROTOR_SIGNALS = ("xdot", "min_mu", "u", "rotor_command", "rotor_thrust", "u_applied", "shortfall", "thrust",
                  "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt", "e_R", "e_W")
 """Outputs of ``closed_loop_rotors_signals`` (and, with ``c_rate``, of ``closed_loop_mpc_rotors_signals``):
@@ -71,18 +79,18 @@ def loop_body(name: str, builder: ControllerBuilder, g: dict, plant: dict[str, c
     p_plant = ca.SX.sym("p_plant", builder.lay.p.size) if mismatch else p
     xdot = drive(plant["full_dynamics"], x, g["u"], p_plant)
     tension = drive(plant["cable_tension"], x, g["u"], p_plant)
-    A = g["A"]
     values = {"xdot": xdot, "min_mu": ca.mmin(g["mu_norm"]), "u": g["u"], "thrust": g["thrust"],
-              "tension": g["tension"], "mu_norm": g["mu_norm"], "cable_tension": tension,
-              "min_tension": ca.mmin(tension), "cond_AAt": _cond_frobenius(ca.mtimes(A, A.T)),
-              "e_R": g["e_R"], "e_W": g["e_W"]}
+              "cable_tension": tension, "min_tension": ca.mmin(tension), "e_R": g["e_R"], "e_W": g["e_W"]}
+    if "A" in g:  # the PFL's desired tensions and its allocation (the thrust tracking has neither)
+        A = g["A"]
+        values.update(tension=g["tension"], mu_norm=g["mu_norm"], cond_AAt=_cond_frobenius(ca.mtimes(A, A.T)))
     if mismatch:
         args, names = [x, p_plant, p, k], ["x", "p_plant", "p_nominal", "k"]
-    elif builder.c is None:
-        args, names = [x, p, k], ["x", "p", "k"]
     else:
-        args, names = [x, p, k, builder.c, builder.target, builder.omega], ["x", "p", "k", "c", "target", "omega"]
-        values["c_rate"] = builder.c_rate
+        args = [x, p, k, *[sym for _, sym in builder.command_inputs]]
+        names = ["x", "p", "k", *[name for name, _ in builder.command_inputs]]
+        if builder.command_inputs:
+            values["c_rate"] = builder.c_rate
     return ca.Function(name, args, ca.cse([values[s] for s in outputs]), names, list(outputs))
 
 
@@ -109,13 +117,15 @@ def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None 
     nx = lay.x.size
     ns = nx if slack is None else slack_state(n).size
     nr = ROTORS_PER_QUADROTOR * n if rotors is not None else 0
-    commanded = "c" in signals.name_in()
+    names = signals.name_in()
+    commanded = "c" in names
     nc = signals.sparsity_in("c").nnz() if commanded else 0
     x, p = ca.MX.sym("x", ns + nr + nc), ca.MX.sym("p", lay.p.size)
     k = ca.MX.sym("k", signals.sparsity_in(2))
     taut = [ca.MX.sym("taut", n)] if slack is not None else []
-    extra = [ca.MX.sym("target", signals.sparsity_in("target")), ca.MX.sym("omega")] if commanded else []
-    command = {"c": x[ns + nr:], "target": extra[0], "omega": extra[1]} if commanded else {}
+    drives = names[names.index("c") + 1:] if commanded else []  # what moves the command: target and omega, ...
+    extra = [ca.MX.sym(name, signals.sparsity_in(name)) for name in drives]
+    command = {"c": x[ns + nr:], **dict(zip(drives, extra))} if commanded else {}
     out = signals.call({"x": x[:nx], "p": p, "k": k, **command})
     stage = None if rotors is None else rotors[0].actuate(out["u"], x[ns:ns + nr], p, k)
     if slack is None:
@@ -130,7 +140,7 @@ def on_state(name: str, signals: ca.Function, n: int, slack: ca.Function | None 
     if commanded:
         xdot = ca.vertcat(xdot, out["c_rate"])
     return ca.Function(name, [x, p, k, *taut, *extra], [xdot, *plant_outs, out["min_mu"]],
-                       ["x", "p", "k", *(["taut"] if taut else []), *(["target", "omega"] if commanded else [])],
+                       ["x", "p", "k", *(["taut"] if taut else []), *drives],
                        ["xdot", *plant_names, "min_mu"])
 
 
@@ -151,7 +161,7 @@ def rotor_body(name: str, signals: ca.Function, n: int, stage: RotorStage, plant
     values = {**out, "xdot": ca.vertcat(drive(plant["full_dynamics"], x[:nx], out["u"], p, rotors=act), act.rate),
               "rotor_command": act.command, "rotor_thrust": act.applied, "u_applied": act.u_applied,
               "shortfall": act.shortfall, "cable_tension": tension, "min_tension": ca.mmin(tension)}
-    outputs = [*ROTOR_SIGNALS, *(["c_rate"] if "c_rate" in signals.name_out() else [])]
+    outputs = [o for o in ROTOR_SIGNALS if o in values] + (["c_rate"] if "c_rate" in signals.name_out() else [])
     return ca.Function(name, args, [values[o] for o in outputs], signals.name_in(), outputs)
 
 
@@ -176,6 +186,8 @@ def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Fun
     bare = ControllerBuilder(plant, feedforward=False, n=n)
     commanded = ControllerBuilder(plant, True, n, commanded=True)
     mpc_signals = loop_body("closed_loop_mpc_signals", commanded, commanded.build(), plant, (*SIGNALS, "c_rate"))
+    tracking = ThrustTracking(plant, n)
+    thrust_signals = loop_body("closed_loop_thrust_signals", tracking, tracking.build(), plant, THRUST_SIGNALS)
     stage = RotorStage.build(n)
     rotors = (stage, plant["full_dynamics"])
     return {
@@ -201,4 +213,12 @@ def closed_loop_functions(plant: dict[str, ca.Function], slack: dict[str, ca.Fun
         "closed_loop_mpc_rotors": on_state("closed_loop_mpc_rotors", mpc_signals, n, rotors=rotors),
         "closed_loop_slack_mpc_rotors": on_state("closed_loop_slack_mpc_rotors", mpc_signals, n,
                                                  slack["slack_dynamics"], rotors),
+        "closed_loop_thrust_signals": thrust_signals,
+        "closed_loop_thrust": on_state("closed_loop_thrust", thrust_signals, n),
+        "closed_loop_slack_thrust": on_state("closed_loop_slack_thrust", thrust_signals, n, slack["slack_dynamics"]),
+        "closed_loop_thrust_rotors_signals": rotor_body("closed_loop_thrust_rotors_signals", thrust_signals, n,
+                                                        stage, plant),
+        "closed_loop_thrust_rotors": on_state("closed_loop_thrust_rotors", thrust_signals, n, rotors=rotors),
+        "closed_loop_slack_thrust_rotors": on_state("closed_loop_slack_thrust_rotors", thrust_signals, n,
+                                                    slack["slack_dynamics"], rotors),
     }

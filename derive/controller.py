@@ -79,6 +79,7 @@ class ControllerBuilder:
         self.lay = lay = layouts(n)
         self.x, self.p, self.k = ca.SX.sym("x", lay.x.size), ca.SX.sym("p", lay.p.size), ca.SX.sym("k", lay.k.size)
         self.v = self.c = None
+        self.command_inputs: list[tuple[str, ca.SX]] = []  # the command's state and drive, after (x, p, k)
         if commanded:
             # the command v passes through a critically damped filter of order FILTER_ORDER towards the plan's
             # target: c = [v; v'; ...; v^(order-1)] is a state, so v is C^(order-1); the loops differentiate
@@ -92,6 +93,7 @@ class ControllerBuilder:
             for j in range(1, FILTER_ORDER):
                 top = top - comb(FILTER_ORDER, j) * self.omega ** (FILTER_ORDER - j) * d[j]
             self.c_rate = ca.vertcat(*d[1:], top)
+            self.command_inputs = [("c", self.c), ("target", self.target), ("omega", self.omega)]
         self.xs, self.ps, self.ks = fields(lay.x, self.x), fields(lay.p, self.p), fields(lay.k, self.k)
 
     # -- layers 1-2: a function of the ball-plate state only -------------------------
@@ -206,7 +208,6 @@ class ControllerBuilder:
         return ca.Function("attitude_command", [u, du, ddu], [R_d, W_d, dW_d])
 
     def build(self) -> dict[str, ca.SX]:
-        xs, ps, ks = self.xs, self.ps, self.ks
         thrust, law, info = self.thrusts()
         u_stack = ca.vertcat(*thrust)
         f = [ca.norm_2(t) for t in thrust]
@@ -219,6 +220,20 @@ class ControllerBuilder:
             ddu = self._along(du, self.x, field)
         else:
             du = ddu = ca.SX.zeros(u_stack.numel())
+        u, e_R, e_W = self.attitude_loops(thrust, du, ddu, f)
+        return {"u": u, "thrust": u_stack, "tension": ca.vertcat(*law.mu), "e_R": e_R,
+                "e_W": e_W, "mu_norm": ca.vertcat(*[ca.norm_2(m) for m in law.mu]),
+                "U1": law.U1, "U2": law.U2, "A": allocation_matrix(self.lay.n, self.p), "info": info, "du": du,
+                "ddu": ddu}
+
+    def attitude_loops(self, thrust: list[ca.SX], du: ca.SX, ddu: ca.SX, f: list[ca.SX] | None = None
+                       ) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """Layer 5 for every quadrotor: u = [f_0; M_0; ...] tracking the thrust vectors ``thrust`` (u_i,
+        inertial) with their time derivatives du, ddu (3N each; without feedforward W_d = dW_d = 0), and the
+        stacked attitude errors e_R, e_W.  f_i = |u_i| (``f``: those norms, where the caller has them), M_i
+        from (35)."""
+        xs, ps, ks = self.xs, self.ps, self.ks
+        f = f or [ca.norm_2(t) for t in thrust]
         controls, e_R_all, e_W_all = [], [], []
         command = self.attitude_command()
         for i in self.lay.quadrotors():
@@ -236,8 +251,28 @@ class ControllerBuilder:
             controls += [f[i], M]
             e_R_all.append(e_R)
             e_W_all.append(e_W)
-        u = ca.vertcat(*controls)
-        return {"u": u, "thrust": u_stack, "tension": ca.vertcat(*law.mu), "e_R": ca.vertcat(*e_R_all),
-                "e_W": ca.vertcat(*e_W_all), "mu_norm": ca.vertcat(*[ca.norm_2(m) for m in law.mu]),
-                "U1": law.U1, "U2": law.U2, "A": allocation_matrix(self.lay.n, self.p), "info": info, "du": du,
-                "ddu": ddu}
+        return ca.vertcat(*controls), ca.vertcat(*e_R_all), ca.vertcat(*e_W_all)
+
+
+class ThrustTracking:
+    """The attitude loops alone, tracking thrust vectors the predictive controller plans (``[mpc] model =
+    "thrust"``, docs/vehicles.md): the command c = [F_0; ...; F_{N-1}] (inertial, N) is a state that moves at
+    the plan's rate ``F_rate``, held over a sample, so u_i = F_i, du_i = F_rate_i and ddu_i = 0 are exact and
+    layer 5 (``ControllerBuilder.attitude_loops``, the paper's law with its feedforward) is all that runs:
+    no PFL, no allocation, no cable loop -- the plan is the cable loop."""
+
+    def __init__(self, plant: dict[str, ca.Function], n: int = N_QUAD) -> None:
+        self.loops = ControllerBuilder(plant, feedforward=True, n=n)
+        self.lay = self.loops.lay
+        self.x, self.p, self.k = self.loops.x, self.loops.p, self.loops.k
+        self.c = ca.SX.sym("c", 3 * n)
+        self.F_rate = ca.SX.sym("F_rate", 3 * n)
+        self.command_inputs = [("c", self.c), ("F_rate", self.F_rate)]
+        self.c_rate = self.F_rate
+
+    def build(self) -> dict[str, ca.SX]:
+        n = self.lay.n
+        thrust = [self.c[3 * i:3 * i + 3] for i in range(n)]
+        u, e_R, e_W = self.loops.attitude_loops(thrust, self.F_rate, ca.SX.zeros(3 * n))
+        return {"u": u, "thrust": self.c, "e_R": e_R, "e_W": e_W,
+                "mu_norm": ca.vertcat(*[ca.norm_2(t) for t in thrust])}

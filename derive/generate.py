@@ -47,6 +47,8 @@ C_UNITS = {
     "mpc": ["closed_loop_mpc_signals", "closed_loop_mpc", "closed_loop_slack_mpc", "mpc_prediction_step",
             "mpc_prediction_step_jac", "mpc_tensions", "mpc_path_constraints", "mpc_path_constraints_jac",
             "closed_loop_mpc_rotors_signals", "closed_loop_mpc_rotors", "closed_loop_slack_mpc_rotors"],
+    "thrust": ["closed_loop_thrust_signals", "closed_loop_thrust", "closed_loop_slack_thrust",
+               "closed_loop_thrust_rotors_signals", "closed_loop_thrust_rotors", "closed_loop_slack_thrust_rotors"],
 }
 DOCS = {
     "full_dynamics": "xdot of the Lagrange-d'Alembert model, paper eqs. (10)-(14), with the declared loads "
@@ -119,6 +121,23 @@ DOCS = {
                               "rate; c_rate], min |mu_i|",
     "closed_loop_slack_mpc_rotors": "closed_loop_slack_mpc with the rotors, on [x_slack; rotor_thrust; c]: xdot, "
                                     "tensions, guards, min |mu_i|",
+    "closed_loop_thrust_signals": "the attitude loops alone (layer 5, with its feedforward) tracking the thrust "
+                                  "vectors c = [F_0; ...] (inertial, N) that the predictive controller plans "
+                                  "([mpc] model = \"thrust\", docs/vehicles.md), c moving at F_rate: u_i = F_i, "
+                                  "du_i = F_rate_i, ddu_i = 0; xdot, min |F_i|, u, the thrust vectors, actual "
+                                  "tensions, their min, e_R, e_W, c_rate = F_rate",
+    "closed_loop_thrust": "closed_loop_thrust_signals on the state [x; c], with F_rate: xdot = [xdot; F_rate], "
+                          "min |F_i|",
+    "closed_loop_slack_thrust": "the slack-cable plant under closed_loop_thrust_signals' attitude loops, on "
+                                "[x_slack; c] with F_rate: xdot, tensions (0 while slack), guards, min |F_i|",
+    "closed_loop_thrust_rotors_signals": "closed_loop_thrust_signals with the rotors, on [x; rotor_thrust] (c and "
+                                         "F_rate separate): xdot, min |F_i|, u, the rotors' command, the applied "
+                                         "thrusts, their wrench, shortfall, thrust vectors, actual tensions, "
+                                         "their min, e_R, e_W, c_rate",
+    "closed_loop_thrust_rotors": "closed_loop_thrust with the rotors, on [x; rotor_thrust; c]: xdot = [xdot; "
+                                 "thrusts' rate; F_rate], min |F_i|",
+    "closed_loop_slack_thrust_rotors": "closed_loop_slack_thrust with the rotors, on [x_slack; rotor_thrust; c]: "
+                                       "xdot, tensions, guards, min |F_i|",
     "full_dynamics_jac": "A = d xdot/d x and B = d xdot/d u of full_dynamics",
     "closed_loop_jac": "A = d xdot/d x of closed_loop (forward-mode AD, column by column)",
 }
@@ -166,8 +185,13 @@ def _io(f: ca.Function, kind: str, lay) -> list[dict]:
 
 
 def _filter_size(f: ca.Function, n: int) -> int:
-    """Size of the command filter's state in f's x (0 unless f takes its target and keeps c in x)."""
-    return FILTER_ORDER * command_size(n) if "target" in f.name_in() and "c" not in f.name_in() else 0
+    """Size of the command's state in f's x (0 unless f takes the command's drive and keeps c in x): the command
+    filter's (drive: target), or the planned thrust vectors (drive: F_rate)."""
+    if "c" in f.name_in():
+        return 0
+    if "target" in f.name_in():
+        return FILTER_ORDER * command_size(n)
+    return 3 * n if "F_rate" in f.name_in() else 0
 
 
 def _banner(fns: dict[str, ca.Function], unit: str) -> str:

@@ -20,6 +20,7 @@ ROTOR_SIGNALS = ["xdot", "min_mu", "u", "rotor_command", "rotor_thrust", "u_appl
                  "tension", "mu_norm", "cable_tension", "min_tension", "cond_AAt", "e_R", "e_W"]
 ROTOR_SHAPES = [(88, 1), (1, 1), (12, 1), (12, 1), (12, 1), (12, 1), (3, 1), (9, 1), (9, 1), (3, 1), (3, 1), (1, 1),
                 (1, 1), (9, 1), (9, 1)]
+THRUST_SIGNALS = ["xdot", "min_mu", "u", "thrust", "cable_tension", "min_tension", "e_R", "e_W", "c_rate"]
 CONTRACT = {  # docs/interface.md, the functions table
     "full_dynamics": (["x", "u", "p"], [76, 12, 80], ["xdot"], [(76, 1)]),
     "ball_plate_blocks": (["x_bp", "p"], [22, 80], ["M11", "M12", "M22", "N1", "N2"],
@@ -40,6 +41,22 @@ CONTRACT = {  # docs/interface.md, the functions table
                                [(163, 1), (1, 1)]),
     "closed_loop_slack_mpc_rotors": (["x", "p", "k", "taut", "target", "omega"], [169, 80, 14, 3, 15, 1],
                                      ["xdot", "tension", "guard", "min_mu"], [(169, 1), (3, 1), (3, 1), (1, 1)]),
+    # the thrust model's loops (docs/vehicles.md): c = F (9), its rate F_rate (9); x = [x or x_slack; (rotors;) F]
+    "closed_loop_thrust_signals": (["x", "p", "k", "c", "F_rate"], [76, 80, 14, 9, 9], THRUST_SIGNALS,
+                                   [(76, 1), (1, 1), (12, 1), (9, 1), (3, 1), (1, 1), (9, 1), (9, 1), (9, 1)]),
+    "closed_loop_thrust": (["x", "p", "k", "F_rate"], [85, 80, 14, 9], ["xdot", "min_mu"], [(85, 1), (1, 1)]),
+    "closed_loop_slack_thrust": (["x", "p", "k", "taut", "F_rate"], [91, 80, 14, 3, 9],
+                                 ["xdot", "tension", "guard", "min_mu"], [(91, 1), (3, 1), (3, 1), (1, 1)]),
+    "closed_loop_thrust_rotors_signals": (["x", "p", "k", "c", "F_rate"], [88, 80, 14, 9, 9],
+                                          ["xdot", "min_mu", "u", "rotor_command", "rotor_thrust", "u_applied",
+                                           "shortfall", "thrust", "cable_tension", "min_tension", "e_R", "e_W",
+                                           "c_rate"],
+                                          [(88, 1), (1, 1), (12, 1), (12, 1), (12, 1), (12, 1), (3, 1), (9, 1),
+                                           (3, 1), (1, 1), (9, 1), (9, 1), (9, 1)]),
+    "closed_loop_thrust_rotors": (["x", "p", "k", "F_rate"], [97, 80, 14, 9], ["xdot", "min_mu"],
+                                  [(97, 1), (1, 1)]),
+    "closed_loop_slack_thrust_rotors": (["x", "p", "k", "taut", "F_rate"], [103, 80, 14, 3, 9],
+                                        ["xdot", "tension", "guard", "min_mu"], [(103, 1), (3, 1), (3, 1), (1, 1)]),
 }
 
 
@@ -96,7 +113,7 @@ def test_manifest_matches_contract():
 
 def test_c_files_carry_the_banner():
     units = json.loads((GENERATED / "manifest.json").read_text())["c_units"]
-    assert set(units) == {"plant", "closed_loop", "mismatch", "slack", "mpc"}
+    assert set(units) == {"plant", "closed_loop", "mismatch", "slack", "mpc", "thrust"}
     for info in units.values():
         for key in ("source", "header"):
             head = (GENERATED / info[key]).read_text()[:4000]

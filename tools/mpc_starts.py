@@ -15,8 +15,8 @@ A hold (issue 24): at t_final |r_b| <= 0.01 m, the plate's attitude <= 1 deg (it
 included), |o_p - o_d| <= 0.05 m, |v_p| <= 0.02 m/s, and the run complete.
 
 Usage: ``.venv/bin/python tools/mpc_starts.py practical [--cable slack|rigid] [--quads level|commanded]
-[--t-final 12] [--seeds 0-11] [--scenario base.toml]`` (``--scenario``: a scenario whose tables the starts
-override, e.g. a realistic team's).
+[--t-final 12] [--seeds 0-11] [--scenario base.toml] [--model command|thrust]`` (``--scenario``: a scenario whose
+tables the starts override, e.g. a realistic team's; ``--model``: its [mpc] model).
 Prints one line per run and the count, with the solve times (wall, ms) of every sample but the first.
 """
 
@@ -125,8 +125,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--t-final", type=float, default=None, help="default: 12 s (20 s for the paper's, 8 for the grid)")
     ap.add_argument("--seeds", default=None, help="a-b (default: 0-11; the grid 0-24)")
     ap.add_argument("--scenario", default=None, help="a base scenario (its tables, the start's [initial] on top)")
+    ap.add_argument("--model", default=None, choices=["command", "thrust"],
+                    help="the plan's model ([mpc] model; default: the scenario's)")
     args = ap.parse_args(argv)
     base = read_toml(args.scenario) if args.scenario else {}
+    if args.model:
+        base["mpc"] = {**base.get("mpc", {}), "model": args.model}
     n = len(base.get("quadrotor", [])) or 3
     lo, hi = (int(s) for s in (args.seeds or ("0-24" if args.kind == "grid" else "0-11")).split("-"))
     t_final = args.t_final or {"paper": 20.0, "grid": 8.0}.get(args.kind, 12.0)

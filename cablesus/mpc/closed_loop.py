@@ -51,6 +51,14 @@ class MPCRun:
     filter: np.ndarray | None = None   # (n, order (6 + 3N)): the command filter's state [v; v'; ...] per record
     target: np.ndarray | None = None   # (n, 6 + 3N): the target it was moving to there
     omega: float = 0.0                 # the filter's bandwidth (rad/s)
+    model: str = "command"             # the plan's model; "thrust": command (m, 3N) is F at each sample, filter
+    # (n, 3N) F at each record and target (n, 3N) its rate there (cablesus.mpc.thrust_loop)
+
+    def drives(self) -> dict[str, np.ndarray | float]:
+        """The closed loop's inputs after the command's state c, per record (columns), by name."""
+        if self.model == "thrust":
+            return {"F_rate": self.target.T}
+        return {"target": self.target.T, "omega": self.omega}
 
 
 def fallback_event(t: float, code: int) -> Event:
@@ -122,6 +130,10 @@ def run(sc: Loaded, progress=None) -> tuple[integrate.Result, MPCRun]:
     x_slack's, with rotors followed by the rotors' thrusts, the command filter's state dropped; ``mode`` the
     slack model's at each record, None for rigid links; ``events`` the impacts, releases and fallbacks) and
     the samples' log."""
+    if sc.control.mpc.model == "thrust":
+        from cablesus.mpc import thrust_loop
+
+        return thrust_loop.run(sc, progress)
     s = sc.settings
     slack = s.cable_model == "slack"
     plant = slack_state(sc.n) if slack else sc.layouts.x

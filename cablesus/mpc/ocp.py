@@ -173,6 +173,24 @@ class MPCSettings:
     would make the upside-down plate a minimum of the terminal cost."""
     terminal_scale: float = 1.0
     """Multiplies the DARE cost-to-go (1 = the LQR cost of the same stage weights)."""
+    # the thrust model (cablesus/mpc/thrust.py)
+    model: str = "command"
+    """The plan's model: "command" (this module: the ideal-PFL plate under a filtered command) or "thrust"."""
+    tilt_max: float = 35.0
+    """thrust: largest angle (deg) of each planned thrust vector from the vertical."""
+    thrust_rate: float = 30.0
+    """thrust: |dF_ij/dt| bound (N/s) on each entry of the planned thrust vectors."""
+    thrust_headroom: float = 0.15
+    """thrust, with rotors: the fraction of each quadrotor's collective range kept free at either end for its
+    attitude moments."""
+    w_F: float = 0.05
+    """thrust: on F_i minus its hover share (per N^2)."""
+    w_dF: float = 1e-3
+    """thrust: on F's rate."""
+    w_swing: float = 0.5
+    """thrust: on each cable's rate w_i."""
+    w_lean: float = 2.0
+    """thrust: on each cable's horizontal part (q_i's x, y)."""
     # QP solver
     qp_solver: str = "hpipm"
     qp_options: dict = field(default_factory=dict)
@@ -293,11 +311,11 @@ def rate_rows(n: int) -> slice:
 
 def first_node_bounds(ocp: OCP, free: bool) -> np.ndarray:
     """lh on the first node: every bound when the plan chooses the first command (``free``), else only the
-    rows of ``rate_rows`` (the rest is the state in force, which the plan cannot change)."""
+    rows of ``OCP.first_rows`` (the rest is the state in force, which the plan cannot change)."""
     if free:
         return ocp.lh
     lo = np.full(ocp.lh.size, -np.inf)
-    rows = rate_rows(ocp.n)
+    rows = ocp.first_rows
     lo[rows] = ocp.lh[rows]
     return lo
 
@@ -440,16 +458,20 @@ class OCP:
     nx: int
     nw: int
     np_: int
+    command: slice
+    """Where the command is in the plan's state: its last entries (Euclidean), bounded by cmin .. cmax."""
+    first_rows: slice
+    """The rows of h that bind on the first node, whose state is the one in force (``first_node_bounds``)."""
+    clearance: slice
+    """The rows of h that are the quadrotors' pair distances (``without_clearance``)."""
+    step_jacobian: ca.Function | None = None
+    """``(A, B)(x_plan, w, p)``: the QP's dynamics Jacobians of ``step`` in x_plan and w where they are not
+    its exact derivatives (None: by AD of ``step``; cablesus.mpc.thrust says why it has its own)."""
 
     @property
     def nc(self) -> int:
         """Size of the command (and of its change d): the decision w is [d; slacks]."""
         return self.nw - self.sigma.shape[1]
-
-    @property
-    def command(self) -> slice:
-        """Where the command is in the plan's state."""
-        return command_slice(self.n)
 
 
 def build_ocp(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray | None = None) -> OCP:
@@ -480,13 +502,16 @@ def build_ocp(n: int, settings: MPCSettings | None = None, p_nominal: np.ndarray
     step = ca.Function("mpc_plan_step", [xs, w, ps], [command_step(n, s.dt_node, s.substeps)(xs, w[:nc], ps)],
                        ["x_plan", "w", "p"], ["x_next"])
     return OCP(n, s, B0, P, X, step, tensions(n, B0), h, lh, slack_columns(n, s), cmin, cmax,
-               wmin, wmax, stage_residual(n, s), terminal, X.size, nc + ns, lay.p.size)
+               wmin, wmax, stage_residual(n, s), terminal, X.size, nc + ns, lay.p.size, command_slice(n),
+               rate_rows(n), clearance_rows(n))
 
 
 def without_clearance(ocp: OCP) -> OCP:
     """The same OCP without the clearance bound (clearance 0): only a bound differs, every function is shared."""
     s = dataclasses.replace(ocp.settings, clearance=0.0)
-    return dataclasses.replace(ocp, settings=s, lh=path_bounds(ocp.n, s))
+    lh = ocp.lh.copy()
+    lh[ocp.clearance] = 0.0
+    return dataclasses.replace(ocp, settings=s, lh=lh)
 
 
 def default_parameters(n: int) -> np.ndarray:

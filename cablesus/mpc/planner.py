@@ -59,7 +59,8 @@ def solver_settings(sc: Loaded):
                        tension_max=m.tension_max, cone_deg=m.cone, cable_rate=m.cable_rate,
                        clearance=sc.settings.clearance + CLEARANCE_MARGIN, thrust=sc.rotors,
                        U1_rate_max=m.accel_rate, U2_rate_max=m.angular_accel_rate, z_rate_max=m.tension_rate,
-                       w_W=m.spin_weight, first_accel=m.first_accel)
+                       w_W=m.spin_weight, first_accel=m.first_accel, model=m.model, tilt_max=m.tilt_max,
+                       thrust_rate=m.thrust_rate, thrust_headroom=m.thrust_headroom)
 
 
 _BUILT: dict[tuple, tuple] = {}
@@ -87,6 +88,10 @@ def _build(sc: Loaded, settings, relaxed: bool) -> tuple:
 
         full = solver(sc)[0]
         return RTI(without_clearance(full.ocp), stage=full.stage), None
+    if settings.model == "thrust":
+        from cablesus.mpc.thrust import build_ocp
+
+        return RTI(build_ocp(sc.n, settings, sc.p)), None
     rti = build_rti(sc.n, settings, sc.p)
     if sc.control.mpc.solver != "ipopt":
         return rti, None

@@ -25,6 +25,20 @@ def _reorthonormalize(Rflat):
     return flat(ca.mtimes(R, 3 * ca.DM.eye(3) - ca.mtimes(R.T, R)) / 2)
 
 
+def _on_manifold(X: VectorLayout, M):
+    """The columns of M (states of layout X) with every rotation re-orthonormalized and every direction
+    normalized: an interpolated plan (``_shift``) leaves both by second order."""
+    rows = []
+    for f in X:
+        block = M[X.slice(f.name), :]
+        if f.kind == "rotation":
+            block = ca.horzcat(*[_reorthonormalize(block[:, k]) for k in range(M.shape[1])])
+        elif f.kind == "direction":
+            block = ca.horzcat(*[block[:, k] / ca.norm_2(block[:, k]) for k in range(M.shape[1])])
+        rows.append(block)
+    return ca.vertcat(*rows)
+
+
 def _shift(M, s, last_hold: bool):
     """Columns moved left by s (fraction of a node, 0 <= s <= 1) by linear interpolation; the last one
     extrapolated from its neighbour (states) or held (inputs)."""
@@ -64,8 +78,10 @@ class RTIStep:
 def tangent_maps(X: VectorLayout) -> tuple[ca.Function, ca.Function, ca.Function]:
     """The QP's local coordinates of the plan's state ``X`` (3 per rotation, as ``VectorLayout.tangent_size``).
 
-    * ``plus(x_bar, d) -> x``: x_bar moved by d; R_p <- R_p exp(hat(d_R)) (Rodrigues, stays on SO(3));
-    * ``minus(x, x_bar) -> d``: its inverse to first order; d_R = vee(R_bar^T R - R^T R_bar) / 2;
+    * ``plus(x_bar, d) -> x``: x_bar moved by d; R_p <- R_p exp(hat(d_R)) (Rodrigues, stays on SO(3)); a
+      direction q <- exp(hat(d_q)) q (stays on S^2; d_q along q moves nothing);
+    * ``minus(x, x_bar) -> d``: its inverse to first order; d_R = vee(R_bar^T R - R^T R_bar) / 2,
+      d_q = q_bar x q;
     * ``basis(x_bar) -> E`` (size x tangent size): d plus(x_bar, d) / dd at d = 0.
 
     Planning in these coordinates removes the 6 directions of the 9 rotation entries that only leave
@@ -77,12 +93,17 @@ def tangent_maps(X: VectorLayout) -> tuple[ca.Function, ca.Function, ca.Function
     off = 0
     for f in X:
         sl = X.slice(f.name)
-        if f.kind == "rotation":
-            Rb, R = mat(xb[sl]), mat(xs[sl])
+        if f.kind in ("rotation", "direction"):
             dth = d[off:off + 3]
             th = ca.sqrt(ca.sumsqr(dth) + 1e-24)
             K_ = hat(dth)
             expm = ca.SX.eye(3) + ca.sin(th) / th * K_ + (1 - ca.cos(th)) / th ** 2 * ca.mtimes(K_, K_)
+            if f.kind == "direction":
+                plus.append(ca.mtimes(expm, xb[sl]))
+                minus.append(ca.cross(xb[sl], xs[sl]))
+                off += 3
+                continue
+            Rb, R = mat(xb[sl]), mat(xs[sl])
             plus.append(flat(ca.mtimes(Rb, expm)))
             S = ca.mtimes(Rb.T, R)
             minus.append(ca.vertcat(S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]) / 2)
@@ -102,6 +123,9 @@ def tangent_maps(X: VectorLayout) -> tuple[ca.Function, ca.Function, ca.Function
         sl = X.slice(f.name)
         if f.kind == "rotation":
             lin.append(flat(ca.mtimes(mat(xb[sl]), hat(d[off:off + 3]))))
+            off += 3
+        elif f.kind == "direction":
+            lin.append(ca.cross(d[off:off + 3], xb[sl]))
             off += 3
         else:
             lin.append(d[off:off + f.size])
@@ -202,6 +226,7 @@ def stage_linearization(o: OCP, minus: ca.Function, basis: ca.Function) -> ca.Fu
     jm = ca.Function("jm", [xs, xn], [ca.jacobian(minus(xs, xn), xs)])
     E = basis(x)
     F = o.step(x, w, p)
+    Fx, Fw = (ca.jacobian(F, x), ca.jacobian(F, w)) if o.step_jacobian is None else o.step_jacobian(x, w, p)
     Jm = jm(F, xn)
     hv = o.h(x, w, p)
     r = o.residual(x, w, ref)
@@ -211,8 +236,7 @@ def stage_linearization(o: OCP, minus: ca.Function, basis: ca.Function) -> ca.Fu
     gs = ca.vertcat(ca.mtimes(Jrx.T, r), ca.mtimes(Jrw.T, r))
     return ca.Function(
         "mpc_stage_lin", [x, w, xn, ref, p],
-        ca.cse([ca.densify(ca.mtimes(Jm, ca.mtimes(ca.jacobian(F, x), E))),
-                ca.densify(ca.mtimes(Jm, ca.jacobian(F, w))), -minus(F, xn),
+        ca.cse([ca.densify(ca.mtimes(Jm, ca.mtimes(Fx, E))), ca.densify(ca.mtimes(Jm, Fw)), -minus(F, xn),
                 ca.densify(ca.mtimes(ca.jacobian(hv, x), E)), ca.densify(ca.jacobian(hv, w)), hv,
                 ca.densify(Hs), gs]),
         ["x", "w", "x_next", "ref", "p"], ["A", "B", "b", "C", "D", "h", "H", "g"])
@@ -239,11 +263,8 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
     REF, Xp, Wp = ca.MX.sym("ref", REF_SIZE, K + 1), ca.MX.sym("X", nx, K + 1), ca.MX.sym("W", nw, K)
     sh, free, damping = ca.MX.sym("shift"), ca.MX.sym("free", nt), ca.MX.sym("damping")
     nv = (K + 1) * nt + K * nw
-    sR = o.layout.slice("R_p")
     cs, nb = o.command, nt - (o.command.stop - o.command.start)  # the command: the last entries, Euclidean
-    Xg = _shift(Xp, sh, last_hold=False)
-    Xg = ca.vertcat(Xg[:sR.start, :], ca.horzcat(*[_reorthonormalize(Xg[sR, k]) for k in range(K + 1)]),
-                    Xg[sR.stop:, :])
+    Xg = _on_manifold(o.layout, _shift(Xp, sh, last_hold=False))
     Wg = _shift(Wp, sh, last_hold=True)
     A_, B_, b_, C_, D_, h_, H_, g_ = stages(Xg[:, :K], Wg, Xg[:, 1:], REF[:, :K], ca.repmat(p_in, 1, K))
     HN, gN = term(Xg[:, K], REF[:, K])

@@ -24,11 +24,14 @@ LOOPS = {
     "closed_loop_slack": "closed_loop_slack_rotors",
     "closed_loop_mpc": "closed_loop_mpc_rotors",
     "closed_loop_slack_mpc": "closed_loop_slack_mpc_rotors",
+    "closed_loop_thrust": "closed_loop_thrust_rotors",
+    "closed_loop_slack_thrust": "closed_loop_slack_thrust_rotors",
 }
 """The ideal actuators' closed loop -> the same closed loop with rotors (the spec's names)."""
 
 SIGNALS = {"closed_loop_signals": "closed_loop_rotors_signals",
-           "closed_loop_mpc_signals": "closed_loop_mpc_rotors_signals"}
+           "closed_loop_mpc_signals": "closed_loop_mpc_rotors_signals",
+           "closed_loop_thrust_signals": "closed_loop_thrust_rotors_signals"}
 """The signals along a recorded run, ideal actuators -> rotors."""
 
 ROTOR_SIGNALS = ("rotor_command", "rotor_thrust", "shortfall", "u_applied")

@@ -179,9 +179,11 @@ def _mpc(sc: Loaded, progress=None) -> Trajectory:
     res, log = mpc.run(sc, progress=progress)
     cables = None
     if res.mode is not None:
-        cl = loader.load(rotors.loop("closed_loop_slack_mpc", sc.rotors), family=sc.family)
+        name = "closed_loop_slack_thrust" if log.model == "thrust" else "closed_loop_slack_mpc"
+        cl = loader.load(rotors.loop(name, sc.rotors), family=sc.family)
         xc = np.hstack([res.x, log.filter])
-        tension = np.asarray(cl.map(len(res.t))(xc.T, sc.p, sc.k, res.mode.T, log.target.T, log.omega)[1]).T
+        tension = np.asarray(cl.map(len(res.t)).call({"x": xc.T, "p": sc.p, "k": sc.k, "taut": res.mode.T,
+                                                       **log.drives()})["tension"]).T
         cables = _cables(res, sc, tension)
     base = slack_state(sc.n) if res.mode is not None else sc.layouts.x
     traj = _trajectory(res, sc, rotors.state(base, sc.n, sc.rotors), cables=cables, mpc=log,
@@ -293,10 +295,13 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
     if traj._signals is not None and traj._signals[0] == key:
         return traj._signals[1]
     with_rotors = traj.rotor_thrust is not None
-    f = loader.load(rotors.signals("closed_loop_signals" if traj.mpc is None else "closed_loop_mpc_signals",
-                                   with_rotors), family=sc.family)
+    body = "closed_loop_signals" if traj.mpc is None else (
+        "closed_loop_thrust_signals" if traj.mpc.model == "thrust" else "closed_loop_mpc_signals")
+    f = loader.load(rotors.signals(body, with_rotors), family=sc.family)
     n = len(traj.t)
-    names = ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
+    # (the thrust model's loop has no desired tensions: no tension, no mu_norm)
+    names = tuple(name for name in ("u", "thrust", "tension", "cable_tension", "mu_norm", "e_R", "e_W")
+                  if name in f.name_out())
     if with_rotors:
         names += rotors.ROTOR_SIGNALS
     if n == 0:
@@ -306,7 +311,7 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
         return {**sig, "min_quad_distance": np.zeros(0)}
     args = {"x": (np.hstack([traj.x, traj.rotor_thrust]) if with_rotors else traj.x).T, "p": sc.p, "k": sc.k}
     if traj.mpc is not None:
-        args.update(c=traj.mpc.filter.T, target=traj.mpc.target.T, omega=traj.mpc.omega)
+        args.update(c=traj.mpc.filter.T, **traj.mpc.drives())
     out = f.map(n).call(args)
     sig = {name: np.asarray(out[name]).T for name in names}
     if with_rotors:

@@ -55,6 +55,16 @@ class MPCOptions:
                                                 "sample's target, more ramp it from the last one in that many")
     solver: str = setting("rti", ("rti", "ipopt"), "", "one real-time iteration per sample (HPIPM), or "
                                                         "ipopt to convergence (the baseline)")
+    model: str = setting("command", ("command", "thrust"), "", "the plan's model: the ideal-PFL plate under a "
+                         "filtered command that the paper's inner loops realize (docs/transport.md), or plate, "
+                         "ball, cables and point-mass quadrotors under planned thrust vectors that the attitude "
+                         "loops track (docs/vehicles.md)")
+    tilt_max: float = setting(35.0, "positive", "deg", "model thrust: largest angle of each planned thrust vector "
+                                                       "from the vertical")
+    thrust_rate: float = setting(30.0, "positive", "N/s", "model thrust: how fast the plan may change each entry "
+                                                          "of each thrust vector")
+    thrust_headroom: float = setting(0.15, "positive", "", "model thrust, with rotors: the fraction of each "
+                                     "quadrotor's collective thrust range kept free at either end for its moments")
 
     @classmethod
     def from_section(cls, sec: dict[str, Any]) -> MPCOptions:
@@ -66,6 +76,14 @@ class MPCOptions:
                                                    f"got {m.tension_min:g}")
         if m.cone >= 90:
             raise ScenarioError("mpc.cone", f"must be < 90 deg (every cable above its attachment), got {m.cone:g}")
+        if m.thrust_headroom >= 0.5:
+            raise ScenarioError("mpc.thrust_headroom", f"must be < 0.5 (a fraction kept at either end of the "
+                                                       f"thrust range), got {m.thrust_headroom:g}")
+        if m.tilt_max >= 90:
+            raise ScenarioError("mpc.tilt_max", f"must be < 90 deg, got {m.tilt_max:g}")
+        if m.model == "thrust" and m.solver == "ipopt":
+            raise ScenarioError("mpc.solver", "ipopt is the command model's baseline only; mpc.model = \"thrust\" "
+                                              "runs the real-time iteration (rti)")
         if m.horizon < 2.0 / m.rate:
             raise ScenarioError("mpc.horizon", f"must cover at least two samples (>= {2.0 / m.rate:g} s), "
                                                f"got {m.horizon:g}")
