@@ -238,7 +238,7 @@ def test_the_command_line_writes_the_rotors(tmp_path, capsys):
 
 
 REALISTIC = ["realistic_hold", "realistic_transport", "realistic_transport_four", "realistic_crosswind",
-             "realistic_paper"]
+             "realistic_paper", "realistic_recover"]
 
 
 @pytest.mark.parametrize("name", REALISTIC)
@@ -257,7 +257,13 @@ def test_the_realistic_examples_fly_the_realistic_vehicle(name):
     assert {g: ks[g][0] for g in ("kR", "kW", "eps", "k7", "k8")} == {"kR": 1.0, "kW": 0.2, "eps": 1.0, "k7": 64.0,
                                                                      "k8": 16.0}
     assert sc.control.kind == ("pfl" if name == "realistic_paper" else "mpc")
-    if sc.control.kind == "mpc":  # the lead and the smooth command (docs/vehicles.md, the realistic gains)
+    if name == "realistic_recover":  # the thrust model from a tilted, spinning plate, the team level and hovering
+        assert sc.control.mpc.model == "thrust"
+        v = sc.layouts.x.unpack(sc.x0)
+        assert all(np.array_equal(v[f"R_{i}"], np.eye(3)) and np.array_equal(v[f"q_{i}"], [0, 0, 1])
+                   for i in sc.layouts.quadrotors())
+        assert np.degrees(np.arccos(v["R_p"][2, 2])) > 25 and np.linalg.norm(v["W_p"]) > 1.0
+    elif sc.control.kind == "mpc":  # the lead and the smooth command (docs/vehicles.md, the realistic gains)
         m = sc.control.mpc
         assert ks["k_lead"][0] == 2.0
         assert (m.command_bandwidth, m.accel_rate, m.angular_accel_rate, m.tension_rate, m.first_move,

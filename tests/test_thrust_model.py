@@ -242,3 +242,22 @@ def test_bad_thrust_settings_get_one_line(key, value, says):
     with pytest.raises(ScenarioError) as err:
         from_document(doc)
     assert says in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_thrust_run_writes_the_trajectory_file(tmp_path):
+    """``cablesus simulate`` on examples/scenarios/realistic_recover.toml (the thrust model), 0.3 s: the file holds
+    every key the viewer needs; its ``tension`` (the plan model's t_i q_i under the F in force) is the actual
+    tension along each cable at t = 0, where every quadrotor flies its F exactly (level, F_i along e3)."""
+    from cablesus import cli
+    from cablesus.output.view import REQUIRED
+
+    out = tmp_path / "run.npz"
+    assert cli.main(["simulate", str(ROOT / "examples" / "scenarios" / "realistic_recover.toml"), "--t-final", "0.3",
+                     "--out", str(out)]) == 0
+    run = np.load(out)
+    assert set(REQUIRED) <= set(run.files)
+    n_rec = len(run["t"])
+    assert run["tension"].shape == (n_rec, 3 * N) and run["mpc_status"].size == 15
+    x0 = X.unpack(run["x"][0][:X.size])
+    actual = np.concatenate([run["cable_tension"][0][i] * x0[f"q_{i}"] for i in range(N)])
+    assert rel(run["tension"][0], actual) <= 1e-6

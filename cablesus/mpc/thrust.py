@@ -262,6 +262,19 @@ def tension_vectors(n: int) -> ca.Function:
     return ca.Function("mpc_thrust_tensions", [front, F, p], [mu], ["x_front", "c", "p"], ["mu"])
 
 
+def planned_tensions(n: int, x: np.ndarray, F: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(records x 3N): each cable's force on the plate t_i q_i in the plan's model, at each record's plant state x
+    (rows, ``layouts(n).x``) under the thrust vectors F in force there (rows): what the trajectory file's
+    ``tension`` holds for a thrust plan (the attitude loops' tracking error is all that separates it from the
+    actual tensions)."""
+    lay, X = layouts(n), plan_state(n)
+    x, F = np.atleast_2d(x), np.atleast_2d(F)
+    front = np.hstack([x[:, lay.x.slice(f.name)] for f in X if f.name != "F"])
+    if not len(front):
+        return np.zeros((0, 3 * n))
+    return np.asarray(tension_vectors(n).map(len(front))(front.T, F.T, p)).T
+
+
 def build_ocp(n: int, settings: MPCSettings, p_nominal: np.ndarray | None = None) -> OCP:
     """The thrust model's OCP for n quadrotors (module doc), in the shared ``OCP``: its command is F, its
     decision w = [F's change over a node; slacks]."""

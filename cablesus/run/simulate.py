@@ -314,6 +314,12 @@ def signals(traj: Trajectory, sc: Loaded) -> dict[str, np.ndarray]:
         args.update(c=traj.mpc.filter.T, **traj.mpc.drives())
     out = f.map(n).call(args)
     sig = {name: np.asarray(out[name]).T for name in names}
+    if traj.mpc is not None and traj.mpc.model == "thrust":
+        from cablesus.mpc.thrust import planned_tensions
+
+        # no desired tensions below a thrust plan: the tensions its thrust vectors make in its model, at each record
+        sig["tension"] = planned_tensions(sc.n, traj.x[:, :sc.layouts.x.size], traj.mpc.filter, sc.p)
+        sig["mu_norm"] = np.linalg.norm(sig["tension"].reshape(n, sc.n, 3), axis=2)
     if with_rotors:
         sig["saturated"] = rotors.saturated(sig["shortfall"])
     sig["min_quad_distance"] = min_quad_distance(traj.x, sc.p, traj.cables)[0]
