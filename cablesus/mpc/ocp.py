@@ -180,7 +180,7 @@ class MPCSettings:
     """thrust: largest angle (deg) of each planned thrust vector from the vertical."""
     thrust_rate: float = 30.0
     """thrust: |dF_ij/dt| bound (N/s) on each entry of the planned thrust vectors."""
-    thrust_headroom: float = 0.15
+    thrust_headroom: float = 0.25
     """thrust, with rotors: the fraction of each quadrotor's collective range kept free at either end for its
     attitude moments."""
     w_F: float = 0.05

@@ -63,7 +63,7 @@ class MPCOptions:
                                                        "from the vertical")
     thrust_rate: float = setting(30.0, "positive", "N/s", "model thrust: how fast the plan may change each entry "
                                                           "of each thrust vector")
-    thrust_headroom: float = setting(0.15, "positive", "", "model thrust, with rotors: the fraction of each "
+    thrust_headroom: float = setting(0.25, "positive", "", "model thrust, with rotors: the fraction of each "
                                      "quadrotor's collective thrust range kept free at either end for its moments")
 
     @classmethod
