@@ -72,19 +72,13 @@ def full_state(n: int, s: ca.SX) -> tuple[ca.SX, ca.SX]:
     of its F_i, at rest in rotation, thrust |F_i|, no moment."""
     lay, X = layouts(n), plan_state(n)
     F = s[X.slice("F")]
-    parts, inputs = [], []
-    for f in lay.x:
-        i = f.name.rsplit("_", 1)[-1]
-        if f.name.startswith("R_") and f.name != "R_p":
-            parts.append(flat(thrust_axis(F[3 * int(i):3 * int(i) + 3])))
-        elif f.name.startswith("W_") and f.name != "W_p":
-            parts.append(ca.SX.zeros(3))
-        else:
-            parts.append(s[X.slice(f.name)])
-    for i in range(n):
+    values = {f.name: s[X.slice(f.name)] for f in X if f.name != "F"}
+    inputs = []
+    for i in lay.quadrotors():
         Fi = F[3 * i:3 * i + 3]
+        values[f"R_{i}"], values[f"W_{i}"] = flat(thrust_axis(Fi)), ca.SX.zeros(3)
         inputs += [ca.sqrt(ca.sumsqr(Fi) + NORM_EPS2), ca.SX.zeros(3)]
-    return ca.vertcat(*parts), ca.vertcat(*inputs)
+    return ca.vertcat(*[values[f.name] for f in lay.x]), ca.vertcat(*inputs)
 
 
 def model_rates(n: int) -> ca.Function:
