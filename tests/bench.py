@@ -1,6 +1,6 @@
 """make bench: start-up, compiled vs serialized vs NumPy reference, measured in one run.
 
-    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|rotors|sweep|mpc]
+    python -m tests.bench [--n N] [--only startup|functions|levels|simulation|rotors|sweep|mpc|thrust]
 
 Batched evaluations go through ``Function.map`` with CasADi DM inputs
 converted once, so the figure is the function's own cost, not Python's.
@@ -497,10 +497,64 @@ def bench_mpc(ipopt_samples: int = 25, runs: int = 3) -> None:
           f"ipopt would spend about {np.median(ip) * len(st) / 1e3:.0f} s in solves against {st.sum() / 1e3:.2f} s")
 
 
+def bench_thrust(runs: int = 2) -> None:
+    """The predictive controller's thrust model on examples/scenarios/realistic_recover.toml (the realistic team
+    levelling a tilted, spinning plate, slack cables, 12 s at 50 Hz): the solve times and where a sample's time
+    goes (the QP assembly, the QP), the compiled driver, the whole warm run (median of ``runs``)."""
+    from pathlib import Path
+
+    from cablesus.mpc import planner
+    from cablesus.run import simulate
+    from cablesus.scenario import config
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "scenarios" / "realistic_recover.toml"
+    sc = config.load(path)
+    planner.solver(sc)  # built (and its linearization compiled) outside the timed runs
+    walls, trajs = [], []
+    for _ in range(runs):
+        t = time.perf_counter()
+        trajs.append(simulate.run(sc))
+        walls.append(time.perf_counter() - t)
+    traj = trajs[-1]
+    st = traj.mpc.solve_time[1:] * 1e3
+    rti = planner.solver(sc)[0]
+    lay, o = sc.layouts, rti.ocp
+    from cablesus.mpc.thrust import hover_thrust, plan_start
+
+    x_plan = plan_start(sc.n, traj.x[len(traj.t) // 2][:lay.x.size], hover_thrust(sc.n, sc.p))
+    ref = np.zeros((9, o.settings.nodes + 1))
+    X, W = rti.initial_guess(x_plan)
+    for _ in range(3):
+        r = rti.step(x_plan, sc.p, ref, X, W, shift=0.0)
+        X, W = r.X, r.W
+    free = np.zeros(o.layout.tangent_size)
+    prep = []
+    for _ in range(20):
+        t = time.perf_counter()
+        H, g, A, lba, uba, lbx, ubx, _, _ = rti.prepare(x_plan, sc.p, ref, X, W, 0.0, free, 1.0)
+        prep.append(time.perf_counter() - t)
+    qp = []
+    for _ in range(20):
+        t = time.perf_counter()
+        rti.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        qp.append(time.perf_counter() - t)
+    print(f"\nMPC, thrust model (RTI, HPIPM) on {path.name}: {sc.settings.t_final:g} s at {sc.control.mpc.rate:g} Hz, "
+          f"{sc.settings.cable_model} cables, nx {o.layout.tangent_size} (local) + nw {o.nw} per node, "
+          f"{o.settings.nodes} nodes")
+    print(f"  solve: median {np.median(st):.2f} ms, 99th percentile {np.percentile(st, 99):.2f} ms, "
+          f"max {st.max():.2f} ms over {len(st)} samples (the first left out); QP iterations median "
+          f"{np.median(traj.mpc.iterations):.0f}")
+    print(f"  a sample at mid-run: QP assembly {np.median(prep) * 1e3:.2f} ms, QP {np.median(qp) * 1e3:.2f} ms "
+          f"({rti.qp.stats().get('iter_count')} iterations)")
+    print(f"  whole run (warm): {statistics.median(walls):.2f} s wall (runs: {', '.join(f'{w:.2f}' for w in walls)}), "
+          f"the compiled driver {traj.wall_s:.2f} s; complete: {traj.complete}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000, help="evaluations per batch")
-    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "rotors", "sweep", "mpc"],
+    ap.add_argument("--only", choices=["startup", "functions", "levels", "simulation", "rotors", "sweep", "mpc",
+                                       "thrust"],
                     help="run one part")
     ap.add_argument("--startup-runs", type=int, default=5, help="processes per command in the start-up benchmark")
     ap.add_argument("--sweep-runs", type=int, default=16, help="runs in the sweep benchmark")
@@ -520,6 +574,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_sweep(args.sweep_runs, args.sweep_t)
     if args.only in (None, "mpc"):
         bench_mpc()
+    if args.only in (None, "thrust"):
+        bench_thrust()
     return 0
 
 
