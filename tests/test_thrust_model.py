@@ -261,3 +261,21 @@ def test_a_thrust_run_writes_the_trajectory_file(tmp_path):
     x0 = X.unpack(run["x"][0][:X.size])
     actual = np.concatenate([run["cable_tension"][0][i] * x0[f"q_{i}"] for i in range(N)])
     assert rel(run["tension"][0], actual) <= 1e-6
+
+
+def test_a_plan_without_an_upper_thrust_bound_solves():
+    """Ideal actuators: |F_i| has no upper bound (its rows' lower bound is -inf).  The QP takes such a row as
+    unbounded (-BIG), so the first real-time iteration from the paper's start succeeds; with the -inf passed on,
+    HPIPM returned NaN at every sample and the plan was never applied (measured before the mend)."""
+    from cablesus.mpc import planner
+    from cablesus.mpc.thrust_loop import initial_thrust
+    from cablesus.scenario.config import from_document
+
+    sc = from_document({"controller": {"kind": "mpc"}, "reference": {"position": [0.0, 0.0, 0.0]},
+                        "mpc": {"model": "thrust"}})
+    rti = planner.solver(sc)[0]
+    assert np.isinf(rti.ocp.lh).any()
+    s0 = thrust.plan_start(N, sc.x0, initial_thrust(sc, sc.x0))
+    X, W = rti.initial_guess(s0)
+    r = rti.step(s0, sc.p, np.zeros((9, rti.ocp.settings.nodes + 1)), X, W)
+    assert r.success and np.isfinite(r.w0).all() and np.isfinite(r.X).all()

@@ -278,7 +278,7 @@ def qp_assembly(o: OCP, stage: ca.Function, minus: ca.Function, basis: ca.Functi
     g = ca.vertcat(*[g_[:, k] + ca.vertcat(ca.DM.zeros(nt + nc), s.slack_linear + s.slack_quadratic * Wg[nc:, k])
                      for k in range(K)], gN)
     sigma = ca.horzcat(ca.DM.zeros(nh, nc), ca.DM(o.sigma))
-    lh, uh = ca.DM(o.lh), BIG * ca.DM.ones(nh)
+    lh, uh = ca.DM(np.clip(o.lh, -BIG, BIG)), BIG * ca.DM.ones(nh)  # a row bounded by no value: -BIG, as HPIPM needs
     fixed = ca.DM(np.clip(first_node_bounds(o, free=False), -BIG, BIG))
     chosen = free[nt - 1]  # the first command is the plan's: every bound on the first node
     rows, lba, uba, off = [], [], [], 0
