@@ -43,13 +43,17 @@ TERMINAL_FACTOR = 10.0
 NORM_EPS2 = 1e-9  # N^2: |F_i| smoothed (its Jacobian exists at 0), as the command model's |mu_i|
 
 
+def thrust_vectors(n: int) -> Field:
+    """F: the planned thrust vectors, in the plan's state and after the plant's in the integrated state."""
+    return Field("F", (3 * n,), "N", "the planned thrust vectors F_i (inertial), stacked")
+
+
 def plan_state(n: int) -> VectorLayout:
     """The plan's state: the ball-plate state, each cable's direction and rate, then the thrust vectors F."""
     lay = layouts(n)
     cables = [lay.x.field(name) for i in range(n) for name in (f"q_{i}", f"w_{i}")]
-    return VectorLayout("x_thrust_plan", list(lay.x_bp.fields) + cables + [
-        Field("F", (3 * n,), "N", "the planned thrust vectors F_i (inertial), stacked")],
-        "the predictive controller's plan (thrust model): ball-plate state, cables, thrust vectors")
+    return VectorLayout("x_thrust_plan", list(lay.x_bp.fields) + cables + [thrust_vectors(n)],
+                        "the predictive controller's plan (thrust model): ball-plate state, cables, thrust vectors")
 
 
 def command_slice(n: int) -> slice:

@@ -19,18 +19,18 @@ import time
 
 import numpy as np
 
-from cablesus.layout import Field, VectorLayout, slack_state
+from cablesus.layout import VectorLayout, slack_state
+from cablesus.mpc.closed_loop import MPCRun, fallback_event
 from cablesus.mpc.planner import FIRST_DAMPING, reference_nodes, solver
-from cablesus.mpc.thrust import hover_thrust, plan_start, plan_step
+from cablesus.mpc.thrust import hover_thrust, plan_start, plan_step, thrust_vectors
 from cablesus.run import hybrid, integrate, rotors, segments
 from cablesus.scenario.config import Loaded
 
 
 def thrust_state(base: VectorLayout, n: int) -> VectorLayout:
     """A state followed by the planned thrust vectors F (3N), which the integrator carries between samples."""
-    return VectorLayout(base.name + "_thrust", list(base.fields) + [
-        Field("F", (3 * n,), "N", "the planned thrust vectors F_i (inertial), stacked")],
-        base.doc + " with the planned thrust vectors")
+    return VectorLayout(base.name + "_thrust", list(base.fields) + [thrust_vectors(n)],
+                        base.doc + " with the planned thrust vectors")
 
 
 class ThrustPlanner:
@@ -109,8 +109,6 @@ class _Samples:
     """The sampler's callback: at each sample the planner's rate, logged; at the first, F_0 and the rotors."""
 
     def __init__(self, sc: Loaded, base_size: int, samples: int, rotor_thrust: slice | None) -> None:
-        from cablesus.mpc.closed_loop import MPCRun
-
         self.sc, self.base_size, self.rotor_thrust = sc, base_size, rotor_thrust
         self.planner = ThrustPlanner(sc)
         nc = 3 * sc.n
@@ -120,8 +118,6 @@ class _Samples:
         self.rates: list[np.ndarray] = []
 
     def __call__(self, j: int, t: float, x: np.ndarray) -> segments.Hold:
-        from cablesus.mpc.closed_loop import fallback_event
-
         x_now = x[:self.base_size]
         F = x[self.base_size:] if j else initial_thrust(self.sc, x_now)
         if not j and self.rotor_thrust is not None:  # every rotor at the thrust its F_0 asks, at rest
