@@ -279,3 +279,28 @@ def test_a_plan_without_an_upper_thrust_bound_solves():
     X, W = rti.initial_guess(s0)
     r = rti.step(s0, sc.p, np.zeros((9, rti.ocp.settings.nodes + 1)), X, W)
     assert r.success and np.isfinite(r.w0).all() and np.isfinite(r.X).all()
+
+
+def test_the_cost_is_about_the_rest_state_in_the_known_wind():
+    """``thrust.equilibrium``: in still air the hover share with vertical cables, exactly; in
+    realistic_crosswind.toml's 5 m/s wind the plan's model at that rest state (plate level, ball centred) has every
+    acceleration 0 to 1e-8, each quadrotor upwind of its attachment (the plate's drag pulls on the cables) and each
+    thrust leaning into the wind."""
+    from cablesus.scenario.config import load
+
+    still = load(ROOT / "examples" / "scenarios" / "realistic_hold.toml")
+    F, q = thrust.equilibrium(N, still.p)
+    assert np.array_equal(F, thrust.hover_thrust(N, still.p)) and np.array_equal(q, np.tile([0.0, 0, 1], N))
+    sc = load(ROOT / "examples" / "scenarios" / "realistic_crosswind.toml")
+    F, q = thrust.equilibrium(N, sc.p)
+    s = thrust.plan_start(N, sc.x0, F)
+    rest = {"o_p": np.zeros(3), "v_p": np.zeros(3), "R_p": np.eye(3).ravel(), "W_p": np.zeros(3), "r_b": np.zeros(2),
+            "v_b": np.zeros(2)}
+    for name, value in rest.items():
+        s[PLAN.slice(name)] = value
+    for i in range(N):
+        s[PLAN.slice(f"q_{i}")], s[PLAN.slice(f"w_{i}")] = q[3 * i:3 * i + 3], 0.0
+    rate = np.asarray(thrust.model_rates(N)(s, sc.p)[0]).ravel()
+    assert np.abs(rate).max() <= 1e-8
+    wind = P.unpack(sc.p)["wind"]
+    assert all(np.dot(q[3 * i:3 * i + 3], wind) < 0 < np.dot(-F[3 * i:3 * i + 3], wind) for i in range(N))

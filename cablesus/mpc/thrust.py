@@ -19,9 +19,9 @@ states, each vehicle's thrust bound as a constraint), in this project's coordina
   tension_min .. tension_max; each |F_i| within the rotors' collective range less ``thrust_headroom`` of it
   (kept for the attitude moments), and within ``tilt_max`` of the vertical; each cable within ``cone`` of
   e3; each pair of quadrotors at least the clearance apart.
-* **Cost**: the command model's plate and ball terms, the cables' swing w_i and lean (q_i's horizontal part),
-  F_i's distance from its share of the hover, and F's rate.  The terminal cost is the stage's plate, ball
-  and cable terms times ``TERMINAL_FACTOR``.
+* **Cost**: the command model's plate and ball terms, the cables' swing w_i and lean (q_i's horizontal part)
+  and F_i, both about the rest state in the known wind (``equilibrium``), and F's rate.  The terminal cost is the
+  stage's plate, ball and cable terms times ``TERMINAL_FACTOR``.
 
 The OCP is the shared ``cablesus.mpc.ocp.OCP``, so the real-time iteration (``cablesus.mpc.rti``), its QP and
 its compiled linearization are the command model's.
@@ -158,6 +158,46 @@ def hover_thrust(n: int, p: np.ndarray) -> np.ndarray:
                            for i in range(n)])
 
 
+def equilibrium(n: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F_eq (3N), q_eq (3N)): the thrust vectors and cable directions that hold the plan's model at rest with
+    the plate level and the ball at its centre in p's wind (its drag on every body), nearest to the hover
+    share and the vertical (an ipopt solve of 6N unknowns, once per OCP).  In still air it is ``hover_thrust``
+    with vertical cables; in a wind the cables lean and the thrusts lean against the drag, so a cost about it
+    leaves no steady offset."""
+    X, lay = plan_state(n), layouts(n)
+    q, F = ca.SX.sym("q", 3 * n), ca.SX.sym("F", 3 * n)
+    rest = {name: ca.DM(np.ravel(value)) for name, value in lay.x_bp.unpack(lay.x_bp.pack(
+        o_p=np.zeros(3), v_p=np.zeros(3), R_p=np.eye(3), W_p=np.zeros(3), r_b=np.zeros(2), v_b=np.zeros(2))).items()}
+    parts = []
+    for f in X:
+        if f.name == "F":
+            parts.append(F)
+        elif f.name.startswith("q_"):
+            i = int(f.name[2:])
+            parts.append(q[3 * i:3 * i + 3])
+        elif f.name.startswith("w_"):
+            parts.append(ca.SX.zeros(3))
+        else:
+            parts.append(rest[f.name])
+    s = ca.vertcat(*parts)
+    rate = model_rates(n)(s, ca.DM(p))[0]
+    # every acceleration 0: the plate's and the ball's, and each cable's across it (its x, y: dw_i . q_i = 0 holds
+    # by the model, so the third is not an equation of its own)
+    accelerations = [rate[X.slice(name)] for name in ("v_p", "W_p", "v_b")]
+    accelerations += [rate[X.slice(f"w_{i}")][:2] for i in range(n)]
+    F_hover = hover_thrust(n, p)
+    up = np.tile([0.0, 0.0, 1.0], n)
+    g = ca.vertcat(*accelerations, *[ca.sumsqr(q[3 * i:3 * i + 3]) - 1 for i in range(n)])
+    solver = ca.nlpsol("equilibrium", "ipopt", {"x": ca.vertcat(q, F), "g": g,
+                                                "f": ca.sumsqr(F - F_hover) + ca.sumsqr(q - up)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12})
+    sol = solver(x0=np.r_[up, F_hover], lbg=0.0, ubg=0.0)
+    z = np.asarray(sol["x"]).ravel()
+    if not solver.stats()["success"] or np.abs(np.asarray(sol["g"])).max() > 1e-8:
+        raise ValueError("the thrust model has no rest state with the plate level in this wind")
+    return z[3 * n:], z[:3 * n]
+
+
 def thrust_range(n: int, p: np.ndarray, s: MPCSettings) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) per quadrotor of |F_i| the plan allows: with rotors the collective range 4 thrust_min_i ..
     4 thrust_max_i less ``thrust_headroom`` of it at each end; ideal actuators: 10 % of the hover thrust and up."""
@@ -213,24 +253,24 @@ def slack_columns(rows: dict, nh: int) -> np.ndarray:
     return S
 
 
-def stage_residual(n: int, s: MPCSettings, F_hover: np.ndarray) -> ca.Function:
+def stage_residual(n: int, s: MPCSettings, rest: tuple[np.ndarray, np.ndarray]) -> ca.Function:
     """``r(s, w, ref) -> res``: the Gauss-Newton stage residual (|res|^2 / 2 per node): the command model's
     plate and ball terms (position, velocity, tilt, yaw, W_p, r_b, v_b), each cable's swing w_i and lean
-    (q_i's x, y), F - F_hover and F's rate d / dt_node."""
+    (q_i's x, y about the rest state's, ``equilibrium``), F about the rest state's and F's rate d / dt_node."""
     X = plan_state(n)
     x, w, ref = ca.SX.sym("s", X.size), ca.SX.sym("w", 3 * n + n_slacks()), ca.SX.sym("ref", REF_SIZE)
     return ca.Function("mpc_thrust_residual", [x, w, ref],
-                       [ca.vertcat(_state_terms(n, s, x, ref), np.sqrt(s.w_F) * (x[X.slice("F")] - F_hover),
+                       [ca.vertcat(_state_terms(n, s, x, ref, rest[1]), np.sqrt(s.w_F) * (x[X.slice("F")] - rest[0]),
                                    np.sqrt(s.w_dF) / s.dt_node * w[:3 * n])],
                        ["x_plan", "w", "ref"], ["res"])
 
 
-def _state_terms(n: int, s: MPCSettings, x: ca.SX, ref: ca.SX) -> ca.SX:
+def _state_terms(n: int, s: MPCSettings, x: ca.SX, ref: ca.SX, q_rest: np.ndarray) -> ca.SX:
     X = plan_state(n)
     R = mat(x[X.slice("R_p")])
     sq = np.sqrt
     cables = [v for i in range(n) for v in (sq(s.w_swing) * x[X.slice(f"w_{i}")],
-                                            sq(s.w_lean) * x[X.slice(f"q_{i}")][:2])]
+                                            sq(s.w_lean) * (x[X.slice(f"q_{i}")][:2] - q_rest[3 * i:3 * i + 2]))]
     return ca.vertcat(sq(np.array(s.w_pos)) * (x[X.slice("o_p")] - ref[0:3]),
                       sq(np.array(s.w_vel)) * (x[X.slice("v_p")] - ref[3:6]),
                       sq(s.w_tilt) * (R[2, :].T - E3), sq(s.w_yaw) * (R[:, 0] - ca.DM([1, 0, 0])),
@@ -238,14 +278,14 @@ def _state_terms(n: int, s: MPCSettings, x: ca.SX, ref: ca.SX) -> ca.SX:
                       *cables)
 
 
-def terminal_residual(n: int, s: MPCSettings) -> ca.Function:
+def terminal_residual(n: int, s: MPCSettings, q_rest: np.ndarray) -> ca.Function:
     """``t(s, ref) -> t``: the stage's state terms times sqrt(TERMINAL_FACTOR), and the upright term of the
     command model (``MPCSettings.w_upright``: the upside-down plate is no minimum)."""
     X = plan_state(n)
     x, ref = ca.SX.sym("s", X.size), ca.SX.sym("ref", REF_SIZE)
     R = mat(x[X.slice("R_p")])
     return ca.Function("mpc_thrust_terminal", [x, ref],
-                       [ca.vertcat(np.sqrt(TERMINAL_FACTOR) * _state_terms(n, s, x, ref),
+                       [ca.vertcat(np.sqrt(TERMINAL_FACTOR) * _state_terms(n, s, x, ref, q_rest),
                                    np.sqrt(s.w_upright) * (1 - R[2, 2]))], ["x_plan", "ref"], ["t"])
 
 
@@ -282,6 +322,7 @@ def build_ocp(n: int, settings: MPCSettings, p_nominal: np.ndarray | None = None
     X = plan_state(n)
     h, lh, rows = path_constraints(n, s, p_nominal)
     F_hover = hover_thrust(n, p_nominal)
+    rest = equilibrium(n, p_nominal)
     nc = 3 * n
     bound = 4 * float(max(np.abs(F_hover).max(), 1.0)) * np.ones(nc)
     if s.thrust:
@@ -293,7 +334,7 @@ def build_ocp(n: int, settings: MPCSettings, p_nominal: np.ndarray | None = None
     return OCP(n, s, np.zeros((nc, 0)), np.eye(0), X, step, tension_vectors(n), h, lh,
                slack_columns(rows, lh.size), -bound, bound,
                np.r_[np.full(nc, -rate), np.zeros(n_slacks())], np.r_[np.full(nc, rate), np.full(n_slacks(), np.inf)],
-               stage_residual(n, s, F_hover), terminal_residual(n, s), X.size, nc + n_slacks(), lay.p.size,
+               stage_residual(n, s, rest), terminal_residual(n, s, rest[1]), X.size, nc + n_slacks(), lay.p.size,
                command_slice(n), slice(0, 0), rows["clearance"], step_jacobian(n, s.dt_node))
 
 
