@@ -7,9 +7,9 @@ rate, F(t) = F_j + (t - t_j) dF, and the compiled driver integrates them with th
 ``closed_loop_thrust`` (rigid links) or ``closed_loop_slack_thrust`` (the hybrid plant), their rotor versions
 with ``[quadrotor.rotors]``: the attitude loops track F exactly, nothing else runs below the plan.
 
-The run starts from the scenario's state as it is: F_0 is each quadrotor's thrust as it flies at t = 0 (its
-thrust axis R_i e3 times the thrust that carries its weight and its cable's hover share, or with rotors the
-rotors' hover thrusts), whatever the cables do.  A failed sample falls back as the command model's do
+The run starts from the scenario's state as it is, whatever the cables do: F_0 is each quadrotor's thrust axis
+R_i e3 at t = 0 times the thrust that carries its weight and its cable's hover share, and with rotors every rotor
+starts at a quarter of it.  A failed sample falls back as the command model's do
 (``cablesus.mpc.planner.STATUS``): without the clearance, else the last plan's rate while it lasts, else F held.
 """
 
