@@ -184,13 +184,13 @@ class MPCSettings:
     """thrust, with rotors: the fraction of each quadrotor's collective range kept free at either end for its
     attitude moments."""
     w_F: float = 0.05
-    """thrust: on F_i minus its hover share (per N^2)."""
+    """thrust: on F_i minus the rest state's (``cablesus.mpc.thrust.equilibrium``; in still air the hover share)."""
     w_dF: float = 1e-3
     """thrust: on F's rate."""
     w_swing: float = 0.5
     """thrust: on each cable's rate w_i."""
     w_lean: float = 2.0
-    """thrust: on each cable's horizontal part (q_i's x, y)."""
+    """thrust: on each cable's horizontal part (q_i's x, y) minus the rest state's (vertical in still air)."""
     # QP solver
     qp_solver: str = "hpipm"
     qp_options: dict = field(default_factory=dict)
